@@ -1,0 +1,40 @@
+"""``aft-handover``: one console script, one module per command group.
+
+Each module in :data:`COMMAND_MODULES` exposes ``register(subparsers)`` which adds its parsers and
+sets ``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an exit code).
+Modules are imported lazily so that ``aft-handover status`` on the robot never loads torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from shared.service import setup_logging
+
+#: Command-group modules, in the order ``--help`` lists them.
+COMMAND_MODULES: list[str] = [
+    "cli.stack",
+    "cli.bench",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aft-handover", description=__doc__.splitlines()[0])
+    parser.add_argument("--log-level", default=None, help="DEBUG, INFO (default), WARNING ...")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level or "WARNING")
+    code = args.func(args)
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,2 @@
+"""The five services of the pipeline; each imports ``shared`` (and ``database`` where it reads it),
+never another service."""

@@ -1,0 +1,1 @@
+"""Grasp planner: candidates, Eq. 1 selection, reachability, handover pose, trajectories."""

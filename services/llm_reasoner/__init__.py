@@ -1,0 +1,1 @@
+"""LLM reasoner: task reasoning, part localisation, exemplar retrieval and part matching."""

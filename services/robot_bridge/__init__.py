@@ -1,0 +1,1 @@
+"""Robot bridge (onboard): behaviour tree of the handover, drivers, safety gate, watchdog."""

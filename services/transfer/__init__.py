@@ -1,0 +1,1 @@
+"""Transfer: canonical alignment and the texture-transfer network (human-grasp affordance)."""

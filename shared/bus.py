@@ -1,0 +1,454 @@
+"""asyncio over zenoh-python: RPC (queryable + get with deadline), streams, liveliness.
+
+zenoh-python is synchronous and calls handlers on its own threads. Every callback here only copies
+the payload out and hands it to the event loop with ``call_soon_threadsafe``; it never blocks and
+never calls zenoh. Sessions are opened in the running process (never inherited through fork) and
+closed explicitly in :meth:`Bus.close`.
+
+Callers tell apart four failures: :class:`RpcTimeout` (deadline passed), :class:`NoResponder`
+(nobody serves the key), :class:`RemoteError` (the service answered with a coded error) and
+:class:`BadReply` (the answer did not decode).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import zenoh
+
+from shared.channels import RpcChannel, StreamChannel, liveliness_key
+from shared.messages import (
+    RETRYABLE_CODES,
+    CodecError,
+    ErrorCode,
+    ErrorReply,
+    Meta,
+    WireModel,
+    decode,
+    encode,
+    unpack_envelope,
+    validate_body,
+)
+from shared.settings import BusSettings
+
+log = logging.getLogger(__name__)
+
+ENCODING = zenoh.Encoding("application/msgpack")
+#: Extra seconds zenoh waits past our own deadline, so our timeout fires first and is typed.
+_ZENOH_TIMEOUT_MARGIN_S = 0.5
+
+Req = TypeVar("Req", bound=WireModel)
+Rep = TypeVar("Rep", bound=WireModel)
+
+
+# --------------------------------------------------------------------------------------------------
+# errors
+# --------------------------------------------------------------------------------------------------
+
+
+class BusError(Exception):
+    """Base of every failure a caller sees; carries ``{code, message, retryable, details}``."""
+
+    default_code: str = ErrorCode.INTERNAL
+
+    def __init__(self, message: str, *, code: str | None = None, retryable: bool | None = None,
+                 details: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.code = code or self.default_code
+        self.message = message
+        self.retryable = (self.code in RETRYABLE_CODES) if retryable is None else retryable
+        self.details = details or {}
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.message}"
+
+
+class RpcTimeout(BusError):
+    """No answer before the deadline."""
+
+    default_code = ErrorCode.DEADLINE_EXCEEDED
+
+
+class NoResponder(BusError):
+    """No queryable serves the key."""
+
+    default_code = ErrorCode.UNAVAILABLE
+
+
+class RemoteError(BusError):
+    """The service answered with a coded error."""
+
+
+class BadReply(BusError):
+    """The answer could not be decoded as the expected reply."""
+
+    default_code = ErrorCode.BAD_MESSAGE
+
+
+class ServiceError(Exception):
+    """Raised by a handler to answer with a coded error instead of a reply."""
+
+    def __init__(self, code: str, message: str, *, retryable: bool | None = None,
+                 details: dict[str, Any] | None = None) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+        self.retryable = (code in RETRYABLE_CODES) if retryable is None else retryable
+        self.details = details or {}
+
+
+# --------------------------------------------------------------------------------------------------
+# handlers
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RequestContext:
+    """What a handler knows about the request besides its body."""
+
+    meta: Meta
+    key: str
+
+
+Handler = Callable[[Any, RequestContext], Awaitable[WireModel]]
+
+
+@dataclass
+class EndpointStats:
+    """Counters of one served channel."""
+
+    inflight: int = 0
+    queued: int = 0
+    served: int = 0
+    errors: int = 0
+    rejected: int = 0
+
+
+@dataclass
+class _Endpoint:
+    channel: RpcChannel
+    handler: Handler
+    key: str
+    semaphore: asyncio.Semaphore
+    stats: EndpointStats = field(default_factory=EndpointStats)
+    queryable: Any = None
+
+
+class Subscription:
+    """An async iterator over decoded stream messages, fed by a bounded queue.
+
+    ``latest_only`` channels drop the oldest message when the queue is full; the others drop the
+    newest and count it in ``dropped`` (never blocking zenoh's thread)."""
+
+    def __init__(self, channel: StreamChannel, queue_size: int) -> None:
+        self.channel = channel
+        self.queue: asyncio.Queue[tuple[WireModel, Meta]] = asyncio.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.invalid = 0
+        self.subscriber: Any = None
+
+    def _offer(self, payload: bytes) -> None:
+        try:
+            item = decode(payload, self.channel.model, max_bytes=self.channel.max_bytes)
+        except CodecError as exc:
+            self.invalid += 1
+            log.warning("dropped an invalid message on %s: %s", self.channel.topic, exc)
+            return
+        if self.queue.full():
+            self.dropped += 1
+            if not self.channel.latest_only:
+                return
+            self.queue.get_nowait()
+        self.queue.put_nowait(item)
+
+    def latest(self) -> tuple[WireModel, Meta] | None:
+        """Drain the queue and return the newest message, if any."""
+        item = None
+        while not self.queue.empty():
+            item = self.queue.get_nowait()
+        return item
+
+    def __aiter__(self) -> AsyncIterator[tuple[WireModel, Meta]]:
+        return self
+
+    async def __anext__(self) -> tuple[WireModel, Meta]:
+        return await self.queue.get()
+
+
+# --------------------------------------------------------------------------------------------------
+# the bus
+# --------------------------------------------------------------------------------------------------
+
+
+class Bus:
+    """One zenoh session seen from asyncio. Use ``async with Bus.open(settings) as bus``."""
+
+    def __init__(self, session: zenoh.Session, settings: BusSettings, name: str) -> None:
+        self.session = session
+        self.settings = settings
+        self.robot = settings.robot
+        self.name = name
+        self.src = f"{name}/{settings.instance}"
+        self.loop = asyncio.get_running_loop()
+        self.endpoints: dict[str, _Endpoint] = {}
+        self._subscriptions: list[Subscription] = []
+        self._publishers: dict[str, Any] = {}
+        self._tokens: list[Any] = []
+        self._watchers: list[Any] = []
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._closed = False
+
+    # ---- lifecycle ----------------------------------------------------------------------------------
+
+    @classmethod
+    async def open(cls, settings: BusSettings, name: str = "client") -> Bus:
+        """Open a session (in a worker thread: ``zenoh.open`` blocks while it connects)."""
+        conf = settings.to_zenoh()
+        session = await asyncio.to_thread(zenoh.open, conf)
+        return cls(session, settings, name)
+
+    async def __aenter__(self) -> Bus:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Undeclare everything, let in-flight handlers finish briefly, close the session."""
+        if self._closed:
+            return
+        self._closed = True
+        for ep in self.endpoints.values():
+            with contextlib.suppress(Exception):
+                ep.queryable.undeclare()
+        if self._tasks:
+            _, pending = await asyncio.wait(set(self._tasks), timeout=2.0)
+            for task in pending:
+                task.cancel()
+        for entity in [*self._watchers, *(s.subscriber for s in self._subscriptions),
+                       *self._publishers.values(), *self._tokens]:
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        await asyncio.to_thread(self.session.close)
+
+    def _post(self, fn: Callable[..., Any], *args: Any) -> None:
+        """Hand work to the event loop from a zenoh thread; a closed loop just drops it."""
+        with contextlib.suppress(RuntimeError):
+            self.loop.call_soon_threadsafe(fn, *args)
+
+    # ---- RPC client ---------------------------------------------------------------------------------
+
+    async def call(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
+                   robot: str | None = None, key: str | None = None) -> Any:
+        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass."""
+        timeout_s = channel.timeout_s if timeout_s is None else timeout_s
+        key = key or channel.key(robot or self.robot)
+        deadline_ns = time.time_ns() + int(timeout_s * 1e9)
+        payload = encode(request, deadline_ns=deadline_ns, src=self.src)
+        data = await self.request_raw(key, payload, timeout_s)
+        try:
+            reply, _ = decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
+        except CodecError as exc:
+            raise BadReply(f"{key}: {exc.message}", details=exc.details) from None
+        return reply
+
+    async def request_raw(self, key: str, payload: bytes, timeout_s: float) -> bytes:
+        """Send raw bytes to ``key``; return the first ok reply's bytes or raise a typed error."""
+        fut: asyncio.Future[tuple[str, bytes, str]] = self.loop.create_future()
+
+        def settle(item: tuple[str, bytes, str]) -> None:
+            if not fut.done():
+                fut.set_result(item)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            try:
+                if reply.ok is not None:
+                    item = ("ok", reply.ok.payload.to_bytes(), "")
+                else:
+                    item = ("err", reply.err.payload.to_bytes(), str(reply.err.encoding))
+            except Exception as exc:  # defensive: never raise into zenoh's thread
+                item = ("bad", repr(exc).encode(), "")
+            self._post(settle, item)
+
+        def on_done() -> None:
+            self._post(settle, ("done", b"", ""))
+
+        self.session.get(key, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+                         encoding=ENCODING, target=zenoh.QueryTarget.BEST_MATCHING,
+                         timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S)
+        try:
+            kind, data, encoding = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise RpcTimeout(f"{key}: no reply within {timeout_s:g} s") from None
+        if kind == "ok":
+            return data
+        if kind == "done":
+            raise NoResponder(f"{key}: no service answers this key")
+        if kind == "bad":
+            raise BadReply(f"{key}: {data.decode(errors='replace')}")
+        raise self._remote_error(key, data, encoding)
+
+    @staticmethod
+    def _remote_error(key: str, data: bytes, encoding: str) -> BusError:
+        if encoding.startswith("zenoh/string"):  # produced by zenoh itself, e.g. "Timeout"
+            text = data.decode(errors="replace")
+            if text.strip().lower() == "timeout":
+                return RpcTimeout(f"{key}: zenoh query timeout")
+            return RemoteError(f"{key}: {text}", code=ErrorCode.UNAVAILABLE)
+        try:
+            body, meta = unpack_envelope(data)
+            err = validate_body(ErrorReply, body, meta)
+        except CodecError as exc:
+            return BadReply(f"{key}: undecodable error reply: {exc.message}")
+        return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
+
+    # ---- RPC server ---------------------------------------------------------------------------------
+
+    def serve(self, channel: RpcChannel, handler: Handler, *, robot: str | None = None) -> EndpointStats:
+        """Answer ``channel`` with ``handler(request, ctx) -> reply`` (async). Returns live counters."""
+        key = channel.key(robot or self.robot)
+        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
+
+        def on_query(query: zenoh.Query) -> None:
+            self._post(self._accept, ep, query)
+
+        ep.queryable = self.session.declare_queryable(key, zenoh.handlers.Callback(on_query), complete=True)
+        self.endpoints[key] = ep
+        return ep.stats
+
+    def _accept(self, ep: _Endpoint, query: zenoh.Query) -> None:
+        stats = ep.stats
+        refusal = None
+        if self._closed:
+            refusal = ErrorReply(code=ErrorCode.UNAVAILABLE, retryable=True, message=f"{self.src} is shutting down")
+        elif stats.inflight + stats.queued >= ep.channel.max_pending:
+            stats.rejected += 1
+            pending = stats.inflight + stats.queued
+            refusal = ErrorReply(code=ErrorCode.RESOURCE_EXHAUSTED, retryable=True, details={"pending": pending},
+                                 message=f"{ep.key}: {pending} requests pending, limit {ep.channel.max_pending}")
+        if refusal is not None:
+            self._reply_error(query, ep, refusal)
+            with contextlib.suppress(Exception):
+                query.drop()
+            return
+        stats.queued += 1
+        task = self.loop.create_task(self._handle(ep, query))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _handle(self, ep: _Endpoint, query: zenoh.Query) -> None:
+        stats = ep.stats
+        started = False
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            body, meta = unpack_envelope(payload, max_bytes=ep.channel.max_request_bytes)
+            request = validate_body(ep.channel.request, body, meta)
+            remaining = meta.remaining_s()
+            if remaining is not None and remaining <= 0:
+                raise ServiceError(ErrorCode.DEADLINE_EXCEEDED, "request arrived past its deadline")
+            async with ep.semaphore:
+                stats.queued -= 1
+                stats.inflight += 1
+                started = True
+                remaining = meta.remaining_s()
+                async with asyncio.timeout(remaining if remaining is not None else ep.channel.timeout_s):
+                    reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
+            if not isinstance(reply, ep.channel.reply):
+                raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
+            query.reply(ep.key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
+            stats.served += 1
+        except CodecError as exc:
+            self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))
+        except ServiceError as exc:
+            self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message,
+                                                    retryable=exc.retryable, details=exc.details))
+        except TimeoutError:
+            self._reply_error(query, ep, ErrorReply(code=ErrorCode.DEADLINE_EXCEEDED, retryable=True,
+                                                    message=f"{ep.key}: handler passed the request deadline"))
+        except asyncio.CancelledError:
+            self._reply_error(query, ep, ErrorReply(code=ErrorCode.UNAVAILABLE, retryable=True,
+                                                    message=f"{self.src} stopped while handling the request"))
+            raise
+        except Exception as exc:
+            log.exception("handler of %s failed", ep.key)
+            self._reply_error(query, ep, ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {exc}"))
+        finally:
+            if started:
+                stats.inflight -= 1
+            else:
+                stats.queued -= 1
+            with contextlib.suppress(Exception):
+                query.drop()
+
+    def _reply_error(self, query: zenoh.Query, ep: _Endpoint, err: ErrorReply) -> None:
+        ep.stats.errors += 1
+        with contextlib.suppress(Exception):
+            query.reply_err(encode(err, src=self.src), encoding=ENCODING)
+
+    # ---- streams ------------------------------------------------------------------------------------
+
+    async def publish(self, channel: StreamChannel, msg: WireModel, *, robot: str | None = None) -> None:
+        """Publish on a stream; reliable streams block in a worker thread, latest-only ones drop."""
+        key = channel.key(robot or self.robot)
+        pub = self._publishers.get(key)
+        if pub is None:
+            cc = zenoh.CongestionControl.DROP if channel.latest_only else zenoh.CongestionControl.BLOCK
+            pub = self.session.declare_publisher(key, encoding=ENCODING, congestion_control=cc)
+            self._publishers[key] = pub
+        data = encode(msg, src=self.src)
+        if channel.latest_only:
+            pub.put(data)
+        else:
+            await asyncio.to_thread(pub.put, data)
+
+    def subscribe(self, channel: StreamChannel, *, robot: str | None = None,
+                  queue_size: int | None = None) -> Subscription:
+        """Subscribe to a stream; iterate the result for ``(message, meta)``."""
+        sub = Subscription(channel, queue_size or (1 if channel.latest_only else channel.queue_size))
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._post(sub._offer, sample.payload.to_bytes())
+
+        sub.subscriber = self.session.declare_subscriber(channel.key(robot or self.robot),
+                                                         zenoh.handlers.Callback(on_sample))
+        self._subscriptions.append(sub)
+        return sub
+
+    # ---- liveliness ---------------------------------------------------------------------------------
+
+    def declare_alive(self, service: str, instance: str | None = None) -> str:
+        """Declare this process's liveliness token; it vanishes when the process or link dies."""
+        key = liveliness_key(self.robot, service, instance or self.settings.instance)
+        self._tokens.append(self.session.liveliness().declare_token(key))
+        return key
+
+    async def alive(self, service: str = "*", *, timeout_s: float = 1.0,
+                    robot: str | None = None) -> list[tuple[str, str]]:
+        """``[(service, instance), ...]`` with a liveliness token now."""
+        key = liveliness_key(robot or self.robot, service)
+
+        def collect() -> list[str]:
+            replies = self.session.liveliness().get(key, timeout=timeout_s)
+            return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+        keys = await asyncio.to_thread(collect)
+        return sorted({tuple(k.split("/")[-2:]) for k in keys})  # type: ignore[misc]
+
+    def watch_alive(self, on_change: Callable[[bool, str, str], None], *, service: str = "*",
+                    robot: str | None = None) -> None:
+        """Call ``on_change(alive, service, instance)`` on the loop for every token change
+        (existing tokens are reported first)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            service_name, instance = str(sample.key_expr).split("/")[-2:]
+            self._post(on_change, sample.kind == zenoh.SampleKind.PUT, service_name, instance)
+
+        key = liveliness_key(robot or self.robot, service)
+        self._watchers.append(self.session.liveliness().declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample), history=True))

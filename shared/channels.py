@@ -1,0 +1,110 @@
+"""The channel registry: every key of the system, its message models, QoS and limits, in one place.
+
+Keys follow ``aft/<robot>/<service>/rpc/<method>`` (queryable + get) and
+``aft/<robot>/<service>/stream/<topic>`` (pub/sub). Liveliness tokens live under the hermetic
+``@aft/<robot>/alive/<service>/<instance>``. ``aft-handover channels`` prints this table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from shared.messages import WireModel
+from shared.wire.common import Echo, HealthReply, HealthRequest
+
+#: The five services of the pipeline, in pipeline order (wire names).
+SERVICES: tuple[str, ...] = ("perception", "llm-reasoner", "transfer", "grasp-planner", "robot-bridge")
+
+MiB = 1 << 20
+
+
+@dataclass(frozen=True)
+class RpcChannel:
+    """A request/reply method of one service."""
+
+    service: str
+    method: str
+    request: type[WireModel]
+    reply: type[WireModel]
+    doc: str
+    timeout_s: float = 10.0
+    max_request_bytes: int = 16 * MiB
+    max_reply_bytes: int = 64 * MiB
+    max_concurrency: int = 8
+    max_pending: int = 64
+
+    def key(self, robot: str) -> str:
+        return f"aft/{robot}/{self.service}/rpc/{self.method}"
+
+
+@dataclass(frozen=True)
+class StreamChannel:
+    """A pub/sub topic. ``latest_only`` streams (camera frames) drop under congestion and keep the
+    newest sample on the receiver; the others block so every sample arrives."""
+
+    service: str
+    topic: str
+    model: type[WireModel]
+    doc: str
+    latest_only: bool = False
+    max_bytes: int = 16 * MiB
+    queue_size: int = 64
+
+    def key(self, robot: str) -> str:
+        return f"aft/{robot}/{self.service}/stream/{self.topic}"
+
+
+def liveliness_key(robot: str, service: str = "*", instance: str = "*") -> str:
+    return f"@aft/{robot}/alive/{service}/{instance}"
+
+
+def health(service: str) -> RpcChannel:
+    """The ``health`` method every service answers."""
+    return RpcChannel(service, "health", HealthRequest, HealthReply, "liveness, readiness and load",
+                      timeout_s=2.0, max_request_bytes=64 * 1024, max_concurrency=4, max_pending=256)
+
+
+#: Echo server of ``aft-handover bench bus`` and of the transport tests.
+BENCH_ECHO = RpcChannel("bench", "echo", Echo, Echo, "echo the request back (bus benchmark)",
+                        timeout_s=5.0, max_request_bytes=8 * MiB, max_concurrency=64, max_pending=1024)
+
+CHANNELS: list[RpcChannel | StreamChannel] = [
+    *(health(s) for s in SERVICES),
+    BENCH_ECHO,
+    # ---- perception ------------------------------------------------------------------------------
+    # ---- llm-reasoner ----------------------------------------------------------------------------
+    # ---- transfer --------------------------------------------------------------------------------
+    # ---- grasp-planner ---------------------------------------------------------------------------
+    # ---- robot-bridge ----------------------------------------------------------------------------
+]
+
+
+def rpc(service: str, method: str) -> RpcChannel:
+    """Look up an RPC channel by service and method; raises ``KeyError``."""
+    for ch in CHANNELS:
+        if isinstance(ch, RpcChannel) and ch.service == service and ch.method == method:
+            return ch
+    raise KeyError(f"no rpc channel {service}/{method}")
+
+
+def stream(service: str, topic: str) -> StreamChannel:
+    """Look up a stream channel by service and topic; raises ``KeyError``."""
+    for ch in CHANNELS:
+        if isinstance(ch, StreamChannel) and ch.service == service and ch.topic == topic:
+            return ch
+    raise KeyError(f"no stream channel {service}/{topic}")
+
+
+def describe(robot: str = "<robot>") -> str:
+    """The registry as a Markdown table."""
+    rows = ["| key | kind | request / message | reply | limits | what |", "|---|---|---|---|---|---|"]
+    for ch in CHANNELS:
+        if isinstance(ch, RpcChannel):
+            rows.append(f"| `{ch.key(robot)}` | rpc | {ch.request.SCHEMA} v{ch.request.VERSION} | "
+                        f"{ch.reply.SCHEMA} v{ch.reply.VERSION} | timeout {ch.timeout_s:g} s, "
+                        f"req <= {ch.max_request_bytes // 1024} KiB | {ch.doc} |")
+        else:
+            qos = "latest-only (drop)" if ch.latest_only else "reliable (block)"
+            rows.append(f"| `{ch.key(robot)}` | stream | {ch.model.SCHEMA} v{ch.model.VERSION} | - | "
+                        f"{qos}, <= {ch.max_bytes // 1024} KiB | {ch.doc} |")
+    return "\n".join(rows)

@@ -1,0 +1,277 @@
+"""Wire models and the msgpack codec.
+
+Every message is a pydantic v2 model subclassing :class:`WireModel`, with a schema name and a major
+version. On the wire a message is a msgpack map (the *envelope*)::
+
+    {"schema": "aft.perception.SegmentRequest", "v": 1, "id": "<hex>", "ts_ns": int,
+     "deadline_ns": int | None, "src": "service/instance", "body": {...fields...}}
+
+numpy arrays travel as ``{"dtype": "<f4", "shape": [N, 3], "data": <bytes>}`` and decode as a
+read-only zero-copy view on the received bytes. Object, void, string and complex dtypes are refused.
+Array fields declare their dtype, shape (``-1`` = any) and whether values must be finite.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, ClassVar, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
+from pydantic_core import PydanticCustomError, core_schema
+
+_REFUSED_KINDS = frozenset("OVSUcMm")
+
+
+class ErrorCode(StrEnum):
+    """Canonical error codes (gRPC-like) plus the wire-level ones of the codec."""
+
+    INVALID_ARGUMENT = "INVALID_ARGUMENT"
+    BAD_MESSAGE = "BAD_MESSAGE"
+    UNSUPPORTED_VERSION = "UNSUPPORTED_VERSION"
+    SCHEMA_MISMATCH = "SCHEMA_MISMATCH"
+    PAYLOAD_TOO_LARGE = "PAYLOAD_TOO_LARGE"
+    NOT_FOUND = "NOT_FOUND"
+    FAILED_PRECONDITION = "FAILED_PRECONDITION"
+    DEADLINE_EXCEEDED = "DEADLINE_EXCEEDED"
+    UNAVAILABLE = "UNAVAILABLE"
+    RESOURCE_EXHAUSTED = "RESOURCE_EXHAUSTED"
+    UNIMPLEMENTED = "UNIMPLEMENTED"
+    CANCELLED = "CANCELLED"
+    PERMISSION_DENIED = "PERMISSION_DENIED"
+    INTERNAL = "INTERNAL"
+
+
+#: Codes a caller may retry without changing the request.
+RETRYABLE_CODES = frozenset(
+    {ErrorCode.DEADLINE_EXCEEDED, ErrorCode.UNAVAILABLE, ErrorCode.RESOURCE_EXHAUSTED}
+)
+
+
+class CodecError(Exception):
+    """A message could not be decoded or validated; carries the code to reply with."""
+
+    def __init__(self, code: str, message: str, details: dict[str, Any] | None = None) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+        self.details = details or {}
+
+
+# --------------------------------------------------------------------------------------------------
+# numpy arrays
+# --------------------------------------------------------------------------------------------------
+
+
+def array_to_wire(a: np.ndarray) -> dict[str, Any]:
+    """``(any) ndarray -> {dtype, shape, data}``; C-contiguous bytes, explicit byte order."""
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def array_from_wire(obj: Any) -> np.ndarray:
+    """Decode ``{dtype, shape, data}`` into a read-only view on ``data`` (no copy)."""
+    if not isinstance(obj, dict) or not {"dtype", "shape", "data"} <= obj.keys():
+        raise ValueError("array must be a map with dtype, shape and data")
+    try:
+        dtype = np.dtype(obj["dtype"])
+    except TypeError as exc:
+        raise ValueError(f"unknown dtype {obj['dtype']!r}") from exc
+    if dtype.kind in _REFUSED_KINDS or dtype.hasobject:
+        raise ValueError(f"dtype {dtype.str} is not allowed on the wire")
+    shape = obj["shape"]
+    if not isinstance(shape, list | tuple) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise ValueError("shape must be a list of non-negative ints")
+    data = obj["data"]
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ValueError("array data must be bytes")
+    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    if n * dtype.itemsize != len(data):
+        raise ValueError(f"array data has {len(data)} bytes, shape {list(shape)} of {dtype.str} needs "
+                         f"{n * dtype.itemsize}")
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+@dataclass(frozen=True)
+class Array:
+    """Annotation for an ndarray field: ``Annotated[np.ndarray, Array("float32", (-1, 3))]``.
+
+    ``shape`` entries of ``-1`` match any size; ``None`` allows any rank. ``finite`` refuses NaN/inf.
+    ``max_elems`` bounds the element count. Arrays of the same kind and size but another byte order
+    are converted; anything else of a different dtype is refused.
+    """
+
+    dtype: str
+    shape: tuple[int, ...] | None = None
+    finite: bool = True
+    max_elems: int = 50_000_000
+    min_rows: int = 0
+
+    def validate(self, value: Any) -> np.ndarray:
+        expected = np.dtype(self.dtype)
+        if isinstance(value, np.ndarray):
+            a = value
+            if a.dtype != expected:
+                if not np.can_cast(a.dtype, expected, casting="same_kind"):
+                    raise PydanticCustomError("array_dtype", "dtype {got} cannot become {want}",
+                                              {"got": a.dtype.str, "want": expected.str})
+                a = a.astype(expected)
+        else:
+            try:
+                a = array_from_wire(value)
+            except ValueError as exc:
+                raise PydanticCustomError("array_wire", "{msg}", {"msg": str(exc)}) from None
+            if a.dtype != expected:
+                if a.dtype.kind != expected.kind or a.dtype.itemsize != expected.itemsize:
+                    raise PydanticCustomError("array_dtype", "dtype {got} where {want} is expected",
+                                              {"got": a.dtype.str, "want": expected.str})
+                a = a.astype(expected)
+        if a.size > self.max_elems:
+            raise PydanticCustomError("array_size", "array of {n} elements exceeds {m}",
+                                      {"n": a.size, "m": self.max_elems})
+        if self.shape is not None:
+            ok = a.ndim == len(self.shape) and all(w in (-1, g) for w, g in zip(self.shape, a.shape,
+                                                                                 strict=True))
+            if not ok:
+                raise PydanticCustomError("array_shape", "shape {got} does not match {want}",
+                                          {"got": list(a.shape), "want": list(self.shape)})
+        if a.ndim and a.shape[0] < self.min_rows:
+            raise PydanticCustomError("array_rows", "{n} rows, at least {m} needed",
+                                      {"n": a.shape[0], "m": self.min_rows})
+        if self.finite and a.dtype.kind == "f" and a.size and not np.isfinite(a).all():
+            raise PydanticCustomError("array_finite", "array holds NaN or inf values")
+        return a
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> Any:
+        return core_schema.no_info_plain_validator_function(
+            self.validate,
+            serialization=core_schema.plain_serializer_function_ser_schema(array_to_wire),
+        )
+
+    def __get_pydantic_json_schema__(self, schema: Any, handler: GetJsonSchemaHandler) -> dict[str, Any]:
+        shape = "any" if self.shape is None else "x".join("N" if s == -1 else str(s) for s in self.shape)
+        return {"type": "object", "title": "ndarray",
+                "description": f"ndarray {self.dtype} shape {shape}{' finite' if self.finite else ''}",
+                "properties": {"dtype": {"type": "string"}, "shape": {"type": "array"},
+                               "data": {"type": "string", "format": "binary"}}}
+
+
+# --------------------------------------------------------------------------------------------------
+# models and envelope
+# --------------------------------------------------------------------------------------------------
+
+
+class WireModel(BaseModel):
+    """Base of every message: a schema name, a major version, strict-ish validation.
+
+    Unknown fields are ignored (tolerant reader); floats must be finite.
+    """
+
+    model_config = ConfigDict(extra="ignore", arbitrary_types_allowed=True, allow_inf_nan=False)
+
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "SCHEMA" not in cls.__dict__:
+            cls.SCHEMA = f"aft.{cls.__module__.rsplit('.', 1)[-1]}.{cls.__name__}"
+
+
+class ErrorReply(WireModel):
+    """Body of every error reply (``reply_err``)."""
+
+    SCHEMA: ClassVar[str] = "aft.Error"
+    code: str
+    message: str
+    retryable: bool = False
+    details: dict[str, Any] = {}
+
+
+class Empty(WireModel):
+    """A request or reply that carries nothing."""
+
+    SCHEMA: ClassVar[str] = "aft.Empty"
+
+
+@dataclass
+class Meta:
+    """Envelope metadata of a decoded message."""
+
+    schema: str
+    version: int
+    id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    ts_ns: int = field(default_factory=time.time_ns)
+    deadline_ns: int | None = None
+    src: str = ""
+
+    def remaining_s(self) -> float | None:
+        """Seconds left until the deadline (wall clock), or ``None`` if there is none."""
+        if self.deadline_ns is None:
+            return None
+        return (self.deadline_ns - time.time_ns()) / 1e9
+
+
+M = TypeVar("M", bound=WireModel)
+
+
+def encode(msg: WireModel, *, id: str | None = None, deadline_ns: int | None = None, src: str = "") -> bytes:
+    """Pack ``msg`` in its envelope."""
+    envelope = {
+        "schema": msg.SCHEMA,
+        "v": msg.VERSION,
+        "id": id or uuid.uuid4().hex,
+        "ts_ns": time.time_ns(),
+        "deadline_ns": deadline_ns,
+        "src": src,
+        "body": msg.model_dump(mode="python"),
+    }
+    return msgpack.packb(envelope, use_bin_type=True)
+
+
+def unpack_envelope(data: bytes, *, max_bytes: int | None = None) -> tuple[dict[str, Any], Meta]:
+    """Unpack the envelope without validating the body; raises :class:`CodecError`."""
+    if max_bytes is not None and len(data) > max_bytes:
+        raise CodecError(ErrorCode.PAYLOAD_TOO_LARGE, f"{len(data)} bytes exceeds the limit of {max_bytes}",
+                         {"bytes": len(data), "limit": max_bytes})
+    try:
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise CodecError(ErrorCode.BAD_MESSAGE, f"malformed msgpack: {exc}") from None
+    if not isinstance(obj, dict) or not isinstance(obj.get("schema"), str) or "v" not in obj:
+        raise CodecError(ErrorCode.BAD_MESSAGE, "not an envelope: a map with schema, v and body is expected")
+    body = obj.get("body")
+    if not isinstance(body, dict):
+        raise CodecError(ErrorCode.BAD_MESSAGE, "envelope body must be a map")
+    deadline = obj.get("deadline_ns")
+    meta = Meta(schema=obj["schema"], version=obj["v"] if isinstance(obj["v"], int) else -1,
+                id=str(obj.get("id") or uuid.uuid4().hex), ts_ns=int(obj.get("ts_ns") or 0),
+                deadline_ns=deadline if isinstance(deadline, int) else None, src=str(obj.get("src") or ""))
+    return body, meta
+
+
+def validate_body(model: type[M], body: dict[str, Any], meta: Meta) -> M:
+    """Check schema name and version, then validate ``body`` as ``model``."""
+    if meta.schema != model.SCHEMA:
+        raise CodecError(ErrorCode.SCHEMA_MISMATCH, f"expected {model.SCHEMA}, got {meta.schema}",
+                         {"expected": model.SCHEMA, "got": meta.schema})
+    if meta.version != model.VERSION:
+        raise CodecError(ErrorCode.UNSUPPORTED_VERSION,
+                         f"{model.SCHEMA} v{meta.version} is not supported (v{model.VERSION} is)",
+                         {"supported": [model.VERSION], "got": meta.version})
+    try:
+        return model.model_validate(body)
+    except ValidationError as exc:
+        errors = [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()[:10]]
+        raise CodecError(ErrorCode.INVALID_ARGUMENT, f"{model.SCHEMA}: {errors[0]['loc']}: {errors[0]['msg']}",
+                         {"errors": errors}) from None
+
+
+def decode(data: bytes, model: type[M], *, max_bytes: int | None = None) -> tuple[M, Meta]:
+    """Unpack and validate one message; raises :class:`CodecError` with the reply code."""
+    body, meta = unpack_envelope(data, max_bytes=max_bytes)
+    return validate_body(model, body, meta), meta

@@ -1,0 +1,1 @@
+"""Wire models of each service, one module per service; the codec lives in :mod:`shared.messages`."""

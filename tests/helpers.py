@@ -1,0 +1,109 @@
+"""Test helpers: unique loopback ports, an in-process router, services in-process or as processes."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from shared.bus import Bus, BusError
+from shared.channels import health
+from shared.service import Service
+from shared.settings import BusSettings, EnvSettings
+from shared.wire.common import HealthRequest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nobody listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def peer_settings(router: str, **kw: object) -> BusSettings:
+    """A peer on loopback that dials ``router``; multicast off."""
+    return BusSettings(mode="peer", connect=[router], listen=["tcp/127.0.0.1:0"], **kw)  # type: ignore[arg-type]
+
+
+def client_settings(router: str, **kw: object) -> BusSettings:
+    return BusSettings(mode="client", connect=[router], **kw)  # type: ignore[arg-type]
+
+
+@contextlib.asynccontextmanager
+async def router(port: int | None = None) -> AsyncIterator[str]:
+    """A zenoh-python session in router mode on a unique loopback port; yields its endpoint."""
+    ep = endpoint(port or free_port())
+    bus = await Bus.open(BusSettings(mode="router", listen=[ep]), "router")
+    try:
+        yield ep
+    finally:
+        await bus.close()
+
+
+async def wait_healthy(bus: Bus, service: str, timeout_s: float = 20.0) -> None:
+    """Poll ``health`` until the service answers ``ok``; raises ``TimeoutError``."""
+    deadline = time.monotonic() + timeout_s
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        try:
+            reply = await bus.call(health(service), HealthRequest(), timeout_s=1.0)
+            if reply.status == "ok":
+                return
+        except BusError as exc:
+            last = exc
+        await asyncio.sleep(0.1)
+    raise TimeoutError(f"{service} not healthy after {timeout_s} s (last: {last})")
+
+
+@contextlib.asynccontextmanager
+async def running(service_cls: type[Service], bus_settings: BusSettings,
+                  settings: EnvSettings | None = None) -> AsyncIterator[Service]:
+    """Run a service in this event loop until the block exits."""
+    svc = service_cls(bus_settings, settings)
+    stop = asyncio.Event()
+    task = asyncio.create_task(svc.run(stop))
+    try:
+        for _ in range(200):
+            if svc.status == "ok" or task.done():
+                break
+            await asyncio.sleep(0.05)
+        if task.done():
+            task.result()
+        yield svc
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, 20)
+
+
+def spawn(module: str, bus: BusSettings, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    """Start ``python -m <module>`` as its own process on the given bus settings."""
+    cmd = [sys.executable, "-m", module, "--mode", bus.mode, "--robot", bus.robot, "--instance", bus.instance]
+    for ep in bus.connect or []:
+        cmd += ["--connect", ep]
+    for ep in bus.listen or []:
+        cmd += ["--listen", ep]
+    full_env = {**os.environ, "PYTHONPATH": str(REPO), "AFT_LOG_LEVEL": "WARNING", **(env or {})}
+    return subprocess.Popen([*cmd, *args], cwd=REPO, env=full_env)
+
+
+def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 15.0) -> int:
+    """SIGTERM, then SIGKILL after ``timeout_s``; returns the exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            return proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait(timeout_s)
