@@ -58,3 +58,43 @@ class JointTrajectory(WireModel):
     valid_until_ns: int
     gripper_width_m: float | None = Field(default=None, ge=0.0, le=0.2)
     label: str = ""
+
+
+class Frame(WireModel):
+    """One RGB-D frame in the scene-file format (see ``shared.scene``).
+
+    ``rgb`` (H, W, 3) uint8; ``depth`` (H, W) float32 metres, 0 or NaN = no return; ``K`` (3, 3)
+    intrinsics; ``T_world_camera`` (4, 4) camera pose in the world (robot base) frame;
+    ``mask`` (H, W) bool, optional object mask given with the frame.
+    """
+
+    rgb: Annotated[np.ndarray, Array("uint8", (-1, -1, 3))]
+    depth: Annotated[np.ndarray, Array("float32", (-1, -1), finite=False)]
+    K: Annotated[np.ndarray, Array("float64", (3, 3))]
+    T_world_camera: Transform = Field(default_factory=lambda: np.eye(4))
+    mask: Annotated[np.ndarray, Array("bool", (-1, -1))] | None = None
+    stamp_ns: int = 0
+    camera: str = "camera"
+
+
+class Region(WireModel):
+    """One coarse region of the object along its principal axis, for the reasoner to name.
+
+    Distances in metres; ``axial_start_m``/``axial_end_m`` are positions along the principal axis
+    relative to the object's centroid; ``width_m``/``thickness_m`` the extents along the second and
+    third principal directions; ``off_axis_m`` the centroid's distance from the principal axis.
+    ``point_indices`` (M,) int32 index the object cloud of the same reply.
+    """
+
+    index: int = Field(ge=0)
+    centre_world: Annotated[np.ndarray, Array("float64", (3,))]
+    point_indices: Annotated[np.ndarray, Array("int32", (-1,))]
+    axial_start_m: float
+    axial_end_m: float
+    width_m: float = Field(ge=0)
+    thickness_m: float = Field(ge=0)
+    off_axis_m: float = Field(ge=0)
+    point_fraction: float = Field(ge=0, le=1)
+    mean_rgb: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
+    crop_png: bytes = b""
+    description: str = ""
