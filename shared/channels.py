@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from shared.messages import WireModel
 from shared.wire.common import Echo, HealthReply, HealthRequest
+from shared.wire.transfer import TransferReply, TransferRequest
 
 #: The five services of the pipeline, in pipeline order (wire names).
 SERVICES: tuple[str, ...] = ("perception", "llm-reasoner", "transfer", "grasp-planner", "robot-bridge")
@@ -74,6 +75,9 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     # ---- perception ------------------------------------------------------------------------------
     # ---- llm-reasoner ----------------------------------------------------------------------------
     # ---- transfer --------------------------------------------------------------------------------
+    RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
+               "align the query cloud on the exemplar and transfer its human-grasp affordance",
+               timeout_s=30.0, max_request_bytes=32 * MiB, max_concurrency=4, max_pending=16),
     # ---- grasp-planner ---------------------------------------------------------------------------
     # ---- robot-bridge ----------------------------------------------------------------------------
 ]

@@ -1,0 +1,79 @@
+"""Messages of the transfer service: human-grasp affordance transfer onto a query cloud."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+from pydantic import Field
+
+from shared.messages import Array, WireModel
+from shared.wire.common import Transform
+
+#: A 3-D point in metres, world frame.
+Point3 = Annotated[np.ndarray, Array("float64", (3,))]
+
+
+class PartPair(WireModel):
+    """One part correspondence between the query object and the exemplar (e.g. shaft <-> handle)."""
+
+    query_part: str = Field(min_length=1)
+    exemplar_part: str = Field(min_length=1)
+
+
+class TransferRequest(WireModel):
+    """Transfer the exemplar's human-grasp affordance onto a query cloud.
+
+    ``points`` (N, 3) float32, the query object's partial cloud in the world frame (metres);
+    ``normals`` (N, 3) float32, optional, oriented toward the camera; ``camera_position`` (3,)
+    world frame, optional, used to orient normals when they are not given.
+    ``query_part_centres`` maps query part names to their rough 3-D centres (part localisation);
+    ``alignment_parts`` are the matched pairs whose centres define the alignment axis (default: the
+    pairs of ``part_mapping`` whose query part has a centre).
+    """
+
+    points: Annotated[np.ndarray, Array("float32", (-1, 3), min_rows=1)]
+    normals: Annotated[np.ndarray, Array("float32", (-1, 3))] | None = None
+    camera_position: Point3 | None = None
+    exemplar_id: str = Field(min_length=1)
+    part_mapping: list[PartPair] = []
+    query_part_centres: dict[str, Point3] = {}
+    alignment_parts: list[PartPair] = []
+
+
+class Alignment(WireModel):
+    """The similarity that took the query cloud into the exemplar's frame.
+
+    ``T_exemplar_world`` (4, 4): ``x_exemplar = scale * R @ x_world + t`` (the upper 3x3 block is
+    ``scale * R``). ``method``: ``part_axis`` (axis through matched part centres), or
+    ``principal_axis`` (fallback when fewer than two matched centres are known).
+    ``chamfer_m``: mean distance of the aligned query points to the exemplar surface.
+    """
+
+    T_exemplar_world: Transform
+    rotation: Annotated[np.ndarray, Array("float64", (3, 3))]
+    translation_m: Point3
+    scale: float = Field(gt=0)
+    method: str
+    axis_pairs: list[PartPair] = []
+    roll_deg: float = 0.0
+    chamfer_m: float = Field(ge=0)
+
+
+class TransferReply(WireModel):
+    """Per-point human-grasp heat in [0, 1] and the binary human area, for the request's points.
+
+    ``human_heat`` (N,) float32, ``human_area`` (N,) bool. ``method`` names the lookup
+    (``diffusion_net`` or ``xyz_nearest``), ``feature`` the network input (``xyz``, ``hks``, ``wks``),
+    ``model`` the weights' identifier. ``timings_ms`` per step: ``alignment``, ``operators``,
+    ``network``, ``lookup``, ``total``.
+    """
+
+    human_heat: Annotated[np.ndarray, Array("float32", (-1,))]
+    human_area: Annotated[np.ndarray, Array("bool", (-1,))]
+    alignment: Alignment
+    exemplar_id: str
+    method: str
+    feature: str
+    model: str
+    timings_ms: dict[str, float] = {}
