@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared.messages import WireModel
-from shared.wire.common import Echo, HealthReply, HealthRequest
+from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.transfer import TransferReply, TransferRequest
 
 #: The five services of the pipeline, in pipeline order (wire names).
@@ -73,6 +74,11 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     *(health(s) for s in SERVICES),
     BENCH_ECHO,
     # ---- perception ------------------------------------------------------------------------------
+    RpcChannel("perception", "segment", SegmentRequest, SegmentReply,
+               "RGB-D frame (or the latest streamed one) -> object cloud, normals, axis, coarse regions",
+               timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16),
+    StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
+                  latest_only=True, max_bytes=32 * MiB),
     # ---- llm-reasoner ----------------------------------------------------------------------------
     # ---- transfer --------------------------------------------------------------------------------
     RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
