@@ -12,6 +12,14 @@ from dataclasses import dataclass
 from shared.messages import WireModel
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
 from shared.wire.perception import SegmentReply, SegmentRequest
+from shared.wire.planner import (
+    PlanGraspReply,
+    PlanGraspRequest,
+    PlanHandoverReply,
+    PlanHandoverRequest,
+    PlanTrajectoryReply,
+    PlanTrajectoryRequest,
+)
 from shared.wire.transfer import TransferReply, TransferRequest
 
 #: The five services of the pipeline, in pipeline order (wire names).
@@ -85,6 +93,15 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
                "align the query cloud on the exemplar and transfer its human-grasp affordance",
                timeout_s=30.0, max_request_bytes=32 * MiB, max_concurrency=4, max_pending=16),
     # ---- grasp-planner ---------------------------------------------------------------------------
+    RpcChannel("grasp-planner", "plan_grasp", PlanGraspRequest, PlanGraspReply,
+               "object cloud + human-grasp affordance -> grasps ranked by Eq. 1, reachable, with IK",
+               timeout_s=10.0, max_request_bytes=16 * MiB, max_concurrency=2, max_pending=16),
+    RpcChannel("grasp-planner", "plan_handover", PlanHandoverRequest, PlanHandoverReply,
+               "held grasp -> gripper pose presenting the human-grasp area to the person",
+               timeout_s=5.0, max_request_bytes=16 * MiB, max_concurrency=4, max_pending=32),
+    RpcChannel("grasp-planner", "plan_trajectory", PlanTrajectoryRequest, PlanTrajectoryReply,
+               "start configuration + labelled waypoints -> toppra joint trajectory within Panda limits",
+               timeout_s=5.0, max_request_bytes=1 * MiB, max_concurrency=4, max_pending=32),
     # ---- robot-bridge ----------------------------------------------------------------------------
 ]
 

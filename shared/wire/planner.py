@@ -1,0 +1,216 @@
+"""Messages of the grasp-planner service: grasps (Eq. 1), the handover pose, joint trajectories.
+
+Conventions (used by every field below):
+
+- World = the robot base frame: the Panda's base at the origin, z up, metres.
+- ``T_world_grasp`` (4, 4) float64: origin at the centre of the closing region between the finger
+  pads (the Panda's ``panda_hand_tcp``), z the approach direction (palm -> fingertips), y the
+  closing direction, x = y × z; ``width_m`` is the opening to command for it.
+- ``q`` in the grasp terms is the grasp quality x feasibility in [0, 1]; joint configurations are
+  ``q_*`` (7,) float64 rad, Panda joints 1..7.
+
+Domain error codes are :class:`PlannerErrorCode`.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field
+
+from shared.messages import Array, WireModel
+from shared.wire.common import JointTrajectory, Transform
+
+#: A 3-D point or direction, world frame.
+Vector3 = Annotated[np.ndarray, Array("float64", (3,))]
+#: (N, 3) float32 rows, world frame.
+Rows3 = Annotated[np.ndarray, Array("float32", (-1, 3))]
+#: A Panda arm configuration, (7,) float64 rad.
+JointVector = Annotated[np.ndarray, Array("float64", (7,))]
+
+
+class PlannerErrorCode(StrEnum):
+    """Coded errors of the grasp-planner RPCs (the ``code`` of the error reply)."""
+
+    #: The object cloud has too few points (empty, or fewer than the sampler needs).
+    CLOUD_TOO_SMALL = "CLOUD_TOO_SMALL"
+    #: Per-point arrays (points, normals, heat, area) do not have the same length.
+    LENGTH_MISMATCH = "LENGTH_MISMATCH"
+    #: A 4x4 pose is not rigid (rotation not orthonormal, det != 1, last row != 0 0 0 1).
+    INVALID_POSE = "INVALID_POSE"
+    #: A vector that must have a direction (normal, axis) is zero.
+    ZERO_VECTOR = "ZERO_VECTOR"
+    #: A gripper opening outside [0, the hand's maximum].
+    WIDTH_OUT_OF_RANGE = "WIDTH_OUT_OF_RANGE"
+    #: A field the chosen platform needs is absent (legged: current_ee_pose or palm_position).
+    MISSING_FIELD = "MISSING_FIELD"
+    #: A trajectory waypoint has no IK solution within the joint limits.
+    UNREACHABLE = "UNREACHABLE"
+    #: A joint configuration lies outside the Panda's joint limits.
+    JOINT_LIMITS = "JOINT_LIMITS"
+    #: The time parameterisation (toppra) found no feasible trajectory.
+    TRAJECTORY_FAILED = "TRAJECTORY_FAILED"
+
+
+class TablePlane(WireModel):
+    """The support plane ``normal · p = offset_m`` (world); the free side is ``normal · p > offset_m``."""
+
+    normal: Vector3 = Field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    offset_m: float = 0.0
+
+
+class SelectionWeights(WireModel):
+    """Weights of Eq. 1: ``J = w_heat*s_heat + w_dist*(1 - d_human) + w_feas*(1 - q)`` (paper defaults)."""
+
+    w_heat: float = Field(default=1.0, ge=0.0)
+    w_dist: float = Field(default=0.05, ge=0.0)
+    w_feas: float = Field(default=1.0, ge=0.0)
+
+
+class PlanGraspRequest(WireModel):
+    """Grasp candidates on the object's partial cloud, ranked by Eq. 1.
+
+    ``points``/``normals`` (N, 3) float32 world, normals oriented toward the camera;
+    ``human_heat`` (N,) float32 in [0, 1] and ``human_area`` (N,) bool: the transferred affordance
+    (where the person will hold it); ``camera_position`` (3,) world (occlusion-aware tests);
+    ``table``: the support plane (``None`` = no table); ``scene_points`` (M, 3) other obstacles.
+    ``platform``: ``fixed`` (feasibility = Panda IK) or ``legged`` (feasibility = angular deviation
+    from ``current_ee_pose``, required there). ``max_candidates`` bounds the sampled edges,
+    ``top_k`` the ranked reply; ``seed`` makes sampling reproducible.
+    """
+
+    points: Rows3
+    normals: Rows3
+    human_heat: Annotated[np.ndarray, Array("float32", (-1,))]
+    human_area: Annotated[np.ndarray, Array("bool", (-1,))]
+    camera_position: Vector3
+    table: TablePlane | None = Field(default_factory=TablePlane)
+    scene_points: Rows3 | None = None
+    platform: Literal["fixed", "legged"] = "fixed"
+    current_ee_pose: Transform | None = None
+    weights: SelectionWeights = Field(default_factory=SelectionWeights)
+    max_candidates: int = Field(default=2000, ge=1, le=20000)
+    top_k: int = Field(default=10, ge=1, le=200)
+    seed: int = Field(default=0, ge=0)
+
+
+class GraspCounts(WireModel):
+    """What happened to the sampled candidates. ``n_rejected`` keys: width, friction, collision,
+    table, occlusion (a candidate counts under the first test it fails). ``n_ranked``: candidates
+    that passed every geometric test; ``n_ik_checked`` of them were checked for reachability (in
+    order of J, until ``top_k`` were found) and ``n_unreachable`` of those were dropped."""
+
+    n_sampled: int = Field(ge=0)
+    n_rejected: dict[str, int] = Field(default_factory=dict)
+    n_ranked: int = Field(ge=0, default=0)
+    n_ik_checked: int = Field(ge=0, default=0)
+    n_unreachable: int = Field(ge=0, default=0)
+
+
+class PlanGraspReply(WireModel):
+    """K ranked grasps, best (the chosen one) first; K = 0 when nothing passed.
+
+    ``T_world_grasp`` (K, 4, 4), ``width_m`` (K,); the Eq. 1 terms (K,) each: ``s_heat``,
+    ``d_human``, ``q`` and ``J``; ``full_antipodal`` (K,) (``False`` = occlusion-aware half
+    antipodal); fixed base: ``q_grasp`` and ``q_pregrasp`` (K, 7) IK configurations (pre-grasp 10 cm
+    back along -z), ``None`` on the legged platform.
+    """
+
+    T_world_grasp: Annotated[np.ndarray, Array("float64", (-1, 4, 4))]
+    width_m: Annotated[np.ndarray, Array("float64", (-1,))]
+    s_heat: Annotated[np.ndarray, Array("float64", (-1,))]
+    d_human: Annotated[np.ndarray, Array("float64", (-1,))]
+    q: Annotated[np.ndarray, Array("float64", (-1,))]
+    J: Annotated[np.ndarray, Array("float64", (-1,))]
+    full_antipodal: Annotated[np.ndarray, Array("bool", (-1,))]
+    q_grasp: Annotated[np.ndarray, Array("float64", (-1, 7))] | None = None
+    q_pregrasp: Annotated[np.ndarray, Array("float64", (-1, 7))] | None = None
+    counts: GraspCounts
+    scorer: str = "analytic"
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+
+
+class PlanHandoverRequest(WireModel):
+    """Where and how to present the held object so its human-grasp area faces the person.
+
+    ``T_world_grasp``: the gripper pose at grasp time; ``object_points`` (N, 3) world at grasp time
+    with ``human_area`` (N,) bool, or ``human_centre`` (3,) given directly.
+    Fixed base: ``handover_position`` (3,) where the object's centre goes (default in front of the
+    robot) and ``person_axis`` (3,) the base -> person direction (default +x).
+    Legged: ``palm_position`` (3,) the detected palm; the object's centre goes ``standoff_m`` in
+    front of it toward ``current_ee_pose`` unless ``handover_position`` is given.
+    ``q_seed`` (7,) seeds the IK (e.g. the configuration at grasp time).
+    """
+
+    T_world_grasp: Transform
+    object_points: Rows3
+    human_area: Annotated[np.ndarray, Array("bool", (-1,))] | None = None
+    human_centre: Vector3 | None = None
+    platform: Literal["fixed", "legged"] = "fixed"
+    handover_position: Vector3 | None = None
+    person_axis: Vector3 | None = None
+    palm_position: Vector3 | None = None
+    current_ee_pose: Transform | None = None
+    standoff_m: float = Field(default=0.12, ge=0.0, le=0.5)
+    q_seed: JointVector | None = None
+
+
+class PlanHandoverReply(WireModel):
+    """The gripper pose at handover and what it does to the object.
+
+    ``T_world_object_delta`` (4, 4): the rigid motion of the held object,
+    ``p_handover = delta @ p_grasp``. ``facing_direction`` (3,) unit: object centre -> human-area
+    centre at handover; ``person_direction`` (3,) unit: the direction it was asked to face.
+    ``reachable``: Panda IK found ``q_handover`` (fixed base); ``None`` on the legged platform.
+    """
+
+    T_world_grasp_at_handover: Transform
+    T_world_object_delta: Transform
+    object_centre: Vector3
+    facing_direction: Vector3
+    person_direction: Vector3
+    facing_error_deg: float = Field(ge=0.0)
+    reachable: bool | None
+    q_handover: JointVector | None = None
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+
+
+class Waypoint(WireModel):
+    """One waypoint: a gripper pose ``T_world_grasp`` (solved by IK) or a joint configuration ``q``.
+
+    ``label``: pregrasp, grasp, lift, handover ...; ``linear``: reach a pose waypoint along a straight
+    line from the previous waypoint (approach, lift) rather than freely in joint space.
+    """
+
+    label: str = Field(default="", max_length=64)
+    T_world_grasp: Transform | None = None
+    q: JointVector | None = None
+    linear: bool = True
+
+
+class PlanTrajectoryRequest(WireModel):
+    """Joint trajectory from ``q_start`` through ``waypoints``, time-parameterised by toppra under the
+    Panda's velocity and acceleration limits times the given scales; sampled every ``sample_dt_s``;
+    valid for ``valid_for_s`` after planning. ``gripper_width_m``: the opening to command at the end."""
+
+    q_start: JointVector
+    waypoints: list[Waypoint] = Field(min_length=1, max_length=64)
+    gripper_width_m: float | None = None
+    velocity_scale: float = Field(default=0.5, gt=0.0, le=1.0)
+    acceleration_scale: float = Field(default=0.5, gt=0.0, le=1.0)
+    sample_dt_s: float = Field(default=0.01, ge=0.001, le=0.1)
+    valid_for_s: float = Field(default=10.0, gt=0.0, le=600.0)
+    label: str = Field(default="", max_length=64)
+
+
+class PlanTrajectoryReply(WireModel):
+    """The trajectory plus where each waypoint falls on it: ``waypoint_t_s`` (W,) and
+    ``waypoint_q`` (W, 7), in the order of ``waypoint_labels``."""
+
+    trajectory: JointTrajectory
+    waypoint_labels: list[str]
+    waypoint_t_s: Annotated[np.ndarray, Array("float64", (-1,))]
+    waypoint_q: Annotated[np.ndarray, Array("float64", (-1, 7))]
+    timings_ms: dict[str, float] = Field(default_factory=dict)
