@@ -20,6 +20,14 @@ from shared.wire.planner import (
     PlanTrajectoryReply,
     PlanTrajectoryRequest,
 )
+from shared.wire.reasoner import (
+    LocaliseReply,
+    LocaliseRequest,
+    MatchReply,
+    MatchRequest,
+    TaskReply,
+    TaskRequest,
+)
 from shared.wire.transfer import TransferReply, TransferRequest
 
 #: The five services of the pipeline, in pipeline order (wire names).
@@ -88,6 +96,15 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
                   latest_only=True, max_bytes=32 * MiB),
     # ---- llm-reasoner ----------------------------------------------------------------------------
+    RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
+               "object + task -> how it is done, part(s) the person holds, part(s) kept free",
+               timeout_s=45.0, max_request_bytes=64 * 1024, max_reply_bytes=256 * 1024),
+    RpcChannel("llm-reasoner", "localise", LocaliseRequest, LocaliseReply,
+               "coarse regions along the principal axis -> part name per region, part centres",
+               timeout_s=45.0, max_request_bytes=16 * MiB, max_reply_bytes=256 * 1024),
+    RpcChannel("llm-reasoner", "match", MatchRequest, MatchReply,
+               "object + task + parts -> most similar exemplar, part mapping, alignment pairs",
+               timeout_s=45.0, max_request_bytes=1 * MiB, max_reply_bytes=256 * 1024),
     # ---- transfer --------------------------------------------------------------------------------
     RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
                "align the query cloud on the exemplar and transfer its human-grasp affordance",
