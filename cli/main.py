@@ -17,6 +17,7 @@ from shared.service import setup_logging
 COMMAND_MODULES: list[str] = [
     "cli.stack",
     "cli.bench",
+    "cli.demo",
 ]
 
 

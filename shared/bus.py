@@ -279,15 +279,20 @@ class Bus:
         def on_done() -> None:
             self._post(settle, ("done", b"", ""))
 
-        self.session.get(key, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+        # indirect=False: no Python relay thread per call (it doubled the round trip); the callbacks
+        # only copy bytes out and post to the loop.
+        self.session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
                          encoding=ENCODING, target=zenoh.QueryTarget.BEST_MATCHING,
                          timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S)
+        timer = self.loop.call_later(timeout_s, settle, ("timeout", b"", ""))
         try:
-            kind, data, encoding = await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            raise RpcTimeout(f"{key}: no reply within {timeout_s:g} s") from None
+            kind, data, encoding = await fut
+        finally:
+            timer.cancel()
         if kind == "ok":
             return data
+        if kind == "timeout":
+            raise RpcTimeout(f"{key}: no reply within {timeout_s:g} s")
         if kind == "done":
             raise NoResponder(f"{key}: no service answers this key")
         if kind == "bad":
@@ -318,7 +323,10 @@ class Bus:
         def on_query(query: zenoh.Query) -> None:
             self._post(self._accept, ep, query)
 
-        ep.queryable = self.session.declare_queryable(key, zenoh.handlers.Callback(on_query), complete=True)
+        # indirect=False: the callback only posts to the loop, so it may run on zenoh's own thread;
+        # a Python relay thread would add one more hop to every request.
+        handler = zenoh.handlers.Callback(on_query, indirect=False)
+        ep.queryable = self.session.declare_queryable(key, handler, complete=True)
         self.endpoints[key] = ep
         return ep.stats
 

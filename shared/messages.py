@@ -13,6 +13,7 @@ Array fields declare their dtype, shape (``-1`` = any) and whether values must b
 
 from __future__ import annotations
 
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -230,7 +231,18 @@ def encode(msg: WireModel, *, id: str | None = None, deadline_ns: int | None = N
         "src": src,
         "body": msg.model_dump(mode="python"),
     }
-    return msgpack.packb(envelope, use_bin_type=True)
+    return _packer().pack(envelope)
+
+
+_local = threading.local()
+
+
+def _packer() -> msgpack.Packer:
+    """A per-thread reusable packer: ``packb`` regrows its buffer on every call (10x slower at 240 KB)."""
+    packer = getattr(_local, "packer", None)
+    if packer is None:
+        packer = _local.packer = msgpack.Packer(use_bin_type=True, autoreset=True)
+    return packer
 
 
 def unpack_envelope(data: bytes, *, max_bytes: int | None = None) -> tuple[dict[str, Any], Meta]:

@@ -1,0 +1,250 @@
+"""``up``, ``down``, ``status``, ``router``, ``channels``: the local stack and the bus."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from shared.channels import SERVICES
+from shared.settings import BusSettings, load_settings
+
+log = logging.getLogger(__name__)
+
+#: Where the local stack's router listens unless told otherwise.
+LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def service_module(service: str) -> str:
+    return f"services.{service.replace('-', '_')}"
+
+
+def state_file() -> Path:
+    root = Path(os.environ.get("AFT_STATE_DIR", Path.home() / ".cache" / "aft-handover"))
+    return root / "stack.json"
+
+
+@dataclass
+class LocalStack:
+    """The router and the five services as child processes on loopback (peers, multicast off)."""
+
+    endpoint: str = LOCAL_ENDPOINT
+    robot: str = "r1"
+    services: tuple[str, ...] = SERVICES
+    env: dict[str, str] | None = None
+
+    def __post_init__(self) -> None:
+        self.processes: dict[str, subprocess.Popen[bytes]] = {}
+
+    def _spawn(self, name: str, cmd: list[str]) -> None:
+        env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
+        env.setdefault("AFT_LOG_LEVEL", "WARNING")
+        self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
+
+    def start(self) -> None:
+        py = sys.executable
+        self._spawn("router", [py, "-m", "cli.main", "router", "--listen", self.endpoint])
+        time.sleep(0.3)
+        for service in self.services:
+            self._spawn(service, [py, "-m", service_module(service), "--mode", "peer",
+                                  "--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"])
+
+    async def wait_healthy(self, timeout_s: float = 120.0) -> dict[str, str]:
+        """Poll every service's health until all answer ``ok``; returns ``{service: status}``."""
+        deadline = time.monotonic() + timeout_s
+        status: dict[str, str] = {}
+        async with await open_client(self.endpoint, self.robot) as bus:
+            while time.monotonic() < deadline:
+                status = await health_of(bus, self.services)
+                if all(s == "ok" for s in status.values()):
+                    return status
+                dead = [n for n, p in self.processes.items() if p.poll() is not None]
+                if dead:
+                    raise RuntimeError(f"stack process(es) exited during start: {', '.join(dead)}")
+                await asyncio.sleep(0.5)
+        raise TimeoutError(f"services not healthy after {timeout_s:g} s: {status}")
+
+    def stop(self, timeout_s: float = 15.0) -> None:
+        """SIGTERM the services, then the router; SIGKILL what does not stop in time."""
+        order = [n for n in self.processes if n != "router"] + ["router"]
+        for name in order:
+            proc = self.processes.get(name)
+            if proc and proc.poll() is None:
+                proc.terminate()
+        for name in order:
+            proc = self.processes.get(name)
+            if proc is None:
+                continue
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %g s, killing it", name, timeout_s)
+                proc.kill()
+                proc.wait(5)
+
+
+async def open_client(endpoint: str, robot: str = "r1"):
+    """A short-lived client session on the router at ``endpoint``."""
+    from shared.bus import Bus
+
+    settings = load_settings(BusSettings, mode="client", connect=[endpoint], robot=robot, connect_timeout_s=3.0)
+    return await Bus.open(settings, name="cli")
+
+
+async def health_of(bus, services: tuple[str, ...]) -> dict[str, str]:
+    """``{service: status}``; ``missing`` where nobody answers ``health``."""
+    from shared.bus import BusError
+    from shared.channels import health
+    from shared.wire.common import HealthRequest
+
+    async def one(service: str) -> str:
+        try:
+            return (await bus.call(health(service), HealthRequest(), timeout_s=2.0)).status
+        except BusError:
+            return "missing"
+
+    results = await asyncio.gather(*(one(s) for s in services))
+    return dict(zip(services, results, strict=True))
+
+
+# ---- commands ---------------------------------------------------------------------------------------
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    stack = LocalStack(endpoint=args.endpoint, robot=args.robot)
+    stop = {"now": False}
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    stack.start()
+    try:
+        status = asyncio.run(stack.wait_healthy(args.timeout))
+        print(f"local stack up on {args.endpoint}: " + ", ".join(f"{k} {v}" for k, v in status.items()))
+        if args.detach:
+            state_file().parent.mkdir(parents=True, exist_ok=True)
+            state_file().write_text(json.dumps({"endpoint": args.endpoint, "robot": args.robot,
+                                                "pids": {n: p.pid for n, p in stack.processes.items()}}))
+            print(f"detached; stop with `aft-handover down` (state in {state_file()})")
+            return 0
+        print("Ctrl-C stops it")
+        while not stop["now"]:
+            dead = [n for n, p in stack.processes.items() if p.poll() is not None]
+            if dead:
+                print(f"stack process(es) exited: {', '.join(dead)}", file=sys.stderr)
+                return 1
+            time.sleep(0.2)
+        return 0
+    except (TimeoutError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if not args.detach or stop["now"]:
+            stack.stop()
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    path = state_file()
+    if not path.exists():
+        print("no detached local stack recorded")
+        return 1
+    pids = json.loads(path.read_text())["pids"]
+    for name, pid in sorted(pids.items(), key=lambda kv: kv[0] == "router"):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pid, signal.SIGTERM)
+            print(f"stopped {name} (pid {pid})")
+    path.unlink()
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    async def run() -> tuple[list[tuple[str, str]], dict[str, str]]:
+        try:
+            bus = await open_client(args.endpoint, args.robot)
+        except Exception as exc:
+            raise SystemExit(f"cannot reach the bus at {args.endpoint}: {exc}") from None
+        async with bus:
+            alive = await bus.alive(timeout_s=args.timeout)
+            status = await health_of(bus, SERVICES)
+        return alive, status
+
+    alive, status = asyncio.run(run())
+    instances = {s: [i for (svc, i) in alive if svc == s] for s in SERVICES}
+    if args.json:
+        print(json.dumps({s: {"alive": bool(instances[s]), "instances": instances[s], "health": status[s]}
+                          for s in SERVICES}))
+    else:
+        print(f"{'service':<15} {'alive':<6} {'health':<9} instances")
+        for s in SERVICES:
+            print(f"{s:<15} {'yes' if instances[s] else 'no':<6} {status[s]:<9} {', '.join(instances[s]) or '-'}")
+    return 0 if all(instances.values()) else 3
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from shared.bus import Bus
+
+    settings = load_settings(BusSettings, mode="router", listen=args.listen or [LOCAL_ENDPOINT],
+                             connect=args.connect, zenoh_config=args.config)
+
+    async def run() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        async with await Bus.open(settings, name="router"):
+            log.info("zenoh router listening on %s", settings.listen)
+            print(f"router listening on {', '.join(settings.listen or [])}", flush=True)
+            await stop.wait()
+
+    asyncio.run(run())
+    return 0
+
+
+def cmd_channels(args: argparse.Namespace) -> int:
+    from shared.channels import describe
+
+    print(describe(args.robot))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    def bus_flags(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--endpoint", default=os.environ.get("AFT_ENDPOINT", LOCAL_ENDPOINT),
+                       help=f"router endpoint of the stack (AFT_ENDPOINT, default {LOCAL_ENDPOINT})")
+        p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
+
+    p = sub.add_parser("up", help="start the router and the five services on loopback, wait until healthy")
+    bus_flags(p)
+    p.add_argument("--timeout", type=float, default=180.0, help="seconds to wait for health")
+    p.add_argument("--detach", action="store_true", help="leave the stack running in the background")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("down", help="stop a stack started with `up --detach`")
+    p.set_defaults(func=cmd_down)
+
+    p = sub.add_parser("status", help="which services are alive (liveliness) and healthy")
+    bus_flags(p)
+    p.add_argument("--timeout", type=float, default=1.0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("router", help="a zenoh router from zenoh-python (for sites without zenohd)")
+    p.add_argument("--listen", "-l", action="append", help=f"endpoint to listen on (default {LOCAL_ENDPOINT})")
+    p.add_argument("--connect", "-e", action="append", help="other routers to dial")
+    p.add_argument("--config", "-c", help="zenoh JSON5 config (TLS, access control ...)")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("channels", help="print the channel registry as a Markdown table")
+    p.add_argument("--robot", default="<robot>")
+    p.set_defaults(func=cmd_channels)

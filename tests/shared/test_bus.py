@@ -1,0 +1,174 @@
+"""Real zenoh: two processes, peer-to-peer and through a router, loopback only, multicast off."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator
+
+import msgpack
+import numpy as np
+import pytest
+
+from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout
+from shared.channels import BENCH_ECHO
+from shared.messages import ErrorCode, array_to_wire
+from shared.settings import BusSettings, free_port
+from shared.wire.common import Echo
+from tests.helpers import REPO, endpoint, router
+from tests.procs.echo_server import FAIL, SLOW, SMALL, Sleep
+
+TOPOLOGIES = ["peer-to-peer", "router"]
+
+
+def spawn_echo(connect: list[str], listen: list[str]) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "tests.procs.echo_server", "--mode", "peer", "--instance", "echo1"]
+    cmd += [a for ep in connect for a in ("--connect", ep)] + [a for ep in listen for a in ("--listen", ep)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
+    return proc
+
+
+@contextlib.asynccontextmanager
+async def topology(kind: str) -> AsyncIterator[tuple[Bus, subprocess.Popen[bytes]]]:
+    """A client bus here and the echo server in another process, wired as ``kind``."""
+    async with contextlib.AsyncExitStack() as stack:
+        if kind == "router":
+            ep = await stack.enter_async_context(router())
+            server = spawn_echo([ep], ["tcp/127.0.0.1:0"])
+            client = BusSettings(mode="client", connect=[ep])
+        else:
+            ep = endpoint(free_port())
+            server = spawn_echo([], [ep])
+            client = BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"])
+        try:
+            bus = await Bus.open(client, name="test")
+            stack.push_async_callback(bus.close)
+            await wait_for_key(bus)
+            yield bus, server
+        finally:
+            if server.poll() is None:
+                server.terminate()
+            server.wait(10)
+
+
+async def wait_for_key(bus: Bus, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            await bus.call(BENCH_ECHO, Echo(data=b"ping"), timeout_s=1.0)
+            return
+        except NoResponder:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.05)
+
+
+@pytest.mark.parametrize("kind", TOPOLOGIES)
+async def test_rpc_happy_path_across_processes(kind):
+    async with topology(kind) as (bus, _):
+        values = np.random.default_rng(0).normal(size=(1000, 3)).astype(np.float32)
+        reply = await bus.call(BENCH_ECHO, Echo(data=b"x" * 240_000, values=values))
+        assert reply.data == b"x" * 240_000
+        np.testing.assert_array_equal(reply.values, values)
+        replies = await asyncio.gather(*(bus.call(BENCH_ECHO, Echo(data=str(i).encode())) for i in range(50)))
+        assert [r.data for r in replies] == [str(i).encode() for i in range(50)]
+
+
+@pytest.mark.parametrize("kind", TOPOLOGIES)
+async def test_deadline_expiry_is_a_timeout(kind):
+    async with topology(kind) as (bus, _):
+        t0 = time.monotonic()
+        with pytest.raises(RpcTimeout) as err:
+            await bus.call(SLOW, Sleep(seconds=3.0), timeout_s=0.3)
+        assert err.value.code == ErrorCode.DEADLINE_EXCEEDED and err.value.retryable
+        assert time.monotonic() - t0 < 1.5
+        # the server enforced the same deadline and still serves
+        assert (await bus.call(SLOW, Sleep(seconds=0.0), timeout_s=2.0)).data == b"slept"
+
+
+@pytest.mark.parametrize("kind", TOPOLOGIES)
+async def test_no_responder_and_remote_error(kind):
+    async with topology(kind) as (bus, _):
+        with pytest.raises(NoResponder) as err:
+            await bus.call(BENCH_ECHO, Echo(), key="aft/r1/nobody/rpc/here", timeout_s=2.0)
+        assert err.value.code == ErrorCode.UNAVAILABLE
+        with pytest.raises(RemoteError) as err:
+            await bus.call(FAIL, Echo(data=b"what"))
+        assert err.value.code == "NOT_FOUND" and err.value.details == {"asked": "what"}
+        assert not err.value.retryable
+
+
+def _envelope(schema: str, v: int, body: object) -> bytes:
+    return msgpack.packb({"schema": schema, "v": v, "id": "t", "body": body}, use_bin_type=True)
+
+
+@pytest.mark.parametrize("kind", TOPOLOGIES)
+async def test_bad_requests_get_coded_errors_and_the_service_keeps_serving(kind):
+    nan = np.zeros((4, 3), np.float32)
+    nan[1, 1] = np.nan
+    cases = [
+        (b"\x93\xc1", ErrorCode.BAD_MESSAGE),
+        (b"not msgpack at all \xff\xfe", ErrorCode.BAD_MESSAGE),
+        (_envelope("aft.common.Echo", 9, {}), ErrorCode.UNSUPPORTED_VERSION),
+        (_envelope("aft.common.Other", 1, {}), ErrorCode.SCHEMA_MISMATCH),
+        (_envelope("aft.common.Echo", 1, {"values": array_to_wire(nan)}), ErrorCode.INVALID_ARGUMENT),
+    ]
+    async with topology(kind) as (bus, _):
+        key = BENCH_ECHO.key("r1")
+        for payload, code in cases:
+            with pytest.raises(RemoteError) as err:
+                await bus.request_raw(key, payload, 2.0)
+            assert err.value.code == code, payload
+        with pytest.raises(RemoteError) as err:
+            await bus.call(SMALL, Echo(data=b"x" * 100_000))
+        assert err.value.code == ErrorCode.PAYLOAD_TOO_LARGE
+        assert (await bus.call(BENCH_ECHO, Echo(data=b"still here"))).data == b"still here"
+
+
+async def test_bad_reply_is_told_apart():
+    async with router() as ep:
+        server = await Bus.open(BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"]), "s")
+        client = await Bus.open(BusSettings(mode="client", connect=[ep]), "c")
+        try:
+            key = "aft/r1/bench/rpc/garbage"
+            server.session.declare_queryable(key, lambda q: (q.reply(key, b"\xff\xfe garbage"), q.drop()))
+            await asyncio.sleep(0.3)
+            with pytest.raises(BadReply):
+                await client.call(BENCH_ECHO, Echo(), key=key, timeout_s=2.0)
+        finally:
+            await client.close()
+            await server.close()
+
+
+@pytest.mark.parametrize("kind", TOPOLOGIES)
+async def test_liveliness_appears_and_disappears_on_sigkill(kind):
+    async with topology(kind) as (bus, server):
+        events: list[tuple[bool, str, str]] = []
+        bus.watch_alive(lambda alive, s, i: events.append((alive, s, i)), service="bench")
+        for _ in range(100):
+            if (True, "bench", "echo1") in events:
+                break
+            await asyncio.sleep(0.05)
+        assert (True, "bench", "echo1") in events
+        assert ("bench", "echo1") in await bus.alive("bench")
+        server.send_signal(signal.SIGKILL)
+        server.wait(5)
+        for _ in range(200):
+            if (False, "bench", "echo1") in events:
+                break
+            await asyncio.sleep(0.05)
+        assert (False, "bench", "echo1") in events
+        assert await bus.alive("bench") == []
+
+
+async def test_server_process_stops_cleanly_on_sigterm():
+    ep = endpoint(free_port())
+    server = spawn_echo([], [ep])
+    server.terminate()
+    assert server.wait(10) == 0
