@@ -23,10 +23,13 @@ DEFAULT_PATH = Path(__file__).with_name("knowledge.json")
 #: Shape features a prior may constrain (see the table's ``about``).
 SHAPE_FEATURES = ("width_rel", "flatness", "width_to_length", "off_axis_rel", "length_frac")
 
-_STOPWORDS = frozenset(
-    "a an the to of for and or with in on at by from into it its this that these those my your our "
-    "me i we you he she they them some any please so can could will would want wants need needs "
-    "going gonna like use using used as be is am are was hand give pass let lets just then".split())
+_STOPWORDS = frozenset({
+    "a", "an", "the", "to", "of", "for", "and", "or", "with", "in", "on", "at", "by", "from",
+    "into", "it", "its", "this", "that", "these", "those", "my", "your", "our", "me", "i", "we",
+    "you", "he", "she", "they", "them", "some", "any", "please", "so", "can", "could", "will",
+    "would", "want", "wants", "need", "needs", "going", "gonna", "like", "use", "using", "used",
+    "as", "be", "is", "am", "are", "was", "hand", "give", "pass", "let", "lets", "just", "then",
+})
 
 _TOKEN = re.compile(r"[a-z0-9]+")
 
