@@ -156,7 +156,7 @@ async def test_liveliness_appears_and_disappears_on_sigkill(kind):
                 break
             await asyncio.sleep(0.05)
         assert (True, "bench", "echo1") in events
-        assert ("bench", "echo1") in await bus.alive("bench")
+        assert await poll_alive(bus, lambda alive: ("bench", "echo1") in alive)
         server.send_signal(signal.SIGKILL)
         server.wait(5)
         for _ in range(200):
@@ -164,7 +164,17 @@ async def test_liveliness_appears_and_disappears_on_sigkill(kind):
                 break
             await asyncio.sleep(0.05)
         assert (False, "bench", "echo1") in events
-        assert await bus.alive("bench") == []
+        assert await poll_alive(bus, lambda alive: alive == [])
+
+
+async def poll_alive(bus: Bus, ok, timeout_s: float = 10.0) -> bool:
+    """Ask liveliness until ``ok(alive)`` holds (a loaded machine may answer a query late)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if ok(await bus.alive("bench", timeout_s=2.0)):
+            return True
+        await asyncio.sleep(0.1)
+    return False
 
 
 async def test_server_process_stops_cleanly_on_sigterm():

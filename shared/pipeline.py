@@ -1,0 +1,211 @@
+"""The typed client of the whole pipeline: frame + "object, task" -> grasp and handover pose.
+
+Stages, over the bus (paper Fig. 2): perception ``segment`` and reasoner ``task`` run together;
+then reasoner ``localise`` and ``match`` together; then transfer; then the grasp planner's
+``plan_grasp`` and ``plan_handover``. Every stage's failure surfaces as a :class:`PipelineError`
+naming the stage, with the remote error's code. Used by the CLI (``plan``, ``demo``) and by the
+robot bridge; imports only wire models, so it stays light on the robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Awaitable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+
+from shared.bus import Bus, BusError
+from shared.channels import rpc
+from shared.messages import WireModel
+from shared.wire.common import Frame
+from shared.wire.perception import SegmentReply, SegmentRequest
+from shared.wire.planner import (
+    PlanGraspReply,
+    PlanGraspRequest,
+    PlanHandoverReply,
+    PlanHandoverRequest,
+    PlanTrajectoryReply,
+    PlanTrajectoryRequest,
+    TablePlane,
+    Waypoint,
+)
+from shared.wire.reasoner import (
+    LocaliseReply,
+    LocaliseRequest,
+    MatchReply,
+    MatchRequest,
+    TaskReply,
+    TaskRequest,
+)
+from shared.wire.transfer import PartPair, TransferReply, TransferRequest
+
+T = TypeVar("T", bound=WireModel)
+
+#: Below this confidence the pipeline does not trust the reasoner's answer.
+MIN_CONFIDENCE = 0.2
+
+
+class PipelineError(Exception):
+    """A stage failed: ``stage`` names it, ``code`` is the remote (or pipeline) error code."""
+
+    def __init__(self, stage: str, code: str, message: str, *, retryable: bool = False) -> None:
+        super().__init__(f"{stage}: {code}: {message}")
+        self.stage = stage
+        self.code = code
+        self.message = message
+        self.retryable = retryable
+
+
+@dataclass
+class HandoverSpot:
+    """Where the person is. Fixed base: ``position`` (3,) of the handover and the base -> person
+    ``axis``; legged: the detected ``palm`` position (3,)."""
+
+    position: np.ndarray | None = None
+    axis: np.ndarray | None = None
+    palm: np.ndarray | None = None
+    platform: str = "fixed"
+
+
+@dataclass
+class PlanResult:
+    """Everything the pipeline learnt, stage by stage."""
+
+    object_name: str
+    task_text: str
+    segment: SegmentReply
+    task: TaskReply
+    localise: LocaliseReply
+    match: MatchReply
+    transfer: TransferReply
+    grasp: PlanGraspReply
+    handover: PlanHandoverReply
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def T_world_grasp(self) -> np.ndarray:
+        """The chosen grasp, (4, 4) float64."""
+        return np.asarray(self.grasp.T_world_grasp[0])
+
+    def summary(self) -> dict[str, Any]:
+        """The ``result.json`` object: exemplar, part mapping, human parts, grasp, handover, timings."""
+        g = self.grasp
+        return {
+            "object": self.object_name,
+            "task": self.task_text,
+            "exemplar": self.match.exemplar_id,
+            "part_mapping": [{"query_part": p.query_part, "exemplar_part": p.exemplar_part}
+                             for p in self.match.part_mapping],
+            "human_parts": list(self.task.human_parts),
+            "grasp": {
+                "T_world_grasp": np.round(self.T_world_grasp, 6).tolist(),
+                "width_m": round(float(g.width_m[0]), 5),
+                "terms": {"s_heat": float(g.s_heat[0]), "d_human": float(g.d_human[0]),
+                          "q": float(g.q[0]), "J": float(g.J[0])},
+                "n_candidates": int(len(g.width_m)),
+            },
+            "handover": {
+                "T_world_grasp": np.round(np.asarray(self.handover.T_world_grasp_at_handover), 6).tolist(),
+                "reachable": self.handover.reachable,
+                "facing_error_deg": round(float(self.handover.facing_error_deg), 2),
+            },
+            "part_centres": {k: np.round(np.asarray(v), 4).tolist() for k, v in self.localise.part_centres.items()},
+            "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()},
+            "provider": self.task.provider + (" (fallback)" if self.task.fallback_used else ""),
+        }
+
+
+class Pipeline:
+    """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method."""
+
+    def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
+                 max_points: int = 3000) -> None:
+        self.bus = bus
+        self.timeouts_s = timeouts_s or {}
+        self.n_regions = n_regions
+        self.max_points = max_points
+
+    async def _call(self, stage: str, service: str, method: str, request: WireModel,
+                    timings: dict[str, float]) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return await self.bus.call(rpc(service, method), request, timeout_s=self.timeouts_s.get(method))
+        except BusError as exc:
+            raise PipelineError(stage, exc.code, exc.message, retryable=exc.retryable) from exc
+        finally:
+            timings[stage] = (time.perf_counter() - t0) * 1000
+
+    async def plan(self, frame: Frame | None, object_name: str, task_text: str,
+                   spot: HandoverSpot | None = None) -> PlanResult:
+        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose."""
+        spot = spot or HandoverSpot()
+        timings: dict[str, float] = {}
+        t_start = time.perf_counter()
+        segment, task = await _both(
+            self._call("perception", "perception", "segment",
+                       SegmentRequest(frame=frame, object_name=object_name, task_text=task_text,
+                                      n_regions=self.n_regions, max_points=self.max_points), timings),
+            self._call("task_reasoning", "llm-reasoner", "task",
+                       TaskRequest(object_name=object_name, task_text=task_text), timings))
+        if not task.human_parts or task.confidence < MIN_CONFIDENCE:
+            raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
+                                f"the reasoner does not know how a person holds a {object_name} to "
+                                f"{task_text} (confidence {task.confidence:.2f}): {task.rationale}")
+        parts = list(dict.fromkeys([*task.human_parts, *task.free_parts]))
+        localise, match = await _both(
+            self._call("part_localisation", "llm-reasoner", "localise",
+                       LocaliseRequest(object_name=object_name, task_text=task_text, regions=segment.regions,
+                                       object_length_m=max(segment.length_m, 1e-3), known_part_names=parts),
+                       timings),
+            self._call("part_matching", "llm-reasoner", "match",
+                       MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings))
+        if match.exemplar_id is None:
+            raise PipelineError("part_matching", "NO_EXEMPLAR",
+                                f"no exemplar of the database fits {object_name} / {task_text}: {match.rationale}")
+        transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
+            points=segment.points_world, normals=segment.normals_world,
+            camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
+            part_mapping=[PartPair(query_part=p.query_part, exemplar_part=p.exemplar_part)
+                          for p in match.part_mapping],
+            query_part_centres=dict(localise.part_centres),
+            alignment_parts=[PartPair(query_part=p.query_part, exemplar_part=p.exemplar_part)
+                             for p in match.alignment_parts]), timings)
+        table = None
+        if segment.table_plane_world is not None:
+            plane = np.asarray(segment.table_plane_world, dtype=np.float64)
+            table = TablePlane(normal=plane[:3], offset_m=float(-plane[3]))
+        grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp", PlanGraspRequest(
+            points=segment.points_world, normals=segment.normals_world, human_heat=transfer.human_heat,
+            human_area=transfer.human_area, camera_position=segment.camera_position_world, table=table,
+            platform=spot.platform), timings)
+        if len(grasp.width_m) == 0:
+            raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
+                                f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
+        handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
+            T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
+            human_area=transfer.human_area, platform=spot.platform, handover_position=spot.position,
+            person_axis=spot.axis, palm_position=spot.palm,
+            q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
+        timings["total"] = (time.perf_counter() - t_start) * 1000
+        return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings)
+
+    async def trajectory(self, q_start: np.ndarray, waypoints: list[Waypoint], *, label: str = "",
+                         gripper_width_m: float | None = None) -> PlanTrajectoryReply:
+        """A toppra trajectory from ``q_start`` through ``waypoints`` (the planner's ``plan_trajectory``)."""
+        timings: dict[str, float] = {}
+        return await self._call("trajectory", "grasp-planner", "plan_trajectory", PlanTrajectoryRequest(
+            q_start=q_start, waypoints=waypoints, label=label, gripper_width_m=gripper_width_m), timings)
+
+
+async def _both(a: Awaitable[Any], b: Awaitable[Any]) -> tuple[Any, Any]:
+    """Run two stages together; the first failure wins and the other is cancelled."""
+    ta, tb = asyncio.ensure_future(a), asyncio.ensure_future(b)
+    try:
+        return await ta, await tb
+    finally:
+        for t in (ta, tb):
+            if not t.done():
+                t.cancel()
