@@ -10,6 +10,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared.messages import WireModel
+from shared.wire.bridge import (
+    BridgeEvent,
+    BridgeStatusReply,
+    BridgeStatusRequest,
+    ExecuteReply,
+    ExecuteRequest,
+    HandoverReply,
+    HandoverRequest,
+    MotionHeartbeat,
+)
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
 from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
@@ -120,6 +130,23 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
                "start configuration + labelled waypoints -> toppra joint trajectory within Panda limits",
                timeout_s=5.0, max_request_bytes=1 * MiB, max_concurrency=4, max_pending=32),
     # ---- robot-bridge ----------------------------------------------------------------------------
+    RpcChannel("robot-bridge", "handover", HandoverRequest, HandoverReply,
+               "command a handover (object, task, frame or scene, person) -> accepted + handover id",
+               timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=64 * 1024, max_concurrency=2,
+               max_pending=8),
+    RpcChannel("robot-bridge", "status", BridgeStatusRequest, BridgeStatusReply,
+               "the handover's state and phase, joints, gripper, motion, offboard outage",
+               timeout_s=2.0, max_request_bytes=64 * 1024, max_reply_bytes=64 * 1024, max_concurrency=4),
+    RpcChannel("robot-bridge", "execute", ExecuteRequest, ExecuteReply,
+               "MOTION: a joint trajectory to execute now; only the grasp planner may send it",
+               timeout_s=2.0, max_request_bytes=4 * MiB, max_reply_bytes=64 * 1024, max_concurrency=1,
+               max_pending=4),
+    StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
+                  "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
+                  latest_only=True, max_bytes=64 * 1024),
+    StreamChannel("robot-bridge", "events", BridgeEvent,
+                  "every transition of the bridge: tree nodes, motion, safety refusals, outages",
+                  max_bytes=256 * 1024, queue_size=1024),
 ]
 
 

@@ -1,11 +1,264 @@
-"""The robot-bridge service process."""
+"""The robot-bridge service process: decodes commands, runs the handover tree, publishes events.
+
+Onboard and light: numpy, py_trees and ``shared/`` only (never torch or open3d, nor anything that
+imports them). The plan source is loaded by import path (``AFT_BRIDGE_PLAN_SOURCE``,
+``module:factory``, called with the bus) so the pipeline client stays swappable.
+"""
 
 from __future__ import annotations
 
-from shared.service import Service
+import asyncio
+import contextlib
+import importlib
+import logging
+import uuid
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.robot_bridge.drivers import make_drivers
+from services.robot_bridge.drivers.base import Drivers
+from services.robot_bridge.events import EventLog
+from services.robot_bridge.motion import MotionConfig, MotionController
+from services.robot_bridge.safety import GateCode, GateConfig, authorize
+from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun, PlanSource, TreeConfig
+from services.robot_bridge.watchdog import ServiceWatch
+from shared.bus import RequestContext, ServiceError
+from shared.channels import stream
+from shared.messages import ErrorCode
+from shared.service import Service, handles
+from shared.settings import EnvSettings
+from shared.wire.bridge import (
+    BridgeStatusReply,
+    BridgeStatusRequest,
+    ExecuteReply,
+    ExecuteRequest,
+    HandoverReply,
+    HandoverRequest,
+)
+
+log = logging.getLogger(__name__)
+
+#: Finished handovers kept for ``status``.
+KEEP_RUNS = 32
+
+
+class BridgeSettings(EnvSettings):
+    """Robot-bridge settings, env ``AFT_BRIDGE_<FIELD>`` (timeouts in s)."""
+
+    ENV_PREFIX = "AFT_BRIDGE_"
+
+    driver: str = "sim"
+    plan_source: str = "shared.pipeline:PipelinePlanSource"
+    #: Offboard services whose departure stops motion.
+    watch_services: list[str] = ["perception", "llm-reasoner", "transfer", "grasp-planner"]
+    command_timeout_s: float = 0.5
+    keepalive_s: float = 0.25
+    max_start_error_rad: float = 0.05
+    # tree (see TreeConfig)
+    tick_period_s: float = 0.02
+    plan_timeout_s: float = 60.0
+    plan_attempts: int = 3
+    plan_backoff_s: float = 0.5
+    grasp_attempts: int = 2
+    gripper_timeout_s: float = 5.0
+    pregrasp_margin_m: float = 0.02
+    hand_timeout_s: float = 10.0
+    hand_attempts: int = 2
+    release_timeout_s: float = 30.0
+    handover_timeout_s: float = 300.0
+    # sim driver
+    sim_scene: str | None = None
+    sim_hand_world: list[float] | None = [0.5, 0.45, 0.45]
+    sim_appear_after_s: float = 0.5
+    sim_pull_after_s: float = 0.5
+    sim_miss_grasps: int = 0
+
+    def tree_config(self) -> TreeConfig:
+        return TreeConfig(**{f.name: getattr(self, f.name) for f in fields(TreeConfig)})
+
+    def motion_config(self) -> MotionConfig:
+        return MotionConfig(gate=GateConfig(max_start_error_rad=self.max_start_error_rad),
+                            command_timeout_s=self.command_timeout_s, keepalive_s=self.keepalive_s)
+
+    def driver_options(self) -> dict[str, Any]:
+        if self.driver != "sim":
+            return {}
+        return {"scene": self.sim_scene, "hand_world": self.sim_hand_world, "appear_after_s": self.sim_appear_after_s,
+                "pull_after_s": self.sim_pull_after_s, "miss_grasps": self.sim_miss_grasps}
+
+
+def load_plan_source(path: str, bus: Any) -> PlanSource:
+    """``module:factory`` -> ``factory(bus)``; raises ``ImportError``/``AttributeError`` if absent."""
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)(bus)
 
 
 class RobotBridgeService(Service):
     """Robot bridge (onboard): behaviour tree of the handover, drivers, safety gate, watchdog."""
 
     name = "robot-bridge"
+    settings_model = BridgeSettings
+    settings: BridgeSettings
+
+    def make_drivers(self) -> Drivers:
+        return make_drivers(self.settings.driver, **self.settings.driver_options())
+
+    def make_plan_source(self) -> PlanSource:
+        assert self.bus is not None
+        return load_plan_source(self.settings.plan_source, self.bus)
+
+    # ---- lifespan -----------------------------------------------------------------------------------
+
+    async def setup(self) -> None:
+        assert self.bus is not None
+        s = self.settings
+        self.drivers = self.make_drivers()
+        self.events = EventLog()
+        self.watch = ServiceWatch(s.watch_services)
+        self.motion = MotionController(self.drivers.arm, self.bus.robot, self.events, self.watch, s.motion_config())
+        self.plan_source: PlanSource | None = None
+        self.plan_source_error = ""
+        try:
+            self.plan_source = self.make_plan_source()
+        except (ImportError, AttributeError) as exc:
+            self.plan_source_error = f"plan source {s.plan_source} unavailable: {exc}"
+            log.warning("%s; handover commands will be refused", self.plan_source_error)
+        self.runs: dict[str, tuple[HandoverContext, HandoverRun]] = {}
+        self.active: asyncio.Task[str] | None = None
+        self.active_id = ""
+        self._tasks = [asyncio.create_task(self.motion.supervise(), name="supervise"),
+                       asyncio.create_task(self._publish_events(), name="events"),
+                       asyncio.create_task(self._take_heartbeats(), name="heartbeats")]
+        self.bus.watch_alive(self._on_alive)
+
+    async def teardown(self) -> None:
+        if self.active is not None and not self.active.done():
+            self.active.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.active
+        self.motion.stop("bridge shutting down")
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._flush_events(), 2.0)
+
+    def health_details(self) -> dict[str, str]:
+        return {"driver": self.drivers.name, "plan_source": self.plan_source_error or self.settings.plan_source,
+                "outage": ",".join(self.watch.gone), "handover": self.active_id if self.busy else ""}
+
+    @property
+    def busy(self) -> bool:
+        return self.active is not None and not self.active.done()
+
+    # ---- background ---------------------------------------------------------------------------------
+
+    async def _publish_events(self) -> None:
+        channel = stream("robot-bridge", "events")
+        while True:
+            event = await self.events.queue.get()
+            try:
+                assert self.bus is not None
+                await self.bus.publish(channel, event)
+            except Exception:
+                log.exception("could not publish event %d", event.seq)
+
+    async def _flush_events(self) -> None:
+        assert self.bus is not None
+        channel = stream("robot-bridge", "events")
+        while not self.events.queue.empty():
+            await self.bus.publish(channel, self.events.queue.get_nowait())
+
+    async def _take_heartbeats(self) -> None:
+        assert self.bus is not None
+        channel = stream("robot-bridge", "heartbeat")
+        key = channel.key(self.bus.robot)
+        async for beat, meta in self.bus.subscribe(channel):
+            verdict = authorize(key, meta.src, self.bus.robot)
+            if not verdict.ok:
+                self.events.emit("safety", f"heartbeat ignored: {verdict.reason}", status=verdict.code,
+                                 details={**verdict.details, "plan_id": beat.plan_id})
+                continue
+            self.motion.feed(f"planner:{beat.plan_id}")
+
+    def _on_alive(self, alive: bool, service: str, instance: str) -> None:
+        change = self.watch.update(alive, service, instance)
+        if change == "gone":
+            self.events.emit("outage", f"{service} is gone: motion disabled", node=service, status="gone",
+                             details={"gone": ",".join(self.watch.gone)})
+            self.motion.supervise_once()
+        elif change == "back":
+            self.events.emit("outage", f"{service} is back", node=service, status="back",
+                             details={"gone": ",".join(self.watch.gone)})
+
+    # ---- handlers -----------------------------------------------------------------------------------
+
+    @handles("handover")
+    async def handover(self, request: HandoverRequest, ctx: RequestContext) -> HandoverReply:
+        if self.plan_source is None:
+            raise ServiceError(ErrorCode.UNAVAILABLE, self.plan_source_error, retryable=False)
+        if self.busy:
+            raise ServiceError(ErrorCode.FAILED_PRECONDITION, f"handover {self.active_id} is running",
+                               details={"handover_id": self.active_id})
+        if self.watch.gone:
+            raise ServiceError(ErrorCode.UNAVAILABLE, f"offboard services gone: {', '.join(self.watch.gone)}",
+                               retryable=True, details={"gone": self.watch.gone})
+        if request.frame is None and request.scene is not None and not Path(request.scene).is_file():
+            raise ServiceError(ErrorCode.NOT_FOUND, f"no scene file {request.scene}", details={"scene": request.scene})
+        handover_id = uuid.uuid4().hex[:12]
+        command = HandoverCommand(handover_id, request.object_name, request.task, request.scene, request.frame,
+                                  None if request.person_position_world is None
+                                  else np.asarray(request.person_position_world, dtype=np.float64))
+        context = HandoverContext(command, self.drivers, self.motion, self.events, self.plan_source,
+                                  self.settings.tree_config())
+        run = HandoverRun(context)
+        self.runs[handover_id] = (context, run)
+        while len(self.runs) > KEEP_RUNS:
+            self.runs.pop(next(iter(self.runs)))
+        self.events.handover_id = handover_id
+        self.events.emit("handover", f"{request.object_name}: {request.task}", status="accepted",
+                         details={"requested_by": ctx.meta.src})
+        self.active, self.active_id = asyncio.create_task(self._run(context, run)), handover_id
+        return HandoverReply(accepted=True, handover_id=handover_id)
+
+    async def _run(self, context: HandoverContext, run: HandoverRun) -> str:
+        try:
+            return await run.run()
+        finally:
+            self.events.emit("handover", context.reason, status=context.outcome)
+
+    @handles("status")
+    async def status(self, request: BridgeStatusRequest, ctx: RequestContext) -> BridgeStatusReply:
+        handover_id = request.handover_id or self.active_id
+        if request.handover_id is not None and request.handover_id not in self.runs:
+            raise ServiceError(ErrorCode.NOT_FOUND,
+                               f"no handover {request.handover_id} (the last {KEEP_RUNS} are kept)")
+        state, phase, reason = "idle", "", ""
+        if handover_id in self.runs:
+            context, run = self.runs[handover_id]
+            state, phase, reason = context.outcome, run.phase, context.reason
+        arm, gripper = self.drivers.arm.state(), self.drivers.gripper.state()
+        return BridgeStatusReply(state=state, handover_id=handover_id, phase=phase, reason=reason,
+                                 driver=self.drivers.name, q=arm.q, gripper_width_m=gripper.width_m,
+                                 holding=gripper.holding, motion=arm.motion, stop_reason=arm.stop_reason,
+                                 outage=self.watch.gone, events=self.events.count)
+
+    @handles("execute")
+    async def execute(self, request: ExecuteRequest, ctx: RequestContext) -> ExecuteReply:
+        traj = request.trajectory
+        assert self.bus is not None
+        verdict = authorize(ctx.key, ctx.meta.src, self.bus.robot)
+        if verdict.ok and self.busy:
+            raise ServiceError(ErrorCode.FAILED_PRECONDITION, f"handover {self.active_id} commands the arm",
+                               details={"handover_id": self.active_id})
+        if verdict.ok:
+            verdict = self.motion.submit(traj, key=ctx.key, source=ctx.meta.src, commander=f"planner:{traj.plan_id}")
+        else:
+            self.motion.report_refusal(traj, verdict, key=ctx.key, source=ctx.meta.src)
+        if not verdict.ok:
+            code = ErrorCode.PERMISSION_DENIED if verdict.code == GateCode.NOT_THE_PLANNER else verdict.code
+            raise ServiceError(code, verdict.reason, retryable=False, details={**verdict.details, "gate": verdict.code})
+        return ExecuteReply(accepted=True, plan_id=traj.plan_id, duration_s=float(traj.t_s[-1]))

@@ -1,0 +1,241 @@
+"""The ``sim`` driver set: a kinematic Panda-like 7-DoF arm, a gripper, a camera serving scene files,
+and a scripted person. Deterministic, real time, numpy only.
+
+The arm follows a trajectory exactly (cubic Hermite through its samples of ``q`` and ``qd``) and stops
+dead where it is told to or where its keepalive deadline passes; the gripper moves at a fixed speed;
+the person shows a hand some seconds after the robot starts looking, and pulls once the robot has
+held still within reach of it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
+from services.robot_bridge.safety import PANDA_JOINT_NAMES
+from shared.wire.common import Frame, JointTrajectory
+
+#: Franka's "ready" configuration, rad.
+PANDA_READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+
+#: Panda modified-DH parameters (Craig): a, d, alpha per joint (Franka's published kinematics).
+_PANDA_DH = np.array([
+    [0.0, 0.333, 0.0], [0.0, 0.0, -np.pi / 2], [0.0, 0.316, np.pi / 2], [0.0825, 0.0, np.pi / 2],
+    [-0.0825, 0.384, -np.pi / 2], [0.0, 0.0, np.pi / 2], [0.088, 0.0, np.pi / 2],
+])
+_FLANGE_D_M = 0.107
+_TCP_OFFSET_M = 0.1034
+
+
+def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
+    ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+    return np.array([[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -d * sa],
+                     [st * sa, ct * sa, ca, d * ca], [0.0, 0.0, 0.0, 1.0]])
+
+
+def panda_tcp_pose(q: np.ndarray) -> np.ndarray:
+    """Forward kinematics of the Panda: ``q`` (7,) rad -> (4, 4) pose of the hand's TCP in the base."""
+    T = np.eye(4)
+    for (a, d, alpha), theta in zip(_PANDA_DH, q, strict=True):
+        T = T @ _mdh(a, d, alpha, theta)
+    T = T @ _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, _TCP_OFFSET_M, 0.0, -np.pi / 4)
+    return T
+
+
+def sample_trajectory(t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite interpolation of a trajectory: ``t_s`` (N,), ``q``/``qd`` (N, J) -> ``q``, ``qd`` (J,)
+    at time ``t`` (clamped to ``[t_s[0], t_s[-1]]``; zero velocity outside)."""
+    if t <= t_s[0]:
+        return q[0].copy(), np.zeros(q.shape[1]) if t < t_s[0] else qd[0].copy()
+    if t >= t_s[-1]:
+        return q[-1].copy(), np.zeros(q.shape[1])
+    i = int(np.searchsorted(t_s, t, side="right")) - 1
+    h = t_s[i + 1] - t_s[i]
+    s = (t - t_s[i]) / h
+    s2, s3 = s * s, s * s * s
+    pos = ((2 * s3 - 3 * s2 + 1) * q[i] + (s3 - 2 * s2 + s) * h * qd[i]
+           + (-2 * s3 + 3 * s2) * q[i + 1] + (s3 - s2) * h * qd[i + 1])
+    vel = ((6 * s2 - 6 * s) * (q[i] - q[i + 1]) / h + (3 * s2 - 4 * s + 1) * qd[i]
+           + (3 * s2 - 2 * s) * qd[i + 1])
+    return pos, vel
+
+
+Clock = Callable[[], float]
+
+
+@dataclass
+class _Motion:
+    traj: JointTrajectory
+    t0_s: float
+    hold_until_s: float
+
+
+class SimArm:
+    """A kinematic 7-DoF Panda: follows the commanded trajectory in time, stops dead on command or
+    when its keepalive deadline passes."""
+
+    joint_names = PANDA_JOINT_NAMES
+
+    def __init__(self, q0: np.ndarray | None = None, clock: Clock = time.monotonic) -> None:
+        self._clock = clock
+        self._q = np.array(PANDA_READY_Q if q0 is None else q0, dtype=np.float64)
+        self._motion: _Motion | None = None
+        self._status: ArmState | None = None
+
+    def now_s(self) -> float:
+        return self._clock()
+
+    def execute(self, traj: JointTrajectory, hold_until_s: float) -> None:
+        self._settle(self.now_s())
+        self._motion = _Motion(traj, self.now_s(), hold_until_s)
+
+    def keepalive(self, hold_until_s: float) -> None:
+        if self._motion is not None:
+            self._motion.hold_until_s = max(self._motion.hold_until_s, hold_until_s)
+
+    def stop(self, reason: str) -> None:
+        now = self.now_s()
+        self._settle(now)
+        if self._motion is not None:
+            self._freeze(now, reason)
+
+    def state(self) -> ArmState:
+        now = self.now_s()
+        self._settle(now)
+        if self._motion is None:
+            assert self._status is None or self._status.motion != "moving"
+            last = self._status
+            return ArmState(now, self._q.copy(), np.zeros(len(self._q)), last.motion if last else "idle",
+                            last.plan_id if last else "", last.stop_reason if last else "")
+        m = self._motion
+        q, qd = sample_trajectory(m.traj.t_s, m.traj.q, m.traj.qd, now - m.t0_s)
+        return ArmState(now, q, qd, "moving", m.traj.plan_id)
+
+    def _settle(self, now: float) -> None:
+        """Resolve what happened up to ``now``: the keepalive deadline or the end of the motion."""
+        m = self._motion
+        if m is None:
+            return
+        end = m.t0_s + float(m.traj.t_s[-1])
+        if m.hold_until_s < min(now, end):
+            self._freeze(m.hold_until_s, "keepalive deadline passed")
+        elif now >= end:
+            self._q = m.traj.q[-1].copy()
+            self._status = ArmState(end, self._q.copy(), np.zeros(len(self._q)), "finished", m.traj.plan_id)
+            self._motion = None
+
+    def _freeze(self, t: float, reason: str) -> None:
+        m = self._motion
+        assert m is not None
+        self._q, _ = sample_trajectory(m.traj.t_s, m.traj.q, m.traj.qd, t - m.t0_s)
+        self._status = ArmState(t, self._q.copy(), np.zeros(len(self._q)), "stopped", m.traj.plan_id, reason)
+        self._motion = None
+
+
+class SimGripper:
+    """A parallel gripper moving at ``speed_m_s``; a grasp holds the object unless scripted to miss
+    (the first ``miss_grasps`` grasps close on nothing)."""
+
+    def __init__(self, max_width_m: float = 0.08, speed_m_s: float = 0.1, miss_grasps: int = 0,
+                 clock: Clock = time.monotonic) -> None:
+        self.max_width_m = max_width_m
+        self._speed = speed_m_s
+        self._clock = clock
+        self._misses_left = miss_grasps
+        self._from_m = self._to_m = max_width_m
+        self._t0 = self._t1 = clock()
+        self._holding_when_done = False
+
+    def _command(self, target_m: float, holding: bool) -> None:
+        now = self._clock()
+        current = self.state().width_m
+        self._from_m, self._to_m = current, float(np.clip(target_m, 0.0, self.max_width_m))
+        self._t0, self._t1 = now, now + abs(self._to_m - current) / self._speed
+        self._holding_when_done = holding
+
+    def move(self, width_m: float) -> None:
+        self._command(width_m, holding=False)
+
+    def grasp(self, width_m: float) -> None:
+        miss = self._misses_left > 0
+        self._misses_left -= int(miss)
+        self._command(0.0 if miss else width_m, holding=not miss)
+
+    def state(self) -> GripperState:
+        now = self._clock()
+        if now >= self._t1:
+            return GripperState(self._to_m, False, self._holding_when_done)
+        s = (now - self._t0) / (self._t1 - self._t0)
+        return GripperState(self._from_m + s * (self._to_m - self._from_m), True, False)
+
+
+class SceneCamera:
+    """A camera that serves scene files (``rgb``, ``depth``, ``K``, ``T_world_camera`` in an npz)."""
+
+    def __init__(self, default_scene: str | None = None) -> None:
+        self.default_scene = default_scene
+
+    def capture(self, scene: str | None = None) -> Frame:
+        path = scene or self.default_scene
+        if not path:
+            raise FileNotFoundError("the sim camera has no scene: give one in the command or AFT_BRIDGE_SIM_SCENE")
+        with np.load(Path(path)) as data:
+            missing = {"rgb", "depth", "K"} - set(data.files)
+            if missing:
+                raise ValueError(f"{path} is not a scene file: missing {sorted(missing)}")
+            t_world_camera = data["T_world_camera"] if "T_world_camera" in data.files else np.eye(4)
+            return Frame(rgb=data["rgb"], depth=data["depth"], K=data["K"], T_world_camera=t_world_camera,
+                         stamp_ns=time.time_ns(), camera="sim")
+
+
+class ScriptedPerson:
+    """A person whose hand appears at ``hand_world`` (3,) m ``appear_after_s`` after the robot first
+    looks for it while holding the object, and who pulls the object once the robot has held still for
+    ``pull_after_s`` with its TCP within ``reach_m`` of the hand. ``hand_world=None``: nobody comes."""
+
+    def __init__(self, arm: SimArm, gripper: SimGripper, hand_world: np.ndarray | None,
+                 appear_after_s: float = 0.5, pull_after_s: float = 0.5, reach_m: float = 0.35) -> None:
+        self._arm, self._gripper = arm, gripper
+        self.hand_world = None if hand_world is None else np.asarray(hand_world, dtype=np.float64)
+        self.appear_after_s, self.pull_after_s, self.reach_m = appear_after_s, pull_after_s, reach_m
+        self._looked_at: float | None = None
+        self._still_since: float | None = None
+
+    def hand_position(self) -> np.ndarray | None:
+        now = self._arm.now_s()
+        if not self._gripper.state().holding:
+            self._looked_at = None
+            return None
+        if self._looked_at is None:
+            self._looked_at = now
+        if self.hand_world is None or now - self._looked_at < self.appear_after_s:
+            return None
+        return self.hand_world.copy()
+
+    def pulling(self) -> bool:
+        state = self._arm.state()
+        near = (self.hand_world is not None and self._looked_at is not None
+                and state.t_s - self._looked_at >= self.appear_after_s
+                and np.linalg.norm(panda_tcp_pose(state.q)[:3, 3] - self.hand_world) <= self.reach_m)
+        if not near or state.motion == "moving" or not self._gripper.state().holding:
+            self._still_since = None
+            return False
+        if self._still_since is None:
+            self._still_since = state.t_s
+        return state.t_s - self._still_since >= self.pull_after_s
+
+
+def make_sim_drivers(scene: str | None = None, hand_world: np.ndarray | None = (0.5, 0.45, 0.45),
+                     appear_after_s: float = 0.5, pull_after_s: float = 0.5, miss_grasps: int = 0,
+                     q0: np.ndarray | None = None) -> Drivers:
+    """The sim driver set on the real monotonic clock."""
+    arm = SimArm(q0)
+    gripper = SimGripper(miss_grasps=miss_grasps)
+    person = ScriptedPerson(arm, gripper, None if hand_world is None else np.asarray(hand_world, dtype=np.float64),
+                            appear_after_s=appear_after_s, pull_after_s=pull_after_s)
+    return Drivers("sim", arm, gripper, SceneCamera(scene), person)

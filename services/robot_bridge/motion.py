@@ -1,0 +1,97 @@
+"""The one path to the arm: authority, outage, gate, then the driver; and the supervisor that stops
+motion when its commander goes stale or an offboard service leaves."""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+
+from services.robot_bridge.drivers.base import ArmDriver, ArmState
+from services.robot_bridge.events import EventLog
+from services.robot_bridge.safety import GateCode, GateConfig, Verdict, authorize, check_trajectory
+from services.robot_bridge.watchdog import ServiceWatch, Watchdog
+from shared.wire.common import JointTrajectory
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """``command_timeout_s``: longest silence of the commander; ``keepalive_s``: how far ahead the
+    driver is allowed to keep moving on its own (it stops by itself past it)."""
+
+    gate: GateConfig = field(default_factory=GateConfig)
+    command_timeout_s: float = 0.5
+    keepalive_s: float = 0.25
+    supervise_period_s: float = 0.02
+
+
+class MotionController:
+    """Submits trajectories to the arm through every check and supervises them while they run."""
+
+    def __init__(self, arm: ArmDriver, robot: str, events: EventLog, watch: ServiceWatch,
+                 config: MotionConfig | None = None) -> None:
+        self.arm = arm
+        self.robot = robot
+        self.events = events
+        self.watch = watch
+        self.config = config or MotionConfig()
+        self.watchdog = Watchdog(self.config.command_timeout_s)
+        self._reported: tuple[str, str] | None = None
+        self._label = ""
+
+    def submit(self, traj: JointTrajectory, *, key: str, source: str, commander: str) -> Verdict:
+        """Start ``traj`` if ``source`` on ``key`` may command motion, no watched service is gone and the
+        gate passes it; a refusal is reported as a ``safety`` event and nothing moves."""
+        verdict = authorize(key, source, self.robot)
+        if verdict.ok and self.watch.gone:
+            verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
+        if verdict.ok:
+            verdict = check_trajectory(traj, self.arm.state().q, self.config.gate)
+        if not verdict.ok:
+            self.report_refusal(traj, verdict, key=key, source=source)
+            return verdict
+        self.arm.execute(traj, self.arm.now_s() + self.config.keepalive_s)
+        self.watchdog.arm(commander)
+        self._reported, self._label = None, traj.label
+        self.events.emit("motion", f"executing {traj.label or 'trajectory'} ({float(traj.t_s[-1]):.2f} s)",
+                         node=traj.label, status="started", details={"plan_id": traj.plan_id, "source": source})
+        return verdict
+
+    def report_refusal(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str) -> None:
+        """Report an ignored motion command as a ``safety`` event."""
+        self.events.emit("safety", f"ignored: {verdict.reason}", node=traj.label or traj.plan_id, status=verdict.code,
+                         details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})
+
+    def feed(self, commander: str) -> bool:
+        return self.watchdog.feed(commander)
+
+    def stop(self, reason: str) -> None:
+        """Stop now and hold position (no-op when nothing moves)."""
+        if self.arm.state().motion == "moving":
+            self.arm.stop(reason)
+        self.supervise_once()
+
+    def supervise_once(self) -> ArmState:
+        """One supervision step: stop stale or outage-hit motion, extend the keepalive of the rest,
+        report how the last motion ended."""
+        state = self.arm.state()
+        if state.motion == "moving":
+            gone = self.watch.gone
+            reason = self.watchdog.stale() or (f"offboard services gone: {', '.join(gone)}" if gone else None)
+            if reason is None:
+                self.arm.keepalive(self.arm.now_s() + self.config.keepalive_s)
+                return state
+            self.arm.stop(reason)
+            self.events.emit("safety", reason, node=self._label, status="stopped", details={"plan_id": state.plan_id})
+            state = self.arm.state()
+        if state.motion in ("finished", "stopped") and self._reported != (state.plan_id, state.motion):
+            self._reported = (state.plan_id, state.motion)
+            self.watchdog.disarm()
+            self.events.emit("motion", state.stop_reason or "reached the last point", node=self._label,
+                             status=state.motion, details={"plan_id": state.plan_id})
+        return state
+
+    async def supervise(self) -> None:
+        """Run :meth:`supervise_once` forever at ``supervise_period_s``."""
+        while True:
+            self.supervise_once()
+            await asyncio.sleep(self.config.supervise_period_s)

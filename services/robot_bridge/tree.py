@@ -1,0 +1,445 @@
+"""The handover as a py_trees behaviour tree (paper Sec. 4.5, Fig. 4).
+
+::
+
+    handover (selector)
+      main (sequence, under the handover deadline)
+        receive command            frame from the command or the camera
+        pick (retry: re-plan)      request plan (retry) -> open -> approach -> grasp -> close
+        lift -> check holding
+        turn to the person         the plan's to_person trajectory
+        find hand (retry)          detect hand (timeout)
+        plan presentation (retry)  the pose aligned with the hand, and the retreat
+        present -> wait for pull (timeout) -> release -> retreat -> done
+      safe abort                   stop, hold position, keep the object, report why
+
+Nodes never block: asynchronous work (the plan source, the camera) runs as asyncio tasks the nodes
+poll. Every status change of a node is published as an event. The planning step depends only on
+:class:`PlanSource`, so tests and the pipeline client can stand behind it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from services.robot_bridge.drivers.base import Drivers
+from services.robot_bridge.events import EventLog
+from services.robot_bridge.motion import MotionController
+from shared.messages import ErrorCode
+from shared.wire.bridge import HandoverMotion, HandoverPlan
+from shared.wire.common import Frame, JointTrajectory
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------------------------------
+# the planning seam
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the bridge asks a plan source: plan a handover of ``object_name`` for ``task`` seen in
+    ``frame``, starting from ``q_start`` (7,) rad; ``person_position_world`` (3,) m or ``None``."""
+
+    handover_id: str
+    frame: Frame
+    object_name: str
+    task: str
+    q_start: np.ndarray
+    person_position_world: np.ndarray | None = None
+
+
+class PlanFailed(Exception):
+    """A plan source could not plan; ``code`` as in :class:`shared.messages.ErrorCode` or a domain code."""
+
+    def __init__(self, code: str, message: str, *, retryable: bool = True) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+        self.retryable = retryable
+
+
+class PlanSource(Protocol):
+    """Where the bridge gets its motion from (the pipeline over the bus, or a script in tests).
+
+    Both methods may raise :class:`PlanFailed` or a ``shared.bus.BusError``; the tree retries.
+    """
+
+    async def plan(self, request: PlanRequest) -> HandoverPlan:
+        """Grasp, handover pose and the chained trajectories approach, grasp, lift, to_person."""
+        ...
+
+    async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
+        """The presentation aligned with the detected hand ``hand_world`` (3,) m, from ``q_start``
+        (7,) rad (the end of ``to_person``), and the retreat from there."""
+        ...
+
+
+# --------------------------------------------------------------------------------------------------
+# context
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TreeConfig:
+    """Retries and timeouts of the tree (seconds, counts)."""
+
+    tick_period_s: float = 0.02
+    plan_timeout_s: float = 60.0
+    plan_attempts: int = 3
+    plan_backoff_s: float = 0.5
+    grasp_attempts: int = 2
+    gripper_timeout_s: float = 5.0
+    pregrasp_margin_m: float = 0.02
+    hand_timeout_s: float = 10.0
+    hand_attempts: int = 2
+    release_timeout_s: float = 30.0
+    handover_timeout_s: float = 300.0
+
+
+@dataclass
+class HandoverCommand:
+    """One accepted handover command."""
+
+    handover_id: str
+    object_name: str
+    task: str
+    scene: str | None = None
+    frame: Frame | None = None
+    person_position_world: np.ndarray | None = None
+
+
+@dataclass
+class HandoverContext:
+    """Everything the nodes share: the command, the robot, and what the run has learnt so far."""
+
+    command: HandoverCommand
+    drivers: Drivers
+    motion: MotionController
+    events: EventLog
+    source: PlanSource
+    config: TreeConfig = field(default_factory=TreeConfig)
+    frame: Frame | None = None
+    plan: HandoverPlan | None = None
+    presentation: HandoverMotion | None = None
+    hand_world: np.ndarray | None = None
+    plan_requests: int = 0
+    outcome: str = "running"
+    reason: str = ""
+    last_failure: str = ""
+
+    @property
+    def commander(self) -> str:
+        return f"tree:{self.command.handover_id}"
+
+
+def describe_error(exc: BaseException) -> str:
+    """``CODE: message`` of a plan-source, bus or timeout failure."""
+    if isinstance(exc, TimeoutError):
+        return f"{ErrorCode.DEADLINE_EXCEEDED}: timed out"
+    code = getattr(exc, "code", None)
+    message = getattr(exc, "message", None) or str(exc)
+    return f"{code}: {message}" if code else f"{type(exc).__name__}: {message}"
+
+
+# --------------------------------------------------------------------------------------------------
+# nodes
+# --------------------------------------------------------------------------------------------------
+
+
+class Step(py_trees.behaviour.Behaviour):
+    """A node with the run's context; :meth:`fail` fails saying why."""
+
+    def __init__(self, name: str, ctx: HandoverContext) -> None:
+        super().__init__(name)
+        self.ctx = ctx
+
+    def fail(self, message: str) -> Status:
+        self.feedback_message = message
+        return Status.FAILURE
+
+
+class AsyncStep(Step):
+    """A node that runs :meth:`run` as an asyncio task (cancelled when the node is interrupted)."""
+
+    timeout_s: float | None = None
+
+    def __init__(self, name: str, ctx: HandoverContext) -> None:
+        super().__init__(name, ctx)
+        self._task: asyncio.Task[None] | None = None
+
+    def run(self) -> Coroutine[Any, Any, None]:
+        raise NotImplementedError
+
+    def initialise(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(asyncio.wait_for(self.run(), self.timeout_s))
+
+    def update(self) -> Status:
+        assert self._task is not None
+        if not self._task.done():
+            return Status.RUNNING
+        exc = self._task.exception()
+        return Status.SUCCESS if exc is None else self.fail(describe_error(exc))
+
+    def terminate(self, new_status: Status) -> None:
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+
+
+class CaptureFrame(AsyncStep):
+    """Receive the command: take its frame, or capture one from the camera."""
+
+    timeout_s = 10.0
+
+    async def run(self) -> None:
+        cmd = self.ctx.command
+        self.ctx.frame = cmd.frame or await asyncio.to_thread(self.ctx.drivers.camera.capture, cmd.scene)
+
+
+class RequestPlan(AsyncStep):
+    """Ask the plan source for grasp, handover pose and trajectories (backing off before retries)."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        if ctx.plan_requests:
+            await asyncio.sleep(ctx.config.plan_backoff_s)
+        ctx.plan_requests += 1
+        assert ctx.frame is not None
+        request = PlanRequest(ctx.command.handover_id, ctx.frame, ctx.command.object_name, ctx.command.task,
+                              ctx.drivers.arm.state().q, ctx.command.person_position_world)
+        ctx.plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
+
+
+class PlanPresentation(AsyncStep):
+    """Ask the plan source for the presentation aligned with the detected hand, and the retreat."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        assert ctx.plan is not None and ctx.hand_world is not None
+        ctx.presentation = await asyncio.wait_for(
+            ctx.source.plan_handover(ctx.plan, ctx.drivers.arm.state().q, ctx.hand_world), ctx.config.plan_timeout_s)
+
+
+class MoveGripper(Step):
+    """Open to a width, or grasp an object of that width (then the gripper must hold it)."""
+
+    def __init__(self, name: str, ctx: HandoverContext, width_m: Callable[[HandoverContext], float],
+                 grasp: bool = False) -> None:
+        super().__init__(name, ctx)
+        self.width_m = width_m
+        self.grasp = grasp
+
+    def initialise(self) -> None:
+        gripper = self.ctx.drivers.gripper
+        width = min(self.width_m(self.ctx), gripper.max_width_m)
+        (gripper.grasp if self.grasp else gripper.move)(width)
+
+    def update(self) -> Status:
+        state = self.ctx.drivers.gripper.state()
+        if state.moving:
+            return Status.RUNNING
+        if self.grasp and not state.holding:
+            return self.fail(f"closed on nothing (width {state.width_m * 1000:.1f} mm)")
+        return Status.SUCCESS
+
+
+class Execute(Step):
+    """Execute one trajectory through the motion controller; fails if refused or stopped early."""
+
+    def __init__(self, name: str, ctx: HandoverContext,
+                 select: Callable[[HandoverContext], tuple[JointTrajectory, HandoverPlan | HandoverMotion]]) -> None:
+        super().__init__(name, ctx)
+        self.select = select
+        self._refusal = ""
+
+    def initialise(self) -> None:
+        traj, origin = self.select(self.ctx)
+        verdict = self.ctx.motion.submit(traj, key=origin.key, source=origin.source, commander=self.ctx.commander)
+        self._refusal = "" if verdict.ok else f"{verdict.code}: {verdict.reason}"
+
+    def update(self) -> Status:
+        if self._refusal:
+            return self.fail(f"refused, {self._refusal}")
+        self.ctx.motion.feed(self.ctx.commander)
+        state = self.ctx.motion.supervise_once()
+        if state.motion == "moving":
+            return Status.RUNNING
+        if state.motion == "finished":
+            return Status.SUCCESS
+        return self.fail(f"stopped: {state.stop_reason or state.motion}")
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status == Status.INVALID and not self._refusal:
+            self.ctx.motion.stop(f"{self.name} interrupted")
+
+
+class CheckHolding(Step):
+    """The object is still in the gripper."""
+
+    def update(self) -> Status:
+        return Status.SUCCESS if self.ctx.drivers.gripper.state().holding else self.fail("the object is lost")
+
+
+class DetectHand(Step):
+    """Look for the person's hand until it is seen (single-shot detections, one per tick)."""
+
+    def update(self) -> Status:
+        hand = self.ctx.drivers.person.hand_position()
+        if hand is None:
+            self.feedback_message = "looking for the hand"
+            return Status.RUNNING
+        self.ctx.hand_world = np.asarray(hand, dtype=np.float64)
+        self.feedback_message = f"hand at {np.round(self.ctx.hand_world, 3).tolist()}"
+        return Status.SUCCESS
+
+
+class WaitForPull(Step):
+    """Hold still until the person pulls the object."""
+
+    def update(self) -> Status:
+        if not self.ctx.drivers.gripper.state().holding:
+            return self.fail("the object is lost")
+        if self.ctx.drivers.person.pulling():
+            self.feedback_message = "the person pulls"
+            return Status.SUCCESS
+        self.feedback_message = "waiting for the person to take the object"
+        return Status.RUNNING
+
+
+class Finish(Step):
+    def update(self) -> Status:
+        self.ctx.outcome = "succeeded"
+        return Status.SUCCESS
+
+
+class SafeAbort(Step):
+    """Stop, hold position, keep whatever is held (never drop an object), record why."""
+
+    def update(self) -> Status:
+        reason = self.ctx.last_failure or "handover failed"
+        self.ctx.motion.stop(f"abort: {reason}")
+        self.ctx.outcome, self.ctx.reason = "aborted", reason
+        self.feedback_message = f"stopped safely: {reason}"
+        return Status.SUCCESS
+
+
+def _plan(ctx: HandoverContext) -> HandoverPlan:
+    assert ctx.plan is not None
+    return ctx.plan
+
+
+def _presentation(ctx: HandoverContext) -> HandoverMotion:
+    assert ctx.presentation is not None
+    return ctx.presentation
+
+
+def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
+    """The handover tree of the module docstring, bound to ``ctx``."""
+    cfg = ctx.config
+    Sequence, Retry, Timeout = py_trees.composites.Sequence, py_trees.decorators.Retry, py_trees.decorators.Timeout
+
+    def gripper(name: str, width: Callable[[HandoverContext], float],
+                grasp: bool = False) -> py_trees.behaviour.Behaviour:
+        return Timeout(f"{name} (timeout)", MoveGripper(name, ctx, width, grasp), cfg.gripper_timeout_s)
+
+    pick = Sequence("pick", memory=True, children=[
+        Retry("plan (retry)", RequestPlan("request plan", ctx), cfg.plan_attempts),
+        gripper("open", lambda c: _plan(c).width_m + cfg.pregrasp_margin_m),
+        Execute("approach", ctx, lambda c: (_plan(c).approach, _plan(c))),
+        Execute("grasp", ctx, lambda c: (_plan(c).grasp, _plan(c))),
+        gripper("close", lambda c: _plan(c).width_m, grasp=True),
+    ])
+    main = Sequence("main", memory=True, children=[
+        CaptureFrame("receive command", ctx),
+        Retry("pick (re-plan)", pick, cfg.grasp_attempts),
+        Execute("lift", ctx, lambda c: (_plan(c).lift, _plan(c))),
+        CheckHolding("check holding", ctx),
+        Execute("turn to the person", ctx, lambda c: (_plan(c).to_person, _plan(c))),
+        Retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
+              cfg.hand_attempts),
+        Retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
+        Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
+        Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
+        gripper("release", lambda c: c.drivers.gripper.max_width_m),
+        Execute("retreat", ctx, lambda c: (_presentation(c).retreat, _presentation(c))),
+        Finish("done", ctx),
+    ])
+    return py_trees.composites.Selector("handover", memory=True, children=[
+        Timeout("handover deadline", main, cfg.handover_timeout_s),
+        SafeAbort("safe abort", ctx),
+    ])
+
+
+class TransitionReporter(py_trees.visitors.VisitorBase):
+    """After each tick, publishes every node whose status changed as a ``node`` event (resets to
+    INVALID are tracked, not published), and records the first new failure (the deepest: children
+    are visited before their parents) as the run's ``last_failure``."""
+
+    def __init__(self, ctx: HandoverContext) -> None:
+        super().__init__(full=True)
+        self.ctx = ctx
+        self._last: dict[Any, Status] = {}
+        self._failure_seen = False
+
+    def initialise(self) -> None:
+        self._failure_seen = False
+
+    def run(self, behaviour: py_trees.behaviour.Behaviour) -> None:
+        if self._last.get(behaviour.id) == behaviour.status:
+            return
+        self._last[behaviour.id] = behaviour.status
+        if behaviour.status == Status.INVALID:
+            return
+        self.ctx.events.emit("node", behaviour.feedback_message, node=behaviour.name, status=behaviour.status.value)
+        if behaviour.status == Status.FAILURE and not self._failure_seen:
+            self._failure_seen = True
+            self.ctx.last_failure = f"{behaviour.name}: {behaviour.feedback_message}"
+
+
+def deepest_running(root: py_trees.behaviour.Behaviour) -> str:
+    """The name of the innermost running node (the phase shown by ``status``)."""
+    tip = root.tip()
+    return tip.name if tip is not None and tip.status == Status.RUNNING else ""
+
+
+class HandoverRun:
+    """One handover: the tree, ticked until it ends; cancelling it stops the arm."""
+
+    def __init__(self, ctx: HandoverContext) -> None:
+        self.ctx = ctx
+        self.root = build_tree(ctx)
+        self.tree = py_trees.trees.BehaviourTree(self.root)
+        self.tree.add_visitor(TransitionReporter(ctx))
+
+    @property
+    def phase(self) -> str:
+        return deepest_running(self.root)
+
+    async def run(self) -> str:
+        """Tick until the tree ends; returns the outcome (``succeeded`` or ``aborted``)."""
+        ctx = self.ctx
+        t0 = time.monotonic()
+        try:
+            while True:
+                self.tree.tick()
+                if self.root.status != Status.RUNNING:
+                    break
+                await asyncio.sleep(ctx.config.tick_period_s)
+        finally:
+            if self.root.status == Status.RUNNING:  # cancelled from outside
+                self.root.stop(Status.INVALID)
+                ctx.motion.stop("handover cancelled")
+                ctx.outcome, ctx.reason = "aborted", "cancelled"
+        log.info("handover %s %s in %.2f s %s", ctx.command.handover_id, ctx.outcome, time.monotonic() - t0,
+                 ctx.reason)
+        return ctx.outcome

@@ -1,0 +1,81 @@
+"""A scripted plan source for the bridge's tests: minimum-jerk trajectories between fixed
+configurations, failures on demand. It stands where the pipeline client stands in production."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
+from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
+from services.robot_bridge.tree import PlanFailed, PlanRequest
+from shared.wire.bridge import HandoverMotion, HandoverPlan
+from shared.wire.common import JointTrajectory
+
+PLANNER_SOURCE = "grasp-planner/test"
+PLANNER_KEY = "aft/r1/grasp-planner/rpc/plan_trajectory"
+
+Q_PREGRASP = PANDA_READY_Q + np.array([0.2, 0.25, 0.0, 0.2, 0.0, -0.05, 0.0])
+Q_GRASP = Q_PREGRASP + np.array([0.0, 0.1, 0.0, 0.1, 0.0, 0.0, 0.0])
+Q_LIFT = Q_PREGRASP
+Q_PERSON = PANDA_READY_Q + np.array([1.2, 0.1, 0.0, 0.3, 0.0, 0.1, 0.0])
+Q_PRESENT = Q_PERSON + np.array([0.0, 0.15, 0.0, 0.2, 0.0, 0.0, 0.0])
+#: Where the scripted person's hand is: 10 cm beyond the presented TCP.
+HAND_WORLD = panda_tcp_pose(Q_PRESENT)[:3, 3] + np.array([0.0, 0.1, 0.0])
+
+
+def min_jerk(q0: np.ndarray, q1: np.ndarray, duration_s: float = 0.2, n: int = 21, *, plan_id: str = "p",
+             label: str = "", valid_for_s: float = 30.0) -> JointTrajectory:
+    """A rest-to-rest minimum-jerk trajectory, slowed down as needed to stay within the Panda limits."""
+    dq = np.asarray(q1, dtype=np.float64) - np.asarray(q0, dtype=np.float64)
+    a = np.abs(dq)
+    duration_s = max(duration_s, float((1.875 * a / PANDA_LIMITS.qd_max).max()) * 1.05,
+                     float(np.sqrt(5.7735 * a / PANDA_LIMITS.qdd_max).max()) * 1.05)
+    t = np.linspace(0.0, duration_s, n)
+    s = t / duration_s
+    pos = 10 * s**3 - 15 * s**4 + 6 * s**5
+    vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s
+    acc = (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2
+    return JointTrajectory(plan_id=plan_id, joint_names=list(PANDA_JOINT_NAMES), t_s=t,
+                           q=q0 + pos[:, None] * dq, qd=vel[:, None] * dq, qdd=acc[:, None] * dq,
+                           valid_until_ns=time.time_ns() + int(valid_for_s * 1e9), label=label)
+
+
+@dataclass
+class ScriptedPlanSource:
+    """Plans the fixed configurations above from the robot's actual start; the first ``fail_plans``
+    plan requests fail (retryable), as do all of them while ``always_fail``."""
+
+    fail_plans: int = 0
+    always_fail: bool = False
+    source: str = PLANNER_SOURCE
+    key: str = PLANNER_KEY
+    duration_s: float = 0.2
+    plan_calls: int = 0
+    handover_calls: int = 0
+    requests: list[PlanRequest] = field(default_factory=list)
+
+    async def plan(self, request: PlanRequest) -> HandoverPlan:
+        self.plan_calls += 1
+        self.requests.append(request)
+        if self.always_fail or self.plan_calls <= self.fail_plans:
+            raise PlanFailed("UNAVAILABLE", f"scripted failure {self.plan_calls}")
+        pid = f"plan-{self.plan_calls}"
+        d = self.duration_s
+        return HandoverPlan(
+            plan_id=pid, T_world_grasp=panda_tcp_pose(Q_GRASP), width_m=0.03,
+            T_world_handover=panda_tcp_pose(Q_PERSON),
+            approach=min_jerk(request.q_start, Q_PREGRASP, d, plan_id=pid, label="approach"),
+            grasp=min_jerk(Q_PREGRASP, Q_GRASP, d, plan_id=pid, label="grasp"),
+            lift=min_jerk(Q_GRASP, Q_LIFT, d, plan_id=pid, label="lift"),
+            to_person=min_jerk(Q_LIFT, Q_PERSON, d, plan_id=pid, label="to_person"),
+            source=self.source, key=self.key)
+
+    async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
+        self.handover_calls += 1
+        d = self.duration_s
+        return HandoverMotion(present=min_jerk(q_start, Q_PRESENT, d, plan_id=plan.plan_id, label="present"),
+                              retreat=min_jerk(Q_PRESENT, Q_PERSON, d, plan_id=plan.plan_id, label="retreat"),
+                              T_world_handover=panda_tcp_pose(Q_PRESENT), source=self.source, key=self.key)
