@@ -138,6 +138,7 @@ class _Endpoint:
     semaphore: asyncio.Semaphore
     stats: EndpointStats = field(default_factory=EndpointStats)
     queryable: Any = None
+    instance_queryable: Any = None
 
 
 class Subscription:
@@ -203,6 +204,8 @@ class Bus:
         self._watchers: list[Any] = []
         self._tasks: set[asyncio.Task[Any]] = set()
         self._closed = False
+        self._instances: dict[str, dict[str, int]] = {}
+        self._round_robin = 0
 
     # ---- lifecycle ----------------------------------------------------------------------------------
 
@@ -225,8 +228,9 @@ class Bus:
             return
         self._closed = True
         for ep in self.endpoints.values():
-            with contextlib.suppress(Exception):
-                ep.queryable.undeclare()
+            for queryable in (ep.queryable, ep.instance_queryable):
+                with contextlib.suppress(Exception):
+                    queryable.undeclare()
         if self._tasks:
             _, pending = await asyncio.wait(set(self._tasks), timeout=2.0)
             for task in pending:
@@ -246,17 +250,56 @@ class Bus:
 
     async def call(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
                    robot: str | None = None, key: str | None = None) -> Any:
-        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass."""
+        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass.
+
+        With several live instances of the service (liveliness), each call goes to the one with the
+        fewest calls in flight from this bus, on its instance key; zenoh alone would send every
+        query to the same replica.
+        """
         timeout_s = channel.timeout_s if timeout_s is None else timeout_s
-        key = key or channel.key(robot or self.robot)
+        base = channel.key(robot or self.robot)
+        instance = self._pick_instance(channel.service) if key is None and robot in (None, self.robot) else None
         deadline_ns = time.time_ns() + int(timeout_s * 1e9)
         payload = encode(request, deadline_ns=deadline_ns, src=self.src)
-        data = await self.request_raw(key, payload, timeout_s)
+        if instance is None:
+            data = await self.request_raw(key or base, payload, timeout_s)
+        else:
+            load = self._instances[channel.service]
+            load[instance] = load.get(instance, 0) + 1
+            try:
+                data = await self.request_raw(f"{base}/{instance}", payload, timeout_s)
+            except NoResponder:  # the instance left between liveliness and the call
+                data = await self.request_raw(base, payload, max(0.05, (deadline_ns - time.time_ns()) / 1e9))
+            finally:
+                if instance in load:
+                    load[instance] -= 1
         try:
             reply, _ = decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
         except CodecError as exc:
-            raise BadReply(f"{key}: {exc.message}", details=exc.details) from None
+            raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
         return reply
+
+    def _pick_instance(self, service: str) -> str | None:
+        """The least-loaded live instance of ``service`` when there are several, else ``None``."""
+        load = self._instances.get(service)
+        if load is None:
+            load = self._instances[service] = {}
+
+            def on_change(alive: bool, svc: str, instance: str) -> None:
+                if alive:
+                    load.setdefault(instance, 0)
+                else:
+                    load.pop(instance, None)
+
+            self.watch_alive(on_change, service=service)
+            return None
+        if len(load) < 2:
+            return None
+        self._round_robin += 1
+        names = sorted(load)
+        start = self._round_robin % len(names)
+        rotated = names[start:] + names[:start]
+        return min(rotated, key=lambda n: load[n])
 
     async def request_raw(self, key: str, payload: bytes, timeout_s: float) -> bytes:
         """Send raw bytes to ``key``; return the first ok reply's bytes or raise a typed error."""
@@ -327,6 +370,9 @@ class Bus:
         # a Python relay thread would add one more hop to every request.
         handler = zenoh.handlers.Callback(on_query, indirect=False)
         ep.queryable = self.session.declare_queryable(key, handler, complete=True)
+        # the instance key lets a caller pick this replica (see :meth:`call`)
+        ep.instance_queryable = self.session.declare_queryable(
+            f"{key}/{self.settings.instance}", zenoh.handlers.Callback(on_query, indirect=False), complete=True)
         self.endpoints[key] = ep
         return ep.stats
 
@@ -369,7 +415,9 @@ class Bus:
                     reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
             if not isinstance(reply, ep.channel.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
-            query.reply(ep.key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
+            asked = str(query.key_expr)  # the base key or this instance's key; replies must match it
+            query.reply(asked if "*" not in asked else ep.key, encode(reply, id=meta.id, src=self.src),
+                        encoding=ENCODING)
             stats.served += 1
         except CodecError as exc:
             self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))

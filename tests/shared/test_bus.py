@@ -182,3 +182,38 @@ async def test_server_process_stops_cleanly_on_sigterm():
     server = spawn_echo([], [ep])
     server.terminate()
     assert server.wait(10) == 0
+
+
+async def test_calls_spread_over_replicas_and_survive_one_dying():
+    async with router() as ep:
+        replicas = [subprocess.Popen([sys.executable, "-m", "tests.procs.echo_server", "--connect", ep, "--listen",
+                                      "tcp/127.0.0.1:0", "--instance", f"e{i}"], cwd=REPO, stdout=subprocess.PIPE)
+                    for i in range(2)]
+        try:
+            for proc in replicas:
+                assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
+            async with await Bus.open(BusSettings(mode="client", connect=[ep]), "t") as bus:
+                await wait_for_key(bus)
+                assert await poll_alive(bus, lambda alive: len(alive) == 2)
+                answered_by: list[str] = []
+                original = bus.request_raw
+
+                async def recording(key: str, payload: bytes, timeout_s: float) -> bytes:
+                    answered_by.append(key.rsplit("/", 1)[-1])
+                    return await original(key, payload, timeout_s)
+
+                bus.request_raw = recording  # type: ignore[method-assign]
+                for _ in range(3):  # the first calls may precede the liveliness history
+                    await bus.call(BENCH_ECHO, Echo(data=b"warm"))
+                answered_by.clear()
+                await asyncio.gather(*(bus.call(BENCH_ECHO, Echo(data=b"x")) for _ in range(60)))
+                assert 15 <= answered_by.count("e0") <= 45 and answered_by.count("e0") + answered_by.count("e1") == 60
+                replicas[0].send_signal(signal.SIGKILL)
+                replicas[0].wait(5)
+                replies = await asyncio.gather(*(bus.call(BENCH_ECHO, Echo(data=b"y")) for _ in range(20)))
+                assert all(r.data == b"y" for r in replies)
+        finally:
+            for proc in replicas:
+                if proc.poll() is None:
+                    proc.terminate()
+                proc.wait(10)
