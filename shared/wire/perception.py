@@ -93,11 +93,12 @@ class SegmentReply(WireModel):
     ``colours`` (RGB in [0, 1]); ``pixel_index`` (N,) int32 is each point's ``row * W + col``.
     ``principal_axis_world`` (3,) unit vector (sign: its largest component is positive);
     ``length_m`` the extent along it. ``regions`` are ordered along the axis, their
-    ``point_indices`` index these clouds. ``mask`` (H, W) bool: every object pixel with valid depth
-    (before downsampling); ``bbox_xyxy`` its box. ``table_plane_world`` (4,) ``[a, b, c, d]`` with
-    ``a x + b y + c z + d = 0``, unit normal pointing to the camera side (``None`` where the
-    segmenter did not fit one). ``candidates``: the clusters the choice was made among, with
-    ``choice_reason``; ``choice_ambiguous`` when the query could not tell them apart.
+    ``point_indices`` index these clouds. ``mask`` (H, W) bool: the object's pixels (before
+    downsampling; with the depth holes it encloses); ``bbox_xyxy`` its box.
+    ``table_plane_world`` (4,) ``[a, b, c, d]`` with ``a x + b y + c z + d = 0``, unit normal
+    pointing to the camera side (``None`` where the segmenter did not fit one). ``candidates``: the
+    clusters the choice was made among, with ``choice_reason``; ``choice_ambiguous`` when the query
+    could not tell them apart. ``camera_position_world`` (3,): where the normals point to.
     """
 
     segmenter: str

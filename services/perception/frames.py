@@ -1,0 +1,97 @@
+"""Validation of an RGB-D frame and its back-projection into a camera-frame cloud."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from services.perception.cloud import back_project
+from services.perception.errors import PerceptionError
+from shared.wire.common import Frame
+from shared.wire.perception import PerceptionErrorCode
+
+#: Fewer valid depth pixels than this and there is nothing to segment.
+MIN_VALID_PIXELS = 200
+#: Depth beyond this (metres) is treated as no return.
+MAX_DEPTH_M = 10.0
+
+
+@dataclass(frozen=True)
+class FrameView:
+    """A validated frame and the cloud of its valid depth pixels.
+
+    ``valid`` (H, W) bool: finite depth in (0, MAX_DEPTH_M]; ``pixel_index`` (N,) int64 flat index
+    ``row * W + col`` of each valid pixel; ``points_camera`` (N, 3) float32 their back-projection;
+    ``mask`` is the frame's own object mask, if any.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_world_camera: np.ndarray
+    mask: np.ndarray | None
+    valid: np.ndarray
+    pixel_index: np.ndarray
+    points_camera: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.depth.shape  # type: ignore[return-value]
+
+    def colours(self, rows: np.ndarray) -> np.ndarray:
+        """(M,) rows of the cloud -> (M, 3) float32 RGB in [0, 1]."""
+        return self.rgb.reshape(-1, 3)[self.pixel_index[rows]].astype(np.float32) / np.float32(255)
+
+    @property
+    def camera_position_world(self) -> np.ndarray:
+        return self.T_world_camera[:3, 3].copy()
+
+
+def _invalid(message: str, **details: object) -> PerceptionError:
+    return PerceptionError(PerceptionErrorCode.INVALID_FRAME, message, **details)
+
+
+def check_geometry(frame: Frame) -> None:
+    """Raise ``INVALID_FRAME`` for inconsistent sizes, intrinsics or camera pose."""
+    h, w = frame.depth.shape
+    if h < 8 or w < 8:
+        raise _invalid(f"depth image of {h}x{w} pixels is too small")
+    if frame.rgb.shape[:2] != (h, w):
+        raise _invalid(f"rgb is {frame.rgb.shape[1]}x{frame.rgb.shape[0]} but depth is {w}x{h}",
+                       rgb_shape=list(frame.rgb.shape), depth_shape=[h, w])
+    if frame.mask is not None and frame.mask.shape != (h, w):
+        raise _invalid(f"mask is {frame.mask.shape[1]}x{frame.mask.shape[0]} but depth is {w}x{h}",
+                       mask_shape=list(frame.mask.shape), depth_shape=[h, w])
+    K = frame.K
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1 and K[1, 0] == K[2, 0] == K[2, 1] == 0):
+        raise _invalid("K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", K=K.tolist())
+    T = frame.T_world_camera
+    R = T[:3, :3]
+    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
+            and np.allclose(T[3], [0, 0, 0, 1])):
+        raise _invalid("T_world_camera is not a rigid transform", T_world_camera=T.tolist())
+
+
+def view_frame(frame: Frame) -> FrameView:
+    """Validate ``frame`` and back-project its valid depth; raises :class:`PerceptionError`."""
+    check_geometry(frame)
+    depth = frame.depth
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0) & (depth <= MAX_DEPTH_M)
+    n_valid = int(valid.sum())
+    if n_valid < MIN_VALID_PIXELS:
+        raise PerceptionError(PerceptionErrorCode.NO_VALID_DEPTH,
+                              f"only {n_valid} of {depth.size} depth pixels are valid (finite, > 0)",
+                              n_valid=n_valid, n_pixels=int(depth.size))
+    pixel_index = np.flatnonzero(valid)
+    points = back_project(depth, frame.K, pixel_index)
+    return FrameView(rgb=frame.rgb, depth=depth, K=frame.K, T_world_camera=frame.T_world_camera,
+                     mask=frame.mask, valid=valid, pixel_index=pixel_index, points_camera=points)
+
+
+def fill_depth_holes(mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``mask`` (H, W) bool plus the pixels without depth (``~valid``) it encloses: a sensor gives
+    no return inside many objects (a mug's dark inside) though they are the object's pixels."""
+    return mask | (ndimage.binary_fill_holes(mask) & ~valid)

@@ -1,0 +1,100 @@
+"""Coarse regions of the object along its principal axis, with a geometric description each.
+
+The object is cut into ``n`` slabs of equal length along the axis (paper Sec. 3.2.2 ii); slabs no
+point falls in are left out, so fewer than ``n`` regions may come back. Each region's numbers
+(length, width, thickness, flatness, off-axis distance, surface curvature, colour) go into a short sentence the
+reasoner reads next to the region's image crop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.perception.candidates import colour_name
+from shared.wire.common import Region
+
+
+def region_edges(axial_m: np.ndarray, n_regions: int) -> np.ndarray:
+    """(n_regions + 1,) slab boundaries spanning ``axial_m`` (N,) evenly from its min to its max."""
+    return np.linspace(float(axial_m.min()), float(axial_m.max()), n_regions + 1)
+
+
+def assign_regions(axial_m: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(N,) slab index in ``[0, len(edges) - 2]`` of each axial coordinate (ends included)."""
+    return np.clip(np.searchsorted(edges, axial_m, side="right") - 1, 0, len(edges) - 2)
+
+
+def _extent(values: np.ndarray) -> float:
+    """Robust extent (2nd to 98th percentile) of ``values``."""
+    return float(np.percentile(values, 98) - np.percentile(values, 2)) if len(values) > 1 else 0.0
+
+
+def normal_coherence(normals: np.ndarray) -> float:
+    """Length of the mean unit normal: 1 for a flat patch, lower the more the surface curves."""
+    return float(np.linalg.norm(normals.mean(axis=0)))
+
+
+def _surface_words(coherence: float) -> str:
+    return "flat" if coherence >= 0.9 else "gently curved" if coherence >= 0.7 else "curved"
+
+
+def describe(region: Region, n_regions: int, length_m: float, widest_m: float, coherence: float) -> str:
+    """One sentence about ``region`` for the reasoner (centimetres and the ratios of the knowledge
+    table: width relative to the widest region, flatness = thinner / wider cross-section extent)."""
+    cm = 100.0
+    where = ("one end" if region.index == 0 else "the other end" if region.index == n_regions - 1
+             else "middle")
+    wide, thin = max(region.width_m, region.thickness_m), min(region.width_m, region.thickness_m)
+    return (f"region {region.index + 1} of {n_regions} ({where}; {region.axial_start_m * cm:+.1f} to "
+            f"{region.axial_end_m * cm:+.1f} cm along the {length_m * cm:.1f} cm axis): "
+            f"{(region.axial_end_m - region.axial_start_m) * cm:.1f} cm long, "
+            f"{region.width_m * cm:.1f} cm wide ({region.width_m / max(widest_m, 1e-6):.0%} of the widest), "
+            f"{region.thickness_m * cm:.1f} cm thick (flatness {thin / max(wide, 1e-6):.2f}), "
+            f"centre {region.off_axis_m * cm:.1f} cm off the axis, {_surface_words(coherence)} surface "
+            f"(normal coherence {coherence:.2f}), {region.point_fraction:.0%} of the points, "
+            f"{colour_name(region.mean_rgb)}")
+
+
+@dataclass(frozen=True)
+class RegionCut:
+    """The non-empty ``regions`` ordered along the axis (``index`` renumbered 0..), the slab
+    ``edges`` (n_regions + 1,) in metres along the axis from the centroid, and ``slabs``: the slab
+    each region came from (``regions[i]`` is slab ``slabs[i]``)."""
+
+    regions: list[Region]
+    edges: np.ndarray
+    slabs: list[int]
+
+
+def build_regions(points_world: np.ndarray, normals_world: np.ndarray, colours: np.ndarray,
+                  centroid: np.ndarray, axes: np.ndarray, n_regions: int) -> RegionCut:
+    """Cut the cloud (N, 3) along ``axes[0]`` into ``n_regions`` slabs of equal length.
+
+    ``centroid`` (3,) and ``axes`` (3, 3) are the cloud's PCA (rows: principal, second, third
+    direction); regions run from the axis's negative end. Crops are not set here.
+    """
+    local = (points_world.astype(np.float64) - centroid) @ axes.T
+    edges = region_edges(local[:, 0], n_regions)
+    slab = assign_regions(local[:, 0], edges)
+    n = len(points_world)
+    slabs = [k for k in range(n_regions) if np.any(slab == k)]
+    regions, coherences = [], []
+    for index, k in enumerate(slabs):
+        members = np.flatnonzero(slab == k)
+        start, end = float(edges[k]), float(edges[k + 1])
+        centre = points_world[members].astype(np.float64).mean(axis=0)
+        offset = centre - centroid
+        off_axis = float(np.linalg.norm(offset - (offset @ axes[0]) * axes[0]))
+        regions.append(Region(
+            index=index, centre_world=centre, point_indices=members.astype(np.int32),
+            axial_start_m=start, axial_end_m=end, width_m=_extent(local[members, 1]),
+            thickness_m=_extent(local[members, 2]), off_axis_m=off_axis,
+            point_fraction=len(members) / n, mean_rgb=[float(c) for c in colours[members].mean(axis=0)]))
+        coherences.append(normal_coherence(normals_world[members]))
+    length_m = float(edges[-1] - edges[0])
+    widest_m = max(r.width_m for r in regions)
+    for region, coherence in zip(regions, coherences, strict=True):
+        region.description = describe(region, len(regions), length_m, widest_m, coherence)
+    return RegionCut(regions, edges, slabs)

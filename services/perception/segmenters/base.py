@@ -1,0 +1,77 @@
+"""The segmenter interface and its registry."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from services.perception.errors import PerceptionError
+from services.perception.frames import FrameView
+from services.perception.settings import PerceptionSettings
+from shared.wire.perception import Candidate, PerceptionErrorCode
+
+
+@dataclass(frozen=True)
+class Query:
+    """What to look for: the object's name and, optionally, the task sentence (may hold cues)."""
+
+    object_name: str
+    task_text: str = ""
+
+
+@dataclass
+class Segmentation:
+    """A segmenter's answer.
+
+    ``mask`` (H, W) bool: the object's pixels, all with valid depth; ``plane_camera`` (4,) the
+    support plane in the camera frame (unit normal toward the camera) or ``None``;
+    ``candidates`` the clusters considered, ``chosen`` the index of the object among them.
+    """
+
+    mask: np.ndarray
+    plane_camera: np.ndarray | None = None
+    candidates: list[Candidate] = field(default_factory=list)
+    chosen: int | None = None
+    reason: str = ""
+    ambiguous: bool = False
+
+
+class Segmenter(Protocol):
+    """Finds the queried object's pixels in a frame; raises :class:`PerceptionError` when it cannot."""
+
+    name: str
+
+    def segment(self, view: FrameView, query: Query) -> Segmentation: ...
+
+
+SegmenterFactory = Callable[[PerceptionSettings], Segmenter]
+
+_REGISTRY: dict[str, SegmenterFactory] = {}
+
+
+def register(name: str) -> Callable[[SegmenterFactory], SegmenterFactory]:
+    """Register a factory ``(settings) -> Segmenter`` under ``name``."""
+
+    def add(factory: SegmenterFactory) -> SegmenterFactory:
+        _REGISTRY[name] = factory
+        return factory
+
+    return add
+
+
+def names() -> list[str]:
+    """Registered segmenter names."""
+    return sorted(_REGISTRY)
+
+
+def create(name: str, settings: PerceptionSettings) -> Segmenter:
+    """Build the segmenter ``name``; raises ``UNKNOWN_SEGMENTER`` or the factory's own
+    ``SEGMENTER_UNAVAILABLE``."""
+    factory = _REGISTRY.get(name)
+    if factory is None:
+        raise PerceptionError(PerceptionErrorCode.UNKNOWN_SEGMENTER,
+                              f"no segmenter {name!r}; known: {', '.join(names())}", known=names())
+    return factory(settings)

@@ -1,0 +1,134 @@
+"""The default segmenter: support-plane removal, voxel clustering, choice of the queried cluster."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from services.perception.candidates import choose, summarise
+from services.perception.clusters import label_clusters
+from services.perception.errors import PerceptionError
+from services.perception.frames import FrameView
+from services.perception.plane import SupportPlane, fit_support_plane
+from services.perception.segmenters.base import Query, Segmentation, register
+from services.perception.settings import PerceptionSettings
+from shared.wire.perception import PerceptionErrorCode
+
+#: Depth noise multiples above the table below which a point counts as table.
+NOISE_SIGMAS = 4.0
+#: A resting object's lowest point is at most this far above the table.
+MAX_BASE_GAP_M = 0.04
+#: Colour samples of the object and of the table that vote on the pixels of the object's base.
+COLOUR_SAMPLES = 96
+#: Pixel rings the object's base may grow by into the band near the table.
+MAX_GROW_PX = 12
+
+
+def up_in_camera(T_world_camera: np.ndarray) -> np.ndarray | None:
+    """World +z in the camera frame, or ``None`` where the pose is the identity (unknown)."""
+    if np.allclose(T_world_camera, np.eye(4)):
+        return None
+    return T_world_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
+def table_plane(view: FrameView, distance_m: float, rows: np.ndarray | None = None) -> SupportPlane | None:
+    """The support plane of the view's cloud (or of its ``rows``), preferring horizontal planes."""
+    points = view.points_camera if rows is None else view.points_camera[rows]
+    return fit_support_plane(points, up_camera=up_in_camera(view.T_world_camera), distance_m=distance_m)
+
+
+def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, *, seed: int = 0) -> np.ndarray:
+    """Add to the object's ``rows`` the pixels of its base that depth alone gives to the table.
+
+    Points less than the noise band above the table cannot be told from it by height. A pixel of
+    ``band`` (N,) bool (valid pixels within the band) joins the object when it touches the object
+    in the image (grown ring by ring, at most :data:`MAX_GROW_PX`) and its colour's nearest
+    neighbour among samples of the object and of the nearby table is an object sample. Where the
+    object has the table's colour nothing is added. Returns the enlarged rows (sorted).
+    """
+    h, w = view.shape
+    mask = np.zeros(view.shape, dtype=bool)
+    mask.flat[view.pixel_index[rows]] = True
+    ys, xs = np.nonzero(mask)
+    pad = 2 * MAX_GROW_PX
+    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
+    row_image = np.full(h * w, -1, dtype=np.int64)
+    row_image[view.pixel_index] = np.arange(len(view.pixel_index))
+    window_rows = row_image.reshape(h, w)[y0:y1, x0:x1]
+    window_band = np.zeros(window_rows.shape, dtype=bool)
+    inside = window_rows >= 0
+    window_band[inside] = band[window_rows[inside]]
+    window_mask = mask[y0:y1, x0:x1]
+    near = ndimage.binary_dilation(window_mask, iterations=MAX_GROW_PX)
+    table_far = window_band & ~ndimage.binary_dilation(near, iterations=MAX_GROW_PX // 2)
+    reachable = window_band & near & ~window_mask
+    if not reachable.any() or not table_far.any():
+        return rows
+    rng = np.random.default_rng(seed)
+    object_colours = view.colours(rng.choice(rows, min(COLOUR_SAMPLES, len(rows)), replace=False))
+    table_rows = window_rows[table_far]
+    table_colours = view.colours(rng.choice(table_rows, min(COLOUR_SAMPLES, len(table_rows)), replace=False))
+    samples = np.concatenate([object_colours, table_colours])
+    test_rows = window_rows[reachable]
+    test = view.colours(test_rows)
+    nearest = np.argmin((samples**2).sum(axis=1) - 2.0 * test @ samples.T, axis=1)  # + |test|^2: same argmin
+    objectish = np.zeros(window_rows.shape, dtype=bool)
+    objectish[reachable] = nearest < len(object_colours)
+    grown = ndimage.binary_propagation(window_mask, structure=np.ones((3, 3), dtype=bool),
+                                       mask=window_mask | (objectish & near))
+    return np.union1d(rows, window_rows[grown & ~window_mask])
+
+
+class DepthSegmenter:
+    """Table plane by RANSAC, points above it clustered on a voxel grid, the query's cluster chosen."""
+
+    name = "depth"
+
+    def __init__(self, settings: PerceptionSettings) -> None:
+        self.settings = settings
+
+    def segment(self, view: FrameView, query: Query) -> Segmentation:
+        s = self.settings
+        plane = table_plane(view, s.plane_distance_m)
+        if plane is None:
+            raise PerceptionError(PerceptionErrorCode.NO_SUPPORT_PLANE,
+                                  "no horizontal support plane found in the depth")
+        heights = plane.heights(view.points_camera)
+        band_m = max(s.min_height_m, NOISE_SIGMAS * plane.noise_m)
+        above = np.flatnonzero((heights > band_m) & (heights < s.max_object_size_m))
+        in_band = np.abs(heights) <= band_m
+        labels = label_clusters(view.points_camera[above], s.cluster_voxel_m, min_points=s.min_object_points)
+        n_clusters = int(labels.max()) + 1 if len(labels) else 0
+        candidates, rejected = [], []
+        for label in range(n_clusters):
+            rows = above[labels == label]
+            c = summarise(view, rows, plane, len(candidates))
+            base_gap_m = float(np.percentile(heights[rows], 1))
+            if max(c.length_m, c.height_m) > s.max_object_size_m:
+                rejected.append(f"{c.length_m:.2f} m long, larger than an object")
+            elif base_gap_m > MAX_BASE_GAP_M:
+                rejected.append(f"floating {base_gap_m:.2f} m above the table")
+            else:
+                candidates.append((c, rows))
+        if not candidates:
+            raise PerceptionError(
+                PerceptionErrorCode.NO_OBJECT,
+                f"no object above the table ({len(above)} points above it; clusters set aside: "
+                f"{'; '.join(rejected) or 'none of at least ' + str(s.min_object_points) + ' points'})",
+                points_above_table=len(above), rejected=rejected, table_noise_m=plane.noise_m)
+        choice = choose([c for c, _ in candidates], query.object_name, query.task_text)
+        for i, (c, _) in enumerate(candidates):
+            c.score = choice.scores[i]
+            c.chosen = i == choice.chosen
+        rows = grow_base_by_colour(view, candidates[choice.chosen][1], in_band)
+        mask = np.zeros(view.shape, dtype=bool)
+        mask.flat[view.pixel_index[rows]] = True
+        reason = choice.reason + (f" ({len(rejected)} other clusters set aside)" if rejected else "")
+        return Segmentation(mask=mask, plane_camera=plane.plane, candidates=[c for c, _ in candidates],
+                            chosen=choice.chosen, reason=reason, ambiguous=choice.ambiguous)
+
+
+@register("depth")
+def _make(settings: PerceptionSettings) -> DepthSegmenter:
+    return DepthSegmenter(settings)

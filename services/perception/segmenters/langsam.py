@@ -1,0 +1,106 @@
+"""The ``langsam`` segmenter: an adapter for LangSAM (GroundingDINO boxes + SAM 2 masks from text).
+
+It loads only where the ``lang_sam`` package and its weights are present locally (it never
+downloads: the Hugging Face hub is put offline); otherwise creating it raises
+``SEGMENTER_UNAVAILABLE`` with what is missing. Each detected mask is cleaned of table pixels
+(by the support plane) and of stray pixels (largest 3-D cluster); the most confident one wins.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+from typing import Any
+
+import numpy as np
+
+from services.perception.candidates import summarise
+from services.perception.clusters import label_clusters
+from services.perception.errors import PerceptionError
+from services.perception.frames import FrameView
+from services.perception.segmenters.base import Query, Segmentation, register
+from services.perception.segmenters.depth import NOISE_SIGMAS, table_plane
+from services.perception.segmenters.mask import rows_in_mask
+from services.perception.settings import PerceptionSettings
+from shared.wire.perception import PerceptionErrorCode
+
+log = logging.getLogger(__name__)
+
+
+def _unavailable(message: str) -> PerceptionError:
+    return PerceptionError(PerceptionErrorCode.SEGMENTER_UNAVAILABLE, message)
+
+
+class LangSamSegmenter:
+    """Open-vocabulary masks from the object name; see the module docstring."""
+
+    name = "langsam"
+
+    def __init__(self, settings: PerceptionSettings) -> None:
+        self.settings = settings
+        if importlib.util.find_spec("lang_sam") is None:
+            raise _unavailable("the langsam segmenter needs the lang_sam package "
+                               "(pip install lang-sam) and its weights in the local cache")
+        checkpoint = settings.langsam_checkpoint
+        if checkpoint is not None and not checkpoint.is_file():
+            raise _unavailable(f"LangSAM checkpoint {checkpoint} (AFT_PERCEPTION_LANGSAM_CHECKPOINT) not found")
+        os.environ["HF_HUB_OFFLINE"] = "1"
+        os.environ["TRANSFORMERS_OFFLINE"] = "1"
+        try:
+            from lang_sam import LangSAM
+
+            self.model: Any = LangSAM(sam_type=settings.langsam_sam_type,
+                                      ckpt_path=None if checkpoint is None else str(checkpoint))
+        except Exception as exc:  # missing weights surface as many exception types
+            raise _unavailable(f"LangSAM could not load its weights offline: {type(exc).__name__}: {exc}") from exc
+        log.info("LangSAM %s loaded", settings.langsam_sam_type)
+
+    def _masks(self, rgb: np.ndarray, prompt: str) -> tuple[np.ndarray, np.ndarray]:
+        """(K, H, W) bool masks and (K,) scores for ``prompt``."""
+        from PIL import Image
+
+        result = self.model.predict([Image.fromarray(rgb)], [prompt],
+                                    box_threshold=self.settings.langsam_box_threshold)[0]
+        masks = np.asarray(result.get("masks", []), dtype=bool).reshape(-1, *rgb.shape[:2])
+        scores = np.asarray(result.get("scores", np.ones(len(masks))), dtype=np.float64).reshape(-1)
+        return masks, scores
+
+    def segment(self, view: FrameView, query: Query) -> Segmentation:
+        masks, scores = self._masks(view.rgb, query.object_name)
+        if len(masks) == 0:
+            raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"LangSAM found no {query.object_name!r}")
+        outside = np.flatnonzero(~masks.any(axis=0).reshape(-1)[view.pixel_index])
+        plane = table_plane(view, self.settings.plane_distance_m, outside)
+        candidates, kept_rows = [], []
+        for mask, score in zip(masks, scores, strict=True):
+            rows = rows_in_mask(view, mask)
+            if plane is not None:
+                band_m = max(self.settings.min_height_m, NOISE_SIGMAS * plane.noise_m)
+                rows = rows[plane.heights(view.points_camera[rows]) > band_m]
+            labels = label_clusters(view.points_camera[rows], self.settings.cluster_voxel_m)
+            rows = rows[labels == 0]
+            if len(rows) == 0:
+                continue
+            c = summarise(view, rows, plane, len(candidates))
+            c.score = float(score)
+            candidates.append(c)
+            kept_rows.append(rows)
+        if not candidates:
+            raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"LangSAM's {len(masks)} masks of "
+                                  f"{query.object_name!r} hold no valid depth above the table")
+        order = np.argsort([-c.score for c in candidates])
+        best = int(order[0])
+        candidates[best].chosen = True
+        mask = np.zeros(view.shape, dtype=bool)
+        mask.flat[view.pixel_index[kept_rows[best]]] = True
+        best_score = candidates[best].score
+        ambiguous = len(candidates) > 1 and candidates[int(order[1])].score > 0.9 * best_score
+        return Segmentation(mask=mask, plane_camera=None if plane is None else plane.plane,
+                            candidates=candidates, chosen=best, ambiguous=ambiguous,
+                            reason=f"LangSAM's most confident of {len(candidates)} masks (score {best_score:.2f})")
+
+
+@register("langsam")
+def _make(settings: PerceptionSettings) -> LangSamSegmenter:
+    return LangSamSegmenter(settings)

@@ -1,0 +1,78 @@
+"""Pure geometry of the perception stage, on known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.perception.cloud import (
+    back_project,
+    downsample_indices,
+    estimate_normals,
+    plane_to_world,
+    principal_axes,
+    transform_points,
+)
+from tests.perception.scenes import look_at
+
+K = np.array([[500.0, 0.0, 4.0], [0.0, 400.0, 3.0], [0.0, 0.0, 1.0]])
+
+
+def test_back_project_known_pixels():
+    depth = np.full((6, 8), 2.0, dtype=np.float32)
+    # pixel (row 3, col 4) is the principal point; (row 3, col 6) is 2 px right; (row 5, col 4) 2 px down
+    pts = back_project(depth, K, np.array([3 * 8 + 4, 3 * 8 + 6, 5 * 8 + 4]))
+    assert pts.dtype == np.float32
+    np.testing.assert_allclose(pts, [[0, 0, 2], [2 * 2 / 500, 0, 2], [0, 2 * 2 / 400, 2]], atol=1e-6)
+
+
+def test_transform_and_plane_to_world_agree():
+    T = look_at((0.5, 0.2, 0.6))
+    rng = np.random.default_rng(1)
+    world = np.c_[rng.uniform(-0.3, 0.3, (50, 2)), np.zeros(50)]  # on z = 0
+    camera = transform_points(np.linalg.inv(T), world)
+    n, d = np.linalg.svd(camera - camera.mean(0))[2][2], 0.0
+    d = -n @ camera.mean(0)
+    plane_world = plane_to_world(np.append(n, d), T)
+    np.testing.assert_allclose(np.abs(plane_world), [0, 0, 1, 0], atol=1e-9)
+    np.testing.assert_allclose(transform_points(T, camera), world, atol=1e-12)
+
+
+def test_downsample_is_bounded_unique_and_spread():
+    rng = np.random.default_rng(0)
+    # a dense patch and a sparse one: voxel selection keeps the sparse patch, not a random 1 %
+    dense = np.c_[rng.uniform(0, 0.1, (40_000, 2)), np.zeros(40_000)]
+    sparse = np.c_[rng.uniform(0.2, 0.3, (400, 2)), np.zeros(400)]
+    points = np.concatenate([dense, sparse]).astype(np.float32)
+    keep = downsample_indices(points, 3000)
+    assert 2700 <= len(keep) <= 3000
+    assert len(np.unique(keep)) == len(keep)
+    assert (keep >= 40_000).sum() > 150  # most of the sparse patch survives
+    assert len(downsample_indices(points[:100], 3000)) == 100
+
+
+@pytest.mark.parametrize("max_points", [64, 500, 5000])
+def test_downsample_respects_any_bound(max_points):
+    points = np.random.default_rng(2).normal(size=(20_000, 3)).astype(np.float32)
+    assert len(downsample_indices(points, max_points)) <= max_points
+
+
+def test_normals_of_a_plane_face_the_viewpoint():
+    rng = np.random.default_rng(3)
+    plane = np.c_[rng.uniform(-0.1, 0.1, (500, 2)), np.zeros(500)]
+    up = estimate_normals(plane, np.array([0.0, 0.0, 1.0]))
+    down = estimate_normals(plane, np.array([0.0, 0.0, -1.0]))
+    np.testing.assert_allclose(up, np.tile([0, 0, 1], (500, 1)), atol=1e-6)
+    np.testing.assert_allclose(down, -up, atol=1e-6)
+
+
+def test_principal_axes_of_a_rod():
+    rng = np.random.default_rng(4)
+    direction = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    points = np.outer(rng.uniform(-0.2, 0.2, 2000), direction) + rng.normal(0, 0.005, (2000, 3)) + [1, 2, 3]
+    centroid, axes, variances = principal_axes(points)
+    np.testing.assert_allclose(centroid, [1, 2, 3], atol=0.01)
+    assert abs(axes[0] @ direction) > 0.999
+    assert axes[0][np.argmax(np.abs(axes[0]))] > 0  # sign convention
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(axes) > 0 and variances[0] > variances[1] >= variances[2]
