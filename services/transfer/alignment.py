@@ -1,0 +1,197 @@
+"""Canonical alignment of a query cloud on an exemplar (paper Sec. 3.2.3 ii).
+
+Centre, scale and rotate the query so that the axis through its matched part centres lines up with
+the axis through the exemplar's corresponding part centres; the remaining roll about that axis (and
+the axis sign, when it comes from PCA) is chosen by the smallest one-sided chamfer distance of the
+query to the exemplar surface, with a few translation-only ICP steps per candidate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: Roll angles tried about the alignment axis.
+N_ROLL = 24
+#: Translation-only ICP steps per roll candidate.
+ICP_STEPS = 4
+#: Query points used in the roll search.
+SEARCH_POINTS = 512
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """``x_exemplar = scale * rotation @ x_query + translation``."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) -> (N, 3)."""
+        return self.scale * np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def matrix(self) -> np.ndarray:
+        """The (4, 4) homogeneous matrix."""
+        T = np.eye(4)
+        T[:3, :3] = self.scale * self.rotation
+        T[:3, 3] = self.translation
+        return T
+
+
+@dataclass(frozen=True)
+class AlignmentResult:
+    transform: Similarity
+    method: str
+    roll_deg: float
+    chamfer: float
+    axis_pairs: list[tuple[str, str]]
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking direction ``a`` to direction ``b``."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1 + 1e-9:  # opposite: half turn about any axis orthogonal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        return axis_angle(axis, np.pi)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: rotation (3, 3) by ``angle`` rad about ``axis``."""
+    k = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def principal_axis(points: np.ndarray) -> np.ndarray:
+    """Unit direction (3,) of largest variance."""
+    centred = points - points.mean(axis=0)
+    return np.linalg.svd(centred, full_matrices=False)[2][0]
+
+
+def part_centres(vertices: np.ndarray, part_labels: np.ndarray, part_names: list[str]) -> dict[str, np.ndarray]:
+    """Mean position (3,) of each labelled part present in ``part_labels`` (V,)."""
+    return {name: vertices[part_labels == i].mean(axis=0)
+            for i, name in enumerate(part_names) if (part_labels == i).any()}
+
+
+def _axis_pairs(pairs: list[tuple[str, str]], query_centres: dict[str, np.ndarray],
+                exemplar_centres: dict[str, np.ndarray]) -> list[tuple[str, str]]:
+    """The two usable pairs whose query centres lie farthest apart (or [] if none)."""
+    usable = [(q, e) for q, e in pairs if q in query_centres and e in exemplar_centres]
+    best: list[tuple[str, str]] = []
+    best_d = 1e-6
+    for i in range(len(usable)):
+        for j in range(i + 1, len(usable)):
+            dq = np.linalg.norm(query_centres[usable[i][0]] - query_centres[usable[j][0]])
+            de = np.linalg.norm(exemplar_centres[usable[i][1]] - exemplar_centres[usable[j][1]])
+            if min(dq, de) > best_d:
+                best, best_d = [usable[i], usable[j]], min(dq, de)
+    return best
+
+
+def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
+          query_centres: dict[str, np.ndarray] | None = None,
+          exemplar_centres: dict[str, np.ndarray] | None = None, n_roll: int = N_ROLL) -> AlignmentResult:
+    """The similarity taking ``query`` (N, 3) into the frame of ``exemplar`` (V, 3).
+
+    ``pairs`` are (query part, exemplar part) matches; the two whose centres are known and farthest
+    apart define the axis (``method="part_axis"``); without them the principal axes are matched,
+    both signs tried (``method="principal_axis"``). Scale = ratio of the extents along the axis.
+    """
+    q = np.asarray(query, dtype=np.float64)
+    x = np.asarray(exemplar, dtype=np.float64)
+    query_centres = query_centres or {}
+    exemplar_centres = exemplar_centres or {}
+    used = _axis_pairs(list(pairs), query_centres, exemplar_centres)
+    if used:
+        (qa, ea), (qb, eb) = used
+        axis_q = query_centres[qb] - query_centres[qa]
+        axis_e = exemplar_centres[eb] - exemplar_centres[ea]
+        signs = [1.0]
+        method = "part_axis"
+    else:
+        axis_q, axis_e = principal_axis(q), principal_axis(x)
+        signs = [1.0, -1.0]
+        method = "principal_axis"
+    axis_e = axis_e / np.linalg.norm(axis_e)
+    tree = cKDTree(x)
+    proj_e = x @ axis_e
+    mid_e = 0.5 * (proj_e.min() + proj_e.max())
+    perp_e = x.mean(axis=0) - (x.mean(axis=0) @ axis_e) * axis_e
+
+    rng = np.random.default_rng(0)
+    sample = q[rng.choice(len(q), SEARCH_POINTS, replace=False)] if len(q) > SEARCH_POINTS else q
+
+    def fit(R: np.ndarray, scale: float) -> tuple[float, np.ndarray]:
+        """Chamfer and translation of the rotated, scaled sample after translation-only ICP."""
+        y = scale * sample @ R.T
+        py = y @ axis_e
+        centre = y.mean(axis=0)
+        t = (mid_e - 0.5 * (py.min() + py.max())) * axis_e + perp_e - (centre - (centre @ axis_e) * axis_e)
+        for _ in range(ICP_STEPS):
+            _, idx = tree.query(y + t)
+            t = t + np.mean(x[idx] - (y + t), axis=0)
+        d, _ = tree.query(y + t)
+        return float(d.mean()), t
+
+    candidates = []  # (chamfer, roll, sign, scale, R0, t)
+    step = 2 * np.pi / n_roll
+    for sign in signs:
+        aq = sign * axis_q / np.linalg.norm(axis_q)
+        proj_q = q @ aq
+        scale = float(proj_e.max() - proj_e.min()) / max(float(proj_q.max() - proj_q.min()), 1e-9)
+        R0 = rotation_between(aq, axis_e)
+        for roll in np.arange(n_roll) * step:
+            score, t = fit(axis_angle(axis_e, roll) @ R0, scale)
+            candidates.append((score, roll, scale, R0, t))
+    candidates.sort(key=lambda c: c[0])
+    best = candidates[0]
+    for _, roll0, scale, R0, _ in candidates[:2]:  # refine the two best rolls finely
+        for roll in roll0 + np.linspace(-step / 2, step / 2, 15):
+            score, t = fit(axis_angle(axis_e, roll) @ R0, scale)
+            if score < best[0]:
+                best = (score, roll, scale, R0, t)
+    score, roll, scale, R0, t = best
+    R = axis_angle(axis_e, roll) @ R0
+    R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
+    roll_deg = float(np.degrees(roll)) % 360.0
+    return AlignmentResult(Similarity(R, t, scale), method, roll_deg, score, used)
+
+
+def _refine(q: np.ndarray, x: np.ndarray, tree: cKDTree, R: np.ndarray, t: np.ndarray, scale: float,
+            score: float, steps: int = 80, keep: float = 0.8, max_turn_deg: float = 30.0,
+            max_rescale: float = 0.15) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Trimmed similarity ICP (Umeyama) from ``(scale, R, t)`` on the query sample ``q``; kept only
+    where it lowers the chamfer, turns less than ``max_turn_deg`` and rescales by less than
+    ``max_rescale`` (rough part centres leave a few degrees and per cent)."""
+    R1, t1, s1 = R, t, scale
+    for _ in range(steps):
+        d, idx = tree.query(s1 * q @ R1.T + t1)
+        sel = d <= np.quantile(d, keep)
+        a, b = q[sel], x[idx[sel]]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        U, S, Vt = np.linalg.svd((b - cb).T @ (a - ca))
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+        R_new = U @ D @ Vt
+        s_new = float(np.clip((S * np.diag(D)).sum() / ((a - ca) ** 2).sum(),
+                              scale * (1 - max_rescale), scale * (1 + max_rescale)))
+        t_new = cb - s_new * R_new @ ca
+        done = np.abs(R_new - R1).max() < 1e-5 and np.abs(t_new - t1).max() < 1e-7
+        R1, t1, s1 = R_new, t_new, s_new
+        if done:
+            break
+    d, _ = tree.query(s1 * q @ R1.T + t1)
+    turn = np.degrees(np.arccos(np.clip((np.trace(R1 @ R.T) - 1) / 2, -1, 1)))
+    if float(d.mean()) < score and turn <= max_turn_deg:
+        return R1, t1, s1, float(d.mean())
+    return R, t, scale, score

@@ -1,0 +1,78 @@
+"""Canonical alignment recovers known similarities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from services.transfer.alignment import align, axis_angle, part_centres, rotation_between
+
+
+def box_surface(centre, size, n, rng) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points on the surface of an axis-aligned box, with their outward face normals."""
+    pts, nrm = [], []
+    size = np.asarray(size, dtype=np.float64)
+    for _ in range(n):
+        axis, side = rng.integers(3), rng.choice([-1.0, 1.0])
+        p = rng.uniform(-0.5, 0.5, 3) * size
+        p[axis] = 0.5 * side * size[axis]
+        normal = np.zeros(3)
+        normal[axis] = side
+        pts.append(p + centre)
+        nrm.append(normal)
+    return np.array(pts), np.array(nrm)
+
+
+def hammer(rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An asymmetric hammer-like cloud (handle along y, head with a long claw to +x): points,
+    normals, part labels (0 handle, 1 head)."""
+    hp, hn = box_surface([0, 0, 0], [0.025, 0.25, 0.02], 1500, rng)
+    kp, kn = box_surface([0.025, 0.14, 0], [0.12, 0.03, 0.03], 900, rng)
+    return np.vstack([hp, kp]), np.vstack([hn, kn]), np.r_[np.zeros(1500, int), np.ones(900, int)]
+
+
+def rotation_error_deg(A: np.ndarray, B: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(A @ B.T) - 1) / 2, -1, 1))))
+
+
+def test_rotation_helpers() -> None:
+    a, b = np.array([1.0, 2.0, 3.0]), np.array([-2.0, 0.5, 1.0])
+    R = rotation_between(a, b)
+    np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-9)
+    np.testing.assert_allclose(rotation_between(a, -a) @ a, -a, atol=1e-9)
+    np.testing.assert_allclose(axis_angle([0, 0, 1], np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_part_axis_alignment_recovers_a_known_similarity_from_a_partial_view(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    X, N, labels = hammer(rng)
+    names = ["handle", "head"]
+    R_true = Rotation.random(random_state=seed).as_matrix()
+    s_true, t_true = 2.5, rng.normal(size=3)
+    view = rng.normal(size=3)
+    visible = (N @ view) > 0  # the faces toward a camera in direction ``view``
+    query = s_true * X[visible] @ R_true.T + t_true
+    centres = part_centres(query, labels[visible], names)
+    result = align(query, X, pairs=[("handle", "handle"), ("head", "head")], query_centres=centres,
+                   exemplar_centres=part_centres(X, labels, names))
+    assert result.method == "part_axis"
+    assert result.axis_pairs == [("handle", "handle"), ("head", "head")]
+    assert rotation_error_deg(result.transform.rotation, R_true.T) < 5.0
+    assert result.transform.scale == pytest.approx(1 / s_true, rel=0.05)
+    back = result.transform.apply(query)
+    assert np.linalg.norm(back - X[visible], axis=1).mean() < 0.01  # 4 % of the length
+    T = result.transform.matrix()
+    np.testing.assert_allclose(T[:3, :3] @ query[0] + T[:3, 3], back[0], atol=1e-9)
+
+
+def test_principal_axis_fallback_without_part_centres() -> None:
+    rng = np.random.default_rng(7)
+    X, _, _ = hammer(rng)
+    R_true = Rotation.random(random_state=3).as_matrix()
+    query = X @ R_true.T
+    result = align(query, X)
+    assert result.method == "principal_axis" and result.axis_pairs == []
+    assert rotation_error_deg(result.transform.rotation, R_true.T) < 5.0
+    assert result.chamfer < 0.003
