@@ -1,11 +1,64 @@
-"""The llm-reasoner service process."""
+"""The llm-reasoner service process: decode, call the reasoner, encode."""
 
 from __future__ import annotations
 
-from shared.service import Service
+import contextlib
+from collections.abc import Iterator
+
+from services.llm_reasoner.providers import ProviderError
+from services.llm_reasoner.reasoner import Reasoner
+from services.llm_reasoner.settings import ReasonerSettings
+from shared.bus import RequestContext, ServiceError
+from shared.service import Service, handles
+from shared.wire.reasoner import (
+    LocaliseReply,
+    LocaliseRequest,
+    MatchReply,
+    MatchRequest,
+    TaskReply,
+    TaskRequest,
+)
 
 
 class ReasonerService(Service):
     """LLM reasoner: task reasoning, part localisation, exemplar retrieval and part matching."""
 
     name = "llm-reasoner"
+    settings_model = ReasonerSettings
+
+    async def setup(self) -> None:
+        assert isinstance(self.settings, ReasonerSettings)
+        self.reasoner = Reasoner.from_settings(self.settings)
+
+    async def teardown(self) -> None:
+        await self.reasoner.aclose()
+
+    def health_details(self) -> dict[str, str]:
+        r = self.reasoner
+        return {"provider": r.primary.name, "model": r.primary.model, "prompt_version": r.primary.prompt_version,
+                "fallback": r.fallback.name if r.fallback else "none", "cached_answers": str(len(r.cache))}
+
+    @handles("task")
+    async def task(self, request: TaskRequest, ctx: RequestContext) -> TaskReply:
+        with _coded_errors():
+            return await self.reasoner.task(request, ctx.meta.remaining_s())
+
+    @handles("localise")
+    async def localise(self, request: LocaliseRequest, ctx: RequestContext) -> LocaliseReply:
+        with _coded_errors():
+            return await self.reasoner.localise(request, ctx.meta.remaining_s())
+
+    @handles("match")
+    async def match(self, request: MatchRequest, ctx: RequestContext) -> MatchReply:
+        with _coded_errors():
+            return await self.reasoner.match(request, ctx.meta.remaining_s())
+
+
+@contextlib.contextmanager
+def _coded_errors() -> Iterator[None]:
+    """Turn a :class:`ProviderError` into the bus's coded error reply."""
+    try:
+        yield
+    except ProviderError as exc:
+        raise ServiceError(exc.code, exc.message, retryable=exc.retryable,
+                           details={k: v for k, v in exc.details.items() if k != "body"}) from None
