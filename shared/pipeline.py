@@ -105,7 +105,7 @@ class PlanResult:
                 "width_m": round(float(g.width_m[0]), 5),
                 "terms": {"s_heat": float(g.s_heat[0]), "d_human": float(g.d_human[0]),
                           "q": float(g.q[0]), "J": float(g.J[0])},
-                "n_candidates": int(len(g.width_m)),
+                "n_candidates": len(g.width_m),
             },
             "handover": {
                 "T_world_grasp": np.round(np.asarray(self.handover.T_world_grasp_at_handover), 6).tolist(),
