@@ -1,0 +1,259 @@
+"""Analytic antipodal grasp candidates on a partial cloud (Edge-Grasp geometry), vectorised with numpy.
+
+Candidates: approach points p_a by farthest-point sampling; every point p_c in a ball around p_a
+is a contact; the closing axis y is the normal at p_c, the approach z the part of p_c - p_a
+orthogonal to it, and the grasp centre sits on the line through p_a at the depth of p_c. Then each
+candidate is re-centred on the object's span along y inside the closing region, and tested in this
+order (the first failure is what it is counted under):
+
+- ``approach``: degenerate edge, depth outside (0, max_depth), approach from below the table;
+- ``width``: span + 2 x margin above the hand's opening (or below its minimum);
+- ``friction``: point-contact friction cones (mu): the contact jaw needs points whose normal lies in
+  the cone about +y; the far jaw is *full antipodal* when the far extreme lies in the cone about -y,
+  *half antipodal* (occlusion-aware) when it is unseen but the observed surface visibly crosses the
+  gap (points with |n·y| < 0.5 cover ``cross_coverage`` of it) and ends there in an edge: no
+  observed surface continues beyond the far extreme just outside the closing region, and the far
+  extreme's mean |n·y| < 0.5 (neither facing the contact jaw nor the silhouette of a surface that
+  curves on beyond it, as on a cylinder), and the crossing surface faces the palm within
+  ``half_max_tilt_deg`` (the far finger slides down the unseen side, not into it); otherwise
+  rejected;
+- ``collision``: observed points (object and scene) inside a finger or the palm;
+- ``table``: a corner of a finger or the palm below the table plane + clearance;
+- ``occlusion``: the contact-side finger or the palm lies behind an observed surface as seen from the
+  camera (unknown space). The far finger is exempt: it is normally hidden behind the object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, voxel_downsample
+from services.grasp_planner.gripper import (
+    FRANKA_HAND,
+    ParallelJawHand,
+    box_corners,
+    box_grid,
+    points_in_boxes,
+)
+
+REJECT_REASONS = ("approach", "width", "friction", "collision", "table", "occlusion")
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """Defaults of notes §3.2 for the Franka hand; metres."""
+
+    voxel_m: float = 0.004
+    n_approach: int = 48
+    ball_radius_m: float = 0.05
+    min_edge_m: float = 0.003
+    min_depth_m: float = 0.002
+    max_depth_m: float = 0.04
+    max_approach_up: float = 0.1
+    mu: float = 0.5
+    min_contact_points: int = 3
+    contact_band_m: float = 0.005
+    far_band_m: float = 0.004
+    min_far_points: int = 2
+    cross_bin_m: float = 0.005
+    cross_coverage: float = 0.8
+    beyond_m: float = 0.01
+    half_max_tilt_deg: float = 30.0
+    table_clearance_m: float = 0.005
+    occlusion_tol_m: float = 0.01
+    chunk: int = 256
+
+
+@dataclass(frozen=True)
+class ObservedScene:
+    """What the sampler sees, world frame: the object's cloud with normals (toward the camera), the
+    camera position, other obstacles and the table plane ``normal · p = offset``."""
+
+    points: np.ndarray  # (N, 3)
+    normals: np.ndarray  # (N, 3) unit
+    camera_position: np.ndarray  # (3,)
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3)
+    table_normal: np.ndarray | None = None  # (3,) unit
+    table_offset_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class GraspCandidates:
+    """E candidates: ``T_world_grasp`` (E, 4, 4), ``width_m`` (E,), ``full_antipodal`` (E,),
+    ``approach_normal`` (E, 3) the surface normal at p_a, ``contact`` (E, 3) p_c."""
+
+    T_world_grasp: np.ndarray
+    width_m: np.ndarray
+    full_antipodal: np.ndarray
+    approach_normal: np.ndarray
+    contact: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.width_m)
+
+    def take(self, idx: np.ndarray) -> GraspCandidates:
+        return GraspCandidates(self.T_world_grasp[idx], self.width_m[idx], self.full_antipodal[idx],
+                               self.approach_normal[idx], self.contact[idx])
+
+    @classmethod
+    def empty(cls) -> GraspCandidates:
+        return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+@dataclass
+class SampleResult:
+    candidates: GraspCandidates
+    n_sampled: int
+    n_rejected: dict[str, int]
+
+
+def _edges(points: np.ndarray, config: SamplerConfig, max_candidates: int,
+           rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(approach index, contact index) pairs: FPS approach points x ball neighbours, capped at random."""
+    start = int(rng.integers(len(points)))
+    approach = farthest_point_sampling(points, config.n_approach, start)
+    balls = cKDTree(points).query_ball_point(points[approach], config.ball_radius_m)
+    a_idx = np.concatenate([np.full(len(b), a) for a, b in zip(approach, balls, strict=True)])
+    c_idx = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
+    if len(a_idx) > max_candidates:
+        keep = rng.choice(len(a_idx), max_candidates, replace=False)
+        a_idx, c_idx = a_idx[keep], c_idx[keep]
+    return a_idx, c_idx
+
+
+def _frames(p_a: np.ndarray, p_c: np.ndarray, n_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edge-Grasp frames: rotations (E, 3, 3) [x y z], centres (E, 3) on the p_a line, depths (E,)."""
+    v = p_c - p_a
+    z = v - np.sum(v * n_c, axis=1, keepdims=True) * n_c
+    depth = np.linalg.norm(z, axis=1)
+    z = z / np.maximum(depth, 1e-12)[:, None]
+    x = np.cross(n_c, z)
+    x /= np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+    rot = np.stack([x, n_c, z], axis=2)
+    return rot, p_a + depth[:, None] * z, depth
+
+
+def _to_local(points: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """(N, 3) world points into each of E frames: (E, N, 3) float32."""
+    rel = points[None, :, :].astype(np.float32) - centre[:, None, :].astype(np.float32)
+    return rel @ rot.astype(np.float32)
+
+
+def _check_closing_region(local: np.ndarray, normals: np.ndarray, rot: np.ndarray, y_c: np.ndarray,
+                          hand: ParallelJawHand, config: SamplerConfig) -> dict[str, np.ndarray]:
+    """Width, centring and friction of E candidates from the object points in their frames.
+
+    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``y_c`` (E,) the contact's y. Returns per
+    candidate: ``lo``, ``hi`` (the span along y), ``width_ok``, ``contact_ok``, ``full``, ``half``.
+    """
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    region = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= hand.finger_base_z_m) & (z <= hand.tip_z_m)
+              & (y >= (y_c - hand.max_width_m)[:, None]) & (y <= (y_c + hand.width_margin_m)[:, None]))
+    hi = np.where(region, y, -np.inf).max(axis=1)
+    lo = np.where(region, y, np.inf).min(axis=1)
+    span = hi - lo
+    width = span + 2 * hand.width_margin_m
+    width_ok = np.isfinite(span) & (span >= hand.min_width_m) & (width <= hand.max_width_m)
+
+    normals32 = normals.T.astype(np.float32)
+    n_y = rot[:, :, 1].astype(np.float32) @ normals32
+    cos_cone = 1.0 / np.sqrt(1.0 + config.mu**2)
+    near_hi = region & (y >= (hi - config.contact_band_m)[:, None])
+    contact_ok = np.sum(near_hi & (n_y > cos_cone), axis=1) >= config.min_contact_points
+    near_lo = region & (y <= (lo + config.far_band_m)[:, None])
+    full = np.sum(near_lo & (n_y < -cos_cone), axis=1) >= config.min_far_points
+    n_far = np.maximum(np.sum(near_lo, axis=1), 1)
+    far_edge = np.abs(np.sum(np.where(near_lo, n_y, 0.0), axis=1) / n_far) < 0.5
+
+    n_bins = int(np.ceil(hand.max_width_m / config.cross_bin_m)) + 1
+    crossing = region & (np.abs(n_y) < 0.5)
+    e_idx, p_idx = np.nonzero(crossing)
+    bins = np.clip(((y[e_idx, p_idx] - lo[e_idx]) / config.cross_bin_m).astype(int), 0, n_bins - 1)
+    occupied = np.zeros((len(lo), n_bins), dtype=bool)
+    occupied[e_idx, bins] = True
+    bins_needed = np.clip(np.ceil(np.where(np.isfinite(span), span, 0) / config.cross_bin_m), 1, n_bins)
+    coverage = occupied.sum(axis=1) / bins_needed
+    beyond = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= hand.finger_base_z_m - config.beyond_m)
+              & (z <= hand.tip_z_m + config.beyond_m) & (y < (lo - config.far_band_m)[:, None])
+              & (y > (lo - config.far_band_m - config.beyond_m)[:, None]))
+    ends_at_lo = ~np.any(beyond, axis=1)
+    n_z = rot[:, :, 2].astype(np.float32) @ normals32
+    n_cross = np.maximum(np.sum(crossing, axis=1), 1)
+    faces_palm = np.sum(np.where(crossing, n_z, 0.0), axis=1) / n_cross < -np.cos(np.radians(config.half_max_tilt_deg))
+    half = ~full & far_edge & ends_at_lo & faces_palm & (coverage >= config.cross_coverage)
+    return {"lo": lo, "hi": hi, "width_ok": width_ok, "contact_ok": contact_ok, "full": full, "half": half}
+
+
+def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: ParallelJawHand = FRANKA_HAND,
+                  config: SamplerConfig | None = None, seed: int = 0) -> SampleResult:
+    """Antipodal candidates that pass every test of the module docstring, with the rejection counts."""
+    config = config or SamplerConfig()
+    rng = np.random.default_rng(seed)
+    points, normals = voxel_downsample(scene.points, config.voxel_m, scene.normals)
+    assert normals is not None
+    obstacles, _ = voxel_downsample(scene.obstacles, config.voxel_m)
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    if len(points) < 2:
+        return SampleResult(GraspCandidates.empty(), 0, rejected)
+
+    a_idx, c_idx = _edges(points, config, max_candidates, rng)
+    n_sampled = len(a_idx)
+    p_a, p_c, n_c = points[a_idx], points[c_idx], normals[c_idx]
+    rot, centre, depth = _frames(p_a, p_c, n_c)
+    up = scene.table_normal if scene.table_normal is not None else np.array([0.0, 0.0, 1.0])
+    ok = ((np.linalg.norm(p_c - p_a, axis=1) > config.min_edge_m) & (depth > config.min_depth_m)
+          & (depth < config.max_depth_m) & (rot[:, :, 2] @ up < config.max_approach_up))
+    rejected["approach"] = int(np.sum(~ok))
+    keep = np.nonzero(ok)[0]
+    rot, centre, p_a, p_c = rot[keep], centre[keep], p_a[keep], p_c[keep]
+    n_a = normals[a_idx[keep]]
+    y_c = np.sum((p_c - centre) * rot[:, :, 1], axis=1)
+
+    zbuf = ZBuffer.build(np.vstack([points, obstacles]), scene.camera_position, splat_m=config.voxel_m)
+    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    for s in range(0, len(keep), config.chunk):
+        sl = slice(s, s + config.chunk)
+        r, c = rot[sl], centre[sl]
+        local = _to_local(points, c, r)
+        res = _check_closing_region(local, normals, r, y_c[sl], hand, config)
+        fail_width = ~res["width_ok"]
+        fail_friction = ~fail_width & ~(res["contact_ok"] & (res["full"] | res["half"]))
+        alive = ~fail_width & ~fail_friction
+        rejected["width"] += int(fail_width.sum())
+        rejected["friction"] += int(fail_friction.sum())
+        idx = np.nonzero(alive)[0]
+        if len(idx) == 0:
+            continue
+        mid = (res["lo"][idx] + res["hi"][idx]) / 2
+        width = res["hi"][idx] - res["lo"][idx] + 2 * hand.width_margin_m
+        r = r[idx]
+        c = c[idx] + mid[:, None] * r[:, :, 1]
+        boxes = hand.boxes(width)  # (E, 3, 2, 3)
+        hit = np.zeros(len(idx), dtype=bool)
+        for cloud in (points, obstacles):
+            if len(cloud):
+                loc = _to_local(cloud, c, r)
+                hit |= np.any(np.stack([points_in_boxes(loc, boxes[:, b]) for b in range(3)]), axis=(0, 2))
+        r_t = r.transpose(0, 2, 1)
+        corners = box_corners(boxes).reshape(len(idx), -1, 3) @ r_t + c[:, None]
+        below = np.zeros(len(idx), dtype=bool)
+        if scene.table_normal is not None:
+            height = corners @ scene.table_normal - scene.table_offset_m
+            below = np.any(height < config.table_clearance_m, axis=1)
+        samples = box_grid(boxes[:, [0, 2]]).reshape(len(idx), -1, 3)
+        hidden = np.any(zbuf.occluded(samples @ r_t + c[:, None], config.occlusion_tol_m), axis=1)
+        rejected["collision"] += int(hit.sum())
+        rejected["table"] += int((~hit & below).sum())
+        rejected["occlusion"] += int((~hit & ~below & hidden).sum())
+        good = ~hit & ~below & ~hidden
+        T = np.tile(np.eye(4), (int(good.sum()), 1, 1))
+        T[:, :3, :3], T[:, :3, 3] = r[good], c[good]
+        g = sl.start + idx[good]
+        out.append((T, width[good], res["full"][idx][good], g))
+    if not out:
+        return SampleResult(GraspCandidates.empty(), n_sampled, rejected)
+    T, width, full, g = (np.concatenate(a) for a in zip(*out, strict=True))
+    return SampleResult(GraspCandidates(T, width, full, n_a[g], p_c[g]), n_sampled, rejected)

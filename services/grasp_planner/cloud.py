@@ -1,0 +1,99 @@
+"""Point-cloud helpers of the sampler: voxel downsampling, farthest-point sampling, a camera z-buffer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float,
+                     normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Mean point (and renormalised mean normal) per occupied voxel.
+
+    ``points`` (N, 3), ``normals`` (N, 3) or ``None`` -> (V, 3) float64 and (V, 3) or ``None``.
+    """
+    pts = np.asarray(points, dtype=float)
+    if len(pts) == 0 or voxel_m <= 0:
+        return pts, None if normals is None else np.asarray(normals, dtype=float)
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inverse, pts)
+    out /= counts[:, None]
+    if normals is None:
+        return out, None
+    nrm = np.zeros((len(counts), 3))
+    np.add.at(nrm, inverse, np.asarray(normals, dtype=float))
+    length = np.linalg.norm(nrm, axis=1, keepdims=True)
+    return out, nrm / np.maximum(length, 1e-12)
+
+
+def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.ndarray:
+    """Indices (min(k, N),) of ``k`` points each farthest from those chosen before, from ``start``."""
+    n = len(points)
+    k = min(k, n)
+    chosen = np.empty(k, dtype=np.int64)
+    dist = np.full(n, np.inf)
+    idx = start
+    for i in range(k):
+        chosen[i] = idx
+        dist = np.minimum(dist, np.sum((points - points[idx]) ** 2, axis=1))
+        idx = int(np.argmax(dist))
+    return chosen
+
+
+@dataclass(frozen=True)
+class ZBuffer:
+    """A point-splat depth image of the observed points seen from the camera position.
+
+    Pinhole along the axis camera -> cloud centroid; ``pixel`` is the pixel size in normalised
+    image units; ``depth`` (H, W) the nearest axial depth per pixel (``inf`` = nothing observed).
+    """
+
+    camera: np.ndarray
+    axes: np.ndarray  # (3, 3) rows u, v, optical axis
+    origin: np.ndarray  # (2,) normalised image coordinates of pixel (0, 0)
+    pixel: float
+    depth: np.ndarray
+
+    @classmethod
+    def build(cls, points: np.ndarray, camera: np.ndarray, splat_m: float = 0.004,
+              max_side: int = 1024) -> ZBuffer:
+        """``points`` (N, 3) observed surface; each splats onto its 3 x 3 pixel neighbourhood."""
+        camera = np.asarray(camera, dtype=float)
+        axis = points.mean(axis=0) - camera
+        axis /= max(np.linalg.norm(axis), 1e-12)
+        helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        u = np.cross(helper, axis)
+        u /= np.linalg.norm(u)
+        axes = np.stack([u, np.cross(axis, u), axis])
+        rel = (points - camera) @ axes.T
+        front = rel[:, 2] > 1e-6
+        rel = rel[front]
+        uv = rel[:, :2] / rel[:, 2:3]
+        pixel = splat_m / max(float(np.median(rel[:, 2])) if len(rel) else 1.0, 1e-6)
+        lo = uv.min(axis=0) - 2 * pixel if len(uv) else np.zeros(2)
+        hi = uv.max(axis=0) + 2 * pixel if len(uv) else np.zeros(2)
+        pixel = max(pixel, float(np.max(hi - lo)) / max_side)
+        shape = np.maximum(np.ceil((hi - lo) / pixel).astype(int), 1)
+        depth = np.full((shape[1], shape[0]), np.inf)
+        ij = np.floor((uv - lo) / pixel).astype(int)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                col = np.clip(ij[:, 0] + di, 0, shape[0] - 1)
+                row = np.clip(ij[:, 1] + dj, 0, shape[1] - 1)
+                np.minimum.at(depth, (row, col), rel[:, 2])
+        return cls(camera, axes, lo, pixel, depth)
+
+    def occluded(self, points: np.ndarray, tol_m: float) -> np.ndarray:
+        """(..., 3) -> (...) bool: the point lies more than ``tol_m`` behind an observed surface."""
+        rel = (points - self.camera) @ self.axes.T
+        z = rel[..., 2]
+        safe_z = np.where(z > 1e-6, z, 1.0)
+        ij = np.floor((rel[..., :2] / safe_z[..., None] - self.origin) / self.pixel).astype(int)
+        h, w = self.depth.shape
+        inside = (z > 1e-6) & (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
+        surface = self.depth[np.clip(ij[..., 1], 0, h - 1), np.clip(ij[..., 0], 0, w - 1)]
+        return inside & (z > surface + tol_m)

@@ -1,0 +1,132 @@
+"""Handover pose (paper 4.5): with the object held as grasped, turn it so its human-grasp area faces the person.
+
+The object is rigid in the gripper, so its centre ``c`` and the direction ``u`` from the centre to the
+human-area centre are fixed in the gripper frame. The handover orientation is the smallest rotation
+that takes ``u`` onto the person direction ``d``, followed by a roll about ``d`` (which keeps the
+facing exact); rolls are tried from the smallest total change of the gripper's orientation up, and
+the first the Panda reaches is taken (fixed base). The gripper is then placed so the object's centre
+sits at the handover position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.grasp_planner.checks import PlannerInputError, check_direction, check_pose
+from services.grasp_planner.kinematics import PandaKinematics
+from services.grasp_planner.selection import rotation_angle
+from shared.wire.planner import PlannerErrorCode
+
+#: Default fixed-base handover spot (object centre), world metres: in front of the robot, chest height.
+DEFAULT_HANDOVER_POSITION = np.array([0.55, 0.0, 0.35])
+#: Default base -> person axis of the fixed base: the person stands in front (+x).
+DEFAULT_PERSON_AXIS = np.array([1.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class HandoverPose:
+    """Gripper pose at handover (4, 4), the object's rigid motion ``delta`` (p_handover = delta @ p_grasp),
+    where its centre ends up, the directions, and reachability (``None`` = not checked)."""
+
+    T_world_grasp: np.ndarray
+    T_world_object_delta: np.ndarray
+    object_centre: np.ndarray
+    facing_direction: np.ndarray
+    person_direction: np.ndarray
+    facing_error_deg: float
+    reachable: bool | None
+    q: np.ndarray | None
+
+
+def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix about the unit ``axis`` by ``angle`` rad (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit ``a`` onto unit ``b``."""
+    axis = np.cross(a, b)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(a, b))
+    if s < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        perp = np.cross(a, helper)
+        return axis_angle(perp / np.linalg.norm(perp), np.pi)
+    return axis_angle(axis / s, float(np.arctan2(s, c)))
+
+
+def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
+                      human_centre: np.ndarray | None) -> np.ndarray:
+    """The given centre, else the mean of the human-area points."""
+    if human_centre is not None:
+        return np.asarray(human_centre, dtype=float)
+    if human_area is None:
+        raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "give human_area or human_centre",
+                                {"field": "human_area"})
+    if len(human_area) != len(object_points):
+        raise PlannerInputError(PlannerErrorCode.LENGTH_MISMATCH,
+                                f"human_area has {len(human_area)} entries for {len(object_points)} points",
+                                {"lengths": {"object_points": len(object_points), "human_area": len(human_area)}})
+    if not np.any(human_area):
+        raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "human_area marks no point", {"field": "human_area"})
+    return np.asarray(object_points, dtype=float)[np.asarray(human_area, dtype=bool)].mean(axis=0)
+
+
+def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_centre: np.ndarray,
+                  handover_position: np.ndarray, person_direction: np.ndarray, *,
+                  kin: PandaKinematics | None = None, q_seed: np.ndarray | None = None,
+                  n_roll: int = 24) -> HandoverPose:
+    """Gripper pose presenting the human area toward ``person_direction`` with the object centre at
+    ``handover_position``; with ``kin`` (fixed base) the first reachable roll is taken."""
+    T_grasp = check_pose(T_world_grasp, "T_world_grasp")
+    if len(object_points) == 0:
+        raise PlannerInputError(PlannerErrorCode.CLOUD_TOO_SMALL, "object_points is empty", {"points": 0})
+    d = check_direction(person_direction, "person direction")
+    R, t = T_grasp[:3, :3], T_grasp[:3, 3]
+    centre = np.asarray(object_points, dtype=float).mean(axis=0)
+    u_world = np.asarray(human_centre, dtype=float) - centre
+    if np.linalg.norm(u_world) < 1e-3:
+        raise PlannerInputError(PlannerErrorCode.ZERO_VECTOR,
+                                "the human-area centre coincides with the object centre: no direction to face",
+                                {"field": "human_area"})
+    u_world /= np.linalg.norm(u_world)
+    c_grip, u_grip = R.T @ (centre - t), R.T @ u_world
+    R_face = rotation_between(u_world, d) @ R
+    rolls = np.linspace(-np.pi, np.pi, n_roll, endpoint=False)
+    options = [axis_angle(d, a) @ R_face for a in rolls]
+    order = np.argsort([float(rotation_angle(Rn, R)) for Rn in options], kind="stable")
+
+    def pose(Rn: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = Rn, np.asarray(handover_position, dtype=float) - Rn @ c_grip
+        return T
+
+    chosen, reachable, q = pose(options[order[0]]), None, None
+    if kin is not None:
+        reachable = False
+        for i in order:
+            res = kin.ik(pose(options[i]), q_seed)
+            if res.success:
+                chosen, reachable, q = pose(options[i]), True, res.q
+                break
+    facing = chosen[:3, :3] @ u_grip
+    delta = chosen @ np.linalg.inv(T_grasp)
+    error = float(np.degrees(np.arccos(np.clip(facing @ d, -1.0, 1.0))))
+    return HandoverPose(chosen, delta, chosen[:3, :3] @ c_grip + chosen[:3, 3], facing, d, error, reachable, q)
+
+
+def legged_target(palm_position: np.ndarray, ee_position: np.ndarray, standoff_m: float,
+                  handover_position: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Legged platform: (object centre position, person direction). The object goes ``standoff_m`` in
+    front of the detected palm on the side of the end effector (or at ``handover_position``) and its
+    human area faces the palm."""
+    palm = np.asarray(palm_position, dtype=float)
+    if handover_position is not None:
+        position = np.asarray(handover_position, dtype=float)
+        return position, check_direction(palm - position, "palm_position - handover_position")
+    d = check_direction(palm - np.asarray(ee_position, dtype=float), "palm_position - end effector")
+    return palm - standoff_m * d, d

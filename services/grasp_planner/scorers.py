@@ -1,0 +1,96 @@
+"""Grasp scorers: the quality q in [0, 1] of each candidate, behind a small Protocol and a registry.
+
+``analytic`` (the default, notes §3.2 step 6): ``q = a * align * (0.5 + 0.5 * headroom)`` with
+``a`` = 1 for full and 0.5 for half-antipodal candidates, ``align = max(0, z · -n_a)`` (the palm
+faces the surface at the approach point) and ``headroom = clip((max_width - width) / 1 cm, 0, 1)``.
+
+Learned scorers (Edge Grasp, GPD, Contact-GraspNet ...) score the same candidate list. They are
+plug-ins found only when installed: a distribution that declares an entry point in the group
+``aft_handover.grasp_scorers`` (``edge_grasp = my_pkg.scorer:make``, a factory taking the scorer's
+options and returning a :class:`GraspScorer`) is listed and loaded on request; the factory raises
+:class:`ScorerUnavailable` when its weights or packages are absent.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import logging
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from services.grasp_planner.antipodal import GraspCandidates, ObservedScene
+from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
+
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "aft_handover.grasp_scorers"
+
+
+class ScorerUnavailable(RuntimeError):
+    """The scorer exists but cannot run here (package, weights or device missing)."""
+
+
+@runtime_checkable
+class GraspScorer(Protocol):
+    """Maps candidates on an observed scene to a quality (E,) float64 in [0, 1]."""
+
+    name: str
+
+    def score(self, scene: ObservedScene, candidates: GraspCandidates) -> np.ndarray: ...
+
+
+class AnalyticScorer:
+    """The default, model-free quality of the module docstring."""
+
+    name = "analytic"
+
+    def __init__(self, hand: ParallelJawHand = FRANKA_HAND, headroom_m: float = 0.01) -> None:
+        self.hand = hand
+        self.headroom_m = headroom_m
+
+    def score(self, scene: ObservedScene, candidates: GraspCandidates) -> np.ndarray:
+        if len(candidates) == 0:
+            return np.zeros(0)
+        a = np.where(candidates.full_antipodal, 1.0, 0.5)
+        approach = candidates.T_world_grasp[:, :3, 2]
+        align = np.maximum(0.0, -np.sum(approach * candidates.approach_normal, axis=1))
+        headroom = np.clip((self.hand.max_width_m - candidates.width_m) / self.headroom_m, 0.0, 1.0)
+        return a * align * (0.5 + 0.5 * headroom)
+
+
+ScorerFactory = Callable[..., GraspScorer]
+_FACTORIES: dict[str, ScorerFactory] = {"analytic": AnalyticScorer}
+
+
+def register_scorer(name: str, factory: ScorerFactory) -> None:
+    """Make ``factory(**options) -> GraspScorer`` available as ``name`` (replaces a previous one)."""
+    _FACTORIES[name] = factory
+
+
+def _plugin_entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available_scorers() -> list[str]:
+    """Registered names plus installed plug-ins (not loaded)."""
+    return sorted(set(_FACTORIES) | set(_plugin_entry_points()))
+
+
+def make_scorer(name: str = "analytic", **options: Any) -> GraspScorer:
+    """Build the scorer ``name``; ``KeyError`` if unknown, :class:`ScorerUnavailable` if it cannot load."""
+    factory = _FACTORIES.get(name)
+    if factory is None:
+        ep = _plugin_entry_points().get(name)
+        if ep is None:
+            raise KeyError(f"no grasp scorer {name!r} (available: {', '.join(available_scorers())})")
+        try:
+            factory = ep.load()
+        except ImportError as exc:
+            raise ScorerUnavailable(f"grasp scorer {name!r} cannot be imported: {exc}") from exc
+    scorer = factory(**options)
+    if not isinstance(scorer, GraspScorer):
+        raise TypeError(f"factory of {name!r} returned {type(scorer).__name__}, not a GraspScorer")
+    log.info("grasp scorer %s loaded", name)
+    return scorer
