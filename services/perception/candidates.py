@@ -162,7 +162,7 @@ def choose(candidates: list[Candidate], object_name: str, task_text: str = "") -
     order = sorted(range(len(candidates)), key=lambda i: (-scores[i], -candidates[i].n_pixels))
     best = order[0]
     if len(candidates) == 1:
-        return Choice(best, scores, "the only object-sized cluster above the table", False)
+        return Choice(best, scores, "the only cluster above the table", False)
     margin = scores[best] - scores[order[1]]
     chosen = candidates[best]
     what = (f"#{best} ({chosen.length_m:.2f} m long, {chosen.colour_name}, {chosen.n_pixels} px)")

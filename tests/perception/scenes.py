@@ -102,7 +102,8 @@ def render(objects: list[tuple[o3d.geometry.TriangleMesh, tuple[float, float, fl
     palette = np.array([c for _, c in meshes])
     rgb = palette[np.clip(ids, 0, None)] * shade[..., None] + rng.normal(0, 0.02, (H, W, 3))
     rgb[missed] = 0.0
-    depth = depth + rng.normal(0, 1, depth.shape).astype(np.float32) * noise_at_1m * depth**2
+    depth[missed] = 0.0
+    depth = depth + rng.normal(0, 1, depth.shape).astype(np.float32) * np.float32(noise_at_1m) * depth**2
     depth[missed | (rng.random(depth.shape) < dropout)] = 0.0
     frame = Frame(rgb=(np.clip(rgb, 0, 1) * 255).astype(np.uint8), depth=depth.astype(np.float32), K=K,
                   T_world_camera=T_world_camera)

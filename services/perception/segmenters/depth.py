@@ -98,7 +98,10 @@ class DepthSegmenter:
         band_m = max(s.min_height_m, NOISE_SIGMAS * plane.noise_m)
         above = np.flatnonzero((heights > band_m) & (heights < s.max_object_size_m))
         in_band = np.abs(heights) <= band_m
-        labels = label_clusters(view.points_camera[above], s.cluster_voxel_m, min_points=s.min_object_points)
+        # clusters down to a quarter of a usable cloud are reported (a too small object is told
+        # apart from no object); smaller ones are noise
+        labels = label_clusters(view.points_camera[above], s.cluster_voxel_m,
+                                min_points=max(10, s.min_object_points // 4))
         n_clusters = int(labels.max()) + 1 if len(labels) else 0
         candidates, rejected = [], []
         for label in range(n_clusters):
@@ -115,7 +118,7 @@ class DepthSegmenter:
             raise PerceptionError(
                 PerceptionErrorCode.NO_OBJECT,
                 f"no object above the table ({len(above)} points above it; clusters set aside: "
-                f"{'; '.join(rejected) or 'none of at least ' + str(s.min_object_points) + ' points'})",
+                f"{'; '.join(rejected) or 'none of more than a few points'})",
                 points_above_table=len(above), rejected=rejected, table_noise_m=plane.noise_m)
         choice = choose([c for c, _ in candidates], query.object_name, query.task_text)
         for i, (c, _) in enumerate(candidates):
