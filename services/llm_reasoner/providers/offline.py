@@ -124,13 +124,13 @@ def localise_parts(table: KnowledgeTable, request: LocaliseRequest) -> LocaliseA
         return LocaliseAnswer(labels=[PartLabel(region_index=r.index, part="unknown", confidence=0.0)
                                       for r in request.regions])
     ordered = False
-    factor = GENERIC_FACTOR
+    factor = LISTED_CONFIDENCE * GENERIC_FACTOR
     if obj_key is not None:
         axial = table.objects[obj_key].part_names
         own = [table.canonical_part(n, axial) for n in names]
         if all(own) and len(set(own)) == len(own):
             names = sorted(names, key=lambda n: axial.index(table.canonical_part(n, axial)))
-            ordered, factor = True, 1.0
+            ordered, factor = True, LISTED_CONFIDENCE
     infos = [table.part_info(obj_key, n) for n in names]
     priors = [dict(i.shape) if i else {} for i in infos]
     features = region_features(request.regions, request.object_length_m)

@@ -1,0 +1,90 @@
+"""The knowledge table: it validates, and its look-ups resolve everyday phrasing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from pydantic import ValidationError
+
+from database.knowledge import DEFAULT_PATH, load_knowledge, phrase_score, stem, tokens
+
+
+@pytest.fixture(scope="module")
+def table():
+    return load_knowledge()[0]
+
+
+def test_table_covers_the_papers_classes_and_holdouts(table):
+    for name in ["mug", "hammer", "pan", "knife", "screwdriver", "scissors", "spoon", "flashlight", "bottle",
+                 "spatula", "wrench", "fork", "ladle", "toothbrush"]:
+        obj = table.objects[name]
+        assert len(obj.parts) >= 2 and obj.uses
+        assert all(p.shape and p.function and p.affords for p in obj.parts)
+        assert any("grip" in p.affords for p in obj.parts)
+
+
+@pytest.mark.parametrize(("word", "want"), [("stirring", "stir"), ("hammered", "hammer"), ("cutting", "cut"),
+                                            ("screws", "screw"), ("glasses", "glass"), ("pouring", "pour"),
+                                            ("scissors", "scissor"), ("brushes", "brush")])
+def test_stem(word, want):
+    assert stem(word) == want
+
+
+def test_tokens_drop_stop_words():
+    assert tokens("Hand me the screwdriver, I want to hammer a nail!") == ("screwdriver", "hammer", "nail")
+
+
+def test_phrase_score_tolerates_typos_but_not_other_words():
+    assert phrase_score(tokens("scissors"), tokens("scisors")) > 0.85
+    assert phrase_score(tokens("hammer"), tokens("spanner")) == 0.0
+
+
+@pytest.mark.parametrize(("text", "want"), [("wooden spoon", "spoon"), ("a frying pan", "pan"), ("coffee cup", "mug"),
+                                            ("Screwdrivers", "screwdriver"), ("torch", "flashlight"),
+                                            ("kitchen knives", "knife"), ("flux capacitor", None)])
+def test_resolve_object(table, text, want):
+    got = table.resolve_object(text)
+    assert (got.key if got else None) == want
+
+
+@pytest.mark.parametrize(("text", "want"), [("stir the soup", "stir"), ("to hammer a nail", "hammer"),
+                                            ("tighten the screw", "screw"), ("tighten a bolt", "tighten"),
+                                            ("open the jar", "open jar"), ("brush my teeth", "brush teeth"),
+                                            ("fly a kite", None)])
+def test_resolve_task(table, text, want):
+    got = table.resolve_task(text)
+    assert (got.key if got else None) == want
+
+
+@pytest.mark.parametrize(("name", "candidates", "want"), [
+    ("handle end", ["handle", "blade"], "handle"), ("blade tip", ["handle", "blade"], "blade"),
+    ("cap", ["body", "neck"], "neck"), ("finger loops", ["handle", "blade"], "handle"),
+    ("Handles", ["handle", "blade"], "handle"), ("wheel", ["handle", "blade"], None)])
+def test_canonical_part(table, name, candidates, want):
+    assert table.canonical_part(name, candidates) == want
+
+
+def test_bad_tables_are_refused(tmp_path):
+    raw = json.loads(DEFAULT_PATH.read_text())
+    raw["objects"]["mug"]["uses"][0]["human_parts"] = ["lid"]
+    bad = tmp_path / "k.json"
+    bad.write_text(json.dumps(raw))
+    with pytest.raises(ValidationError, match="unknown parts"):
+        load_knowledge(bad)
+    raw = json.loads(DEFAULT_PATH.read_text())
+    raw["objects"]["mug"]["parts"][0]["shape"]["roundness"] = [0, 1]
+    bad.write_text(json.dumps(raw))
+    with pytest.raises(ValidationError, match="unknown shape feature"):
+        load_knowledge(bad)
+
+
+def test_content_hash_changes_with_the_table(tmp_path):
+    copy = tmp_path / "k.json"
+    copy.write_text(DEFAULT_PATH.read_text())
+    _, before = load_knowledge(copy)
+    raw = json.loads(copy.read_text())
+    raw["version"] = 2
+    copy.write_text(json.dumps(raw))
+    _, after = load_knowledge(copy)
+    assert before != after
