@@ -78,9 +78,11 @@ ACCEPT = Verdict(True)
 
 
 def motion_key_prefixes(robot: str) -> tuple[str, ...]:
-    """Keys motion may arrive on: the bridge's ``execute`` method (pushed by the planner) and the
-    planner's own methods (replies to the bridge's plan requests)."""
-    return (f"aft/{robot}/robot-bridge/rpc/execute", f"aft/{robot}/{MOTION_SOURCE_SERVICE}/rpc/")
+    """Keys motion commands may arrive on: the bridge's ``execute`` method and ``heartbeat`` stream
+    (pushed by the planner), and the planner's own methods (replies to the bridge's plan requests).
+    The router's access control lets only the planner put or reply on them."""
+    return (f"aft/{robot}/robot-bridge/rpc/execute", f"aft/{robot}/robot-bridge/stream/heartbeat",
+            f"aft/{robot}/{MOTION_SOURCE_SERVICE}/rpc/")
 
 
 def authorize(key: str, source: str, robot: str) -> Verdict:

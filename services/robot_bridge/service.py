@@ -231,7 +231,7 @@ class RobotBridgeService(Service):
             self.events.emit("handover", context.reason, status=context.outcome)
 
     @handles("status")
-    async def status(self, request: BridgeStatusRequest, ctx: RequestContext) -> BridgeStatusReply:
+    async def report_status(self, request: BridgeStatusRequest, ctx: RequestContext) -> BridgeStatusReply:
         handover_id = request.handover_id or self.active_id
         if request.handover_id is not None and request.handover_id not in self.runs:
             raise ServiceError(ErrorCode.NOT_FOUND,

@@ -1,0 +1,183 @@
+"""The bridge service over a real zenoh router: handover command -> tree in sim -> events; the motion
+key refuses senders other than the planner; stale commands and offboard outages stop motion."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator
+
+import numpy as np
+import pytest
+
+from services.robot_bridge.service import BridgeSettings, RobotBridgeService
+from services.robot_bridge.tree import PlanSource
+from shared.bus import Bus, RemoteError, Subscription
+from shared.channels import health, rpc, stream
+from shared.messages import ErrorCode
+from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
+from shared.wire.common import HealthRequest
+from tests.helpers import peer_settings, running, spawn, stop_process, wait_healthy
+from tests.robot_bridge.conftest import tiny_frame
+from tests.robot_bridge.scripted import HAND_WORLD, Q_PERSON, ScriptedPlanSource, min_jerk
+
+
+class ScriptedBridge(RobotBridgeService):
+    """The real service with the scripted plan source in place of the pipeline client."""
+
+    source = ScriptedPlanSource()
+
+    def make_plan_source(self) -> PlanSource:
+        return self.source
+
+
+def settings(**kw: object) -> BridgeSettings:
+    return BridgeSettings(sim_hand_world=HAND_WORLD.tolist(), sim_appear_after_s=0.2, sim_pull_after_s=0.2,
+                          tick_period_s=0.01, plan_backoff_s=0.01, watch_services=["grasp-planner"], **kw)
+
+
+@contextlib.asynccontextmanager
+async def bridge(router: str, **kw: object) -> AsyncIterator[tuple[RobotBridgeService, Bus, Subscription]]:
+    ScriptedBridge.source = ScriptedPlanSource()
+    async with running(ScriptedBridge, peer_settings(router), settings(**kw)) as svc, \
+            await Bus.open(peer_settings(router), "cli") as cli:
+        events = cli.subscribe(stream("robot-bridge", "events"))
+        await asyncio.sleep(0.3)  # let the subscription reach the bridge
+        yield svc, cli, events
+
+
+async def wait_event(events: Subscription, timeout_s: float = 20.0, **match: str) -> BridgeEvent:
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        event, _ = await asyncio.wait_for(events.__anext__(), left)
+        if all(getattr(event, k) == v for k, v in match.items()):
+            return event
+    raise TimeoutError(f"no event {match}")
+
+
+async def status(cli: Bus, handover_id: str | None = None):
+    return await cli.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=handover_id))
+
+
+async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(router_endpoint: str) -> None:
+    async with bridge(router_endpoint) as (svc, cli, events):
+        assert (await status(cli)).state == "idle"
+        reply = await cli.call(rpc("robot-bridge", "handover"),
+                               HandoverRequest(object_name="mug", task="drink", frame=tiny_frame()))
+        assert reply.accepted
+        with pytest.raises(RemoteError) as busy:
+            await cli.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name="mug", task="drink"))
+        assert busy.value.code == ErrorCode.FAILED_PRECONDITION
+        first = await wait_event(events, kind="handover", status="accepted")
+        done = await wait_event(events, kind="handover", handover_id=reply.handover_id, status="succeeded")
+        assert first.handover_id == reply.handover_id and done.seq > first.seq
+        final = await status(cli, reply.handover_id)
+        assert (final.state, final.holding, final.motion) == ("succeeded", False, "finished")
+        assert np.allclose(final.q, Q_PERSON)
+        seen = [e for e in svc.events.of(reply.handover_id) if e.kind == "node" and e.status == "SUCCESS"]
+        assert {"request plan", "close", "look for hand", "present", "release", "retreat"} <= {e.node for e in seen}
+
+
+async def test_bad_handover_commands_get_coded_errors(router_endpoint: str) -> None:
+    async with bridge(router_endpoint) as (_, cli, _events):
+        with pytest.raises(RemoteError) as missing:
+            await cli.call(rpc("robot-bridge", "handover"),
+                           HandoverRequest(object_name="mug", task="drink", scene="/nonexistent/scene.npz"))
+        assert missing.value.code == ErrorCode.NOT_FOUND
+        with pytest.raises(RemoteError) as unknown:
+            await status(cli, "no-such-id")
+        assert unknown.value.code == ErrorCode.NOT_FOUND
+
+
+async def test_motion_from_anyone_but_the_planner_is_ignored_and_reported(router_endpoint: str) -> None:
+    async with bridge(router_endpoint) as (_, cli, events):
+        traj = min_jerk((await status(cli)).q, Q_PERSON, 0.5, plan_id="intruder")
+        with pytest.raises(RemoteError) as refused:
+            await cli.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+        assert refused.value.code == ErrorCode.PERMISSION_DENIED
+        event = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
+        assert event.details["source"] == cli.src
+        assert (await status(cli)).motion == "idle"
+
+
+async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str) -> None:
+    async with bridge(router_endpoint, command_timeout_s=0.3) as (_, cli, events), \
+            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner:
+        q0 = (await status(cli)).q
+        traj = min_jerk(q0, Q_PERSON, 1.0, plan_id="p1")
+        reply = await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+        assert reply.accepted and reply.plan_id == "p1"
+        await wait_event(events, kind="motion", status="started")
+        await cli.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p1"))  # not the planner's
+        ignored = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
+        assert ignored.details["plan_id"] == "p1" and "heartbeat ignored" in ignored.message
+        stop = await wait_event(events, kind="safety", status="stopped")  # no heartbeat of the planner came
+        assert "stale" in stop.message
+        after = await status(cli)
+        assert after.motion == "stopped" and not np.allclose(after.q, Q_PERSON)
+        # with heartbeats the same kind of command runs to its end
+        traj = min_jerk(after.q, Q_PERSON, 1.0, plan_id="p2")
+        await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+        for _ in range(200):
+            await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p2"))
+            if (await status(cli)).motion != "moving":
+                break
+            await asyncio.sleep(0.05)
+        final = await status(cli)
+        assert final.motion == "finished" and np.allclose(final.q, Q_PERSON)
+
+
+async def test_an_offboard_outage_stops_motion_and_the_bridge_resumes_when_it_returns(router_endpoint: str) -> None:
+    async with bridge(router_endpoint) as (_, cli, events):
+        planner = await Bus.open(peer_settings(router_endpoint), "grasp-planner")
+        planner.declare_alive("grasp-planner")
+        beating: asyncio.Task[None] | None = None
+        try:
+            await asyncio.sleep(0.3)
+            traj = min_jerk((await status(cli)).q, Q_PERSON, 3.0, plan_id="p1")
+            await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+
+            async def beat() -> None:
+                while True:
+                    await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p1"))
+                    await asyncio.sleep(0.05)
+
+            beating = asyncio.create_task(beat())
+            await asyncio.sleep(0.5)
+            assert (await status(cli)).motion == "moving"
+            beating.cancel()
+            await planner.close()  # the planner's host drops off: its liveliness token goes
+            gone = await wait_event(events, kind="outage", status="gone")
+            assert gone.node == "grasp-planner"
+            after = await status(cli)
+            assert after.motion == "stopped" and after.outage == ["grasp-planner"]
+            with pytest.raises(RemoteError) as refused:
+                await cli.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name="mug", task="drink"))
+            assert refused.value.code == ErrorCode.UNAVAILABLE and refused.value.retryable
+        finally:
+            if beating is not None:
+                beating.cancel()
+            await planner.close()
+        async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner2:
+            planner2.declare_alive("grasp-planner")
+            await wait_event(events, kind="outage", status="back")
+            assert (await status(cli)).outage == []
+            reply = await cli.call(rpc("robot-bridge", "handover"),
+                                   HandoverRequest(object_name="mug", task="drink", frame=tiny_frame()))
+            await wait_event(events, kind="handover", handover_id=reply.handover_id, status="succeeded")
+
+
+async def test_the_bridge_runs_as_a_process_and_refuses_handovers_without_a_plan_source(router_endpoint: str) -> None:
+    bus_settings = peer_settings(router_endpoint)
+    proc = spawn("services.robot_bridge", bus_settings, env={"AFT_BRIDGE_PLAN_SOURCE": "no.such.module:Source"})
+    try:
+        async with await Bus.open(peer_settings(router_endpoint), "cli") as cli:
+            await wait_healthy(cli, "robot-bridge")
+            health_reply = await cli.call(health("robot-bridge"), HealthRequest())
+            assert "unavailable" in health_reply.details["plan_source"] and health_reply.details["driver"] == "sim"
+            with pytest.raises(RemoteError) as refused:
+                await cli.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name="mug", task="drink"))
+            assert refused.value.code == ErrorCode.UNAVAILABLE and "no.such.module" in refused.value.message
+    finally:
+        assert stop_process(proc) == 0
