@@ -146,43 +146,53 @@ def _check_closing_region(local: np.ndarray, normals: np.ndarray, rot: np.ndarra
                           hand: ParallelJawHand, config: SamplerConfig) -> dict[str, np.ndarray]:
     """Width, centring and friction of E candidates from the object points in their frames.
 
-    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``y_c`` (E,) the contact's y. Returns per
-    candidate: ``lo``, ``hi`` (the span along y), ``width_ok``, ``contact_ok``, ``full``, ``half``.
+    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``y_c`` (E,) the contact's y. Works on the sparse
+    (candidate, point) pairs of the finger slab. Returns per candidate: ``lo``, ``hi`` (the span along
+    y), ``width_ok``, ``contact_ok``, ``full``, ``half``.
     """
+    n_cand = len(y_c)
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    region = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= hand.finger_base_z_m) & (z <= hand.tip_z_m)
-              & (y >= (y_c - hand.max_width_m)[:, None]) & (y <= (y_c + hand.width_margin_m)[:, None]))
-    hi = np.where(region, y, -np.inf).max(axis=1)
-    lo = np.where(region, y, np.inf).min(axis=1)
+    z0, z1, b = hand.finger_base_z_m, hand.tip_z_m, config.beyond_m
+    slab = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= z0 - b) & (z <= z1 + b)
+            & (y >= (y_c - hand.max_width_m - config.far_band_m - b)[:, None])
+            & (y <= (y_c + hand.width_margin_m)[:, None]))
+    e_all, p_all = np.nonzero(slab)
+    y_all, z_all = y[e_all, p_all], z[e_all, p_all]
+    region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
+    e, p, yr = e_all[region], p_all[region], y_all[region]
+    hi = np.full(n_cand, -np.inf)
+    lo = np.full(n_cand, np.inf)
+    np.maximum.at(hi, e, yr)
+    np.minimum.at(lo, e, yr)
     span = hi - lo
     width = span + 2 * hand.width_margin_m
     width_ok = np.isfinite(span) & (span >= hand.min_width_m) & (width <= hand.max_width_m)
 
-    normals32 = normals.T.astype(np.float32)
-    n_y = rot[:, :, 1].astype(np.float32) @ normals32
+    n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
+    n_z = np.einsum("ij,ij->i", normals[p], rot[e, :, 2])
+
+    def count(mask: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        return np.bincount(e[mask], weights=None if weights is None else weights[mask], minlength=n_cand)
+
     cos_cone = 1.0 / np.sqrt(1.0 + config.mu**2)
-    near_hi = region & (y >= (hi - config.contact_band_m)[:, None])
-    contact_ok = np.sum(near_hi & (n_y > cos_cone), axis=1) >= config.min_contact_points
-    near_lo = region & (y <= (lo + config.far_band_m)[:, None])
-    full = np.sum(near_lo & (n_y < -cos_cone), axis=1) >= config.min_far_points
-    n_far = np.maximum(np.sum(near_lo, axis=1), 1)
-    far_edge = np.abs(np.sum(np.where(near_lo, n_y, 0.0), axis=1) / n_far) < 0.5
+    near_hi = yr >= hi[e] - config.contact_band_m
+    contact_ok = count(near_hi & (n_y > cos_cone)) >= config.min_contact_points
+    near_lo = yr <= lo[e] + config.far_band_m
+    full = count(near_lo & (n_y < -cos_cone)) >= config.min_far_points
+    far_edge = np.abs(count(near_lo, n_y) / np.maximum(count(near_lo), 1)) < 0.5
 
     n_bins = int(np.ceil(hand.max_width_m / config.cross_bin_m)) + 1
-    crossing = region & (np.abs(n_y) < 0.5)
-    e_idx, p_idx = np.nonzero(crossing)
-    bins = np.clip(((y[e_idx, p_idx] - lo[e_idx]) / config.cross_bin_m).astype(int), 0, n_bins - 1)
-    occupied = np.zeros((len(lo), n_bins), dtype=bool)
-    occupied[e_idx, bins] = True
+    crossing = np.abs(n_y) < 0.5
+    bins = np.clip(((yr - lo[e]) / config.cross_bin_m).astype(int), 0, n_bins - 1)
+    occupied = np.zeros((n_cand, n_bins), dtype=bool)
+    occupied[e[crossing], bins[crossing]] = True
     bins_needed = np.clip(np.ceil(np.where(np.isfinite(span), span, 0) / config.cross_bin_m), 1, n_bins)
     coverage = occupied.sum(axis=1) / bins_needed
-    beyond = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= hand.finger_base_z_m - config.beyond_m)
-              & (z <= hand.tip_z_m + config.beyond_m) & (y < (lo - config.far_band_m)[:, None])
-              & (y > (lo - config.far_band_m - config.beyond_m)[:, None]))
-    ends_at_lo = ~np.any(beyond, axis=1)
-    n_z = rot[:, :, 2].astype(np.float32) @ normals32
-    n_cross = np.maximum(np.sum(crossing, axis=1), 1)
-    faces_palm = np.sum(np.where(crossing, n_z, 0.0), axis=1) / n_cross < -np.cos(np.radians(config.half_max_tilt_deg))
+    edge = lo[e_all] - config.far_band_m
+    beyond = (y_all < edge) & (y_all > edge - b)
+    ends_at_lo = np.bincount(e_all[beyond], minlength=n_cand) == 0
+    tilt = -np.cos(np.radians(config.half_max_tilt_deg))
+    faces_palm = count(crossing, n_z) / np.maximum(count(crossing), 1) < tilt
     half = ~full & far_edge & ends_at_lo & faces_palm & (coverage >= config.cross_coverage)
     return {"lo": lo, "hi": hi, "width_ok": width_ok, "contact_ok": contact_ok, "full": full, "half": half}
 
@@ -232,10 +242,10 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
         r = r[idx]
         c = c[idx] + mid[:, None] * r[:, :, 1]
         boxes = hand.boxes(width)  # (E, 3, 2, 3)
+        object_local = local[idx] - np.array([0.0, 1.0, 0.0], dtype=np.float32) * mid[:, None, None]
         hit = np.zeros(len(idx), dtype=bool)
-        for cloud in (points, obstacles):
-            if len(cloud):
-                loc = _to_local(cloud, c, r)
+        for loc in (object_local, _to_local(obstacles, c, r) if len(obstacles) else None):
+            if loc is not None:
                 hit |= np.any(np.stack([points_in_boxes(loc, boxes[:, b]) for b in range(3)]), axis=(0, 2))
         r_t = r.transpose(0, 2, 1)
         corners = box_corners(boxes).reshape(len(idx), -1, 3) @ r_t + c[:, None]

@@ -1,11 +1,171 @@
-"""The grasp-planner service process."""
+"""The grasp-planner service process: decode, call the pure planners in a worker thread, encode."""
 
 from __future__ import annotations
 
-from shared.service import Service
+import asyncio
+import time
+import uuid
+from collections.abc import Callable
+from typing import TypeVar
+
+import numpy as np
+from pydantic import Field
+
+from services.grasp_planner.checks import PlannerInputError, check_pose, check_width
+from services.grasp_planner.gripper import FRANKA_HAND
+from services.grasp_planner.handover import (
+    DEFAULT_HANDOVER_POSITION,
+    DEFAULT_PERSON_AXIS,
+    HandoverPose,
+    handover_pose,
+    human_area_centre,
+    legged_target,
+)
+from services.grasp_planner.kinematics import ARM_JOINTS, panda
+from services.grasp_planner.planning import GraspPlan, plan_grasps
+from services.grasp_planner.scorers import GraspScorer, ScorerUnavailable, available_scorers, make_scorer
+from services.grasp_planner.selection import Weights
+from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
+from shared.bus import RequestContext, ServiceError
+from shared.service import Service, handles
+from shared.settings import EnvSettings
+from shared.wire.common import JointTrajectory
+from shared.wire.planner import (
+    GraspCounts,
+    PlanGraspReply,
+    PlanGraspRequest,
+    PlanHandoverReply,
+    PlanHandoverRequest,
+    PlannerErrorCode,
+    PlanTrajectoryReply,
+    PlanTrajectoryRequest,
+)
+
+R = TypeVar("R")
+
+
+class GraspPlannerSettings(EnvSettings):
+    """``AFT_GRASP_SCORER`` (analytic or an installed plug-in), ``AFT_GRASP_PREGRASP_OFFSET_M``,
+    ``AFT_GRASP_MAX_IK_CHECKS`` (candidates checked for reachability per request), and the fixed-base
+    handover defaults ``AFT_GRASP_HANDOVER_POSITION`` / ``AFT_GRASP_PERSON_AXIS`` (x,y,z)."""
+
+    ENV_PREFIX = "AFT_GRASP_"
+    scorer: str = "analytic"
+    pregrasp_offset_m: float = Field(default=0.10, gt=0.0, le=0.3)
+    max_ik_checks: int = Field(default=60, ge=1, le=1000)
+    handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION.tolist(),
+                                           min_length=3, max_length=3)
+    person_axis: list[float] = Field(default_factory=lambda: DEFAULT_PERSON_AXIS.tolist(), min_length=3, max_length=3)
+
+
+def _warm_up() -> None:
+    """Import pinocchio and toppra and build this worker thread's Panda model before the first request."""
+    import toppra  # noqa: F401
+
+    panda()
+
+
+def _handover(req: PlanHandoverRequest, settings: GraspPlannerSettings) -> HandoverPose:
+    centre = human_area_centre(req.object_points, req.human_area, req.human_centre)
+    if req.platform == "legged":
+        if req.palm_position is None:
+            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "the legged platform needs palm_position",
+                                    {"field": "palm_position"})
+        if req.current_ee_pose is None and req.handover_position is None:
+            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD,
+                                    "the legged platform needs current_ee_pose or handover_position",
+                                    {"field": "current_ee_pose"})
+        ee = None if req.current_ee_pose is None else check_pose(req.current_ee_pose, "current_ee_pose")[:3, 3]
+        position, direction = legged_target(req.palm_position, ee if ee is not None else req.palm_position,
+                                            req.standoff_m, req.handover_position)
+        return handover_pose(req.T_world_grasp, req.object_points, centre, position, direction)
+    position = np.asarray(settings.handover_position if req.handover_position is None else req.handover_position)
+    axis = np.asarray(settings.person_axis if req.person_axis is None else req.person_axis)
+    return handover_pose(req.T_world_grasp, req.object_points, centre, position, axis, kin=panda(),
+                         q_seed=req.q_seed)
+
+
+def _trajectory(req: PlanTrajectoryRequest) -> TrajectoryPlan:
+    if req.gripper_width_m is not None:
+        check_width(req.gripper_width_m, FRANKA_HAND.max_width_m)
+    waypoints = [WaypointSpec(w.label, w.T_world_grasp, w.q, w.linear) for w in req.waypoints]
+    return plan_trajectory(req.q_start, waypoints, panda(), velocity_scale=req.velocity_scale,
+                           acceleration_scale=req.acceleration_scale, sample_dt_s=req.sample_dt_s)
 
 
 class GraspPlannerService(Service):
     """Grasp planner: candidates, Eq. 1 selection, reachability, handover pose, trajectories."""
 
     name = "grasp-planner"
+    settings_model = GraspPlannerSettings
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.scorer: GraspScorer | None = None
+
+    @property
+    def planner_settings(self) -> GraspPlannerSettings:
+        assert isinstance(self.settings, GraspPlannerSettings)
+        return self.settings
+
+    async def setup(self) -> None:
+        name = self.planner_settings.scorer
+        try:
+            self.scorer = make_scorer(name)
+        except (KeyError, ScorerUnavailable) as exc:
+            raise RuntimeError(f"grasp scorer {name!r} cannot be used: {exc} "
+                               f"(available: {', '.join(available_scorers())})") from exc
+        await asyncio.to_thread(_warm_up)
+
+    def health_details(self) -> dict[str, str]:
+        return {"scorer": self.scorer.name if self.scorer else "none"}
+
+    @staticmethod
+    async def _run(fn: Callable[..., R], *args: object, **kwargs: object) -> R:
+        """Run a pure planner in a worker thread; its input errors become coded error replies."""
+        try:
+            return await asyncio.to_thread(fn, *args, **kwargs)
+        except PlannerInputError as exc:
+            raise ServiceError(exc.code, exc.message, details=exc.details) from None
+
+    @handles("plan_grasp")
+    async def plan_grasp(self, request: PlanGraspRequest, ctx: RequestContext) -> PlanGraspReply:
+        assert self.scorer is not None
+        s = self.planner_settings
+        table = None if request.table is None else (request.table.normal, request.table.offset_m)
+        w = request.weights
+        plan: GraspPlan = await self._run(
+            plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
+            request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
+            platform=request.platform, T_world_ee=request.current_ee_pose,
+            weights=Weights(w.w_heat, w.w_dist, w.w_feas), max_candidates=request.max_candidates,
+            top_k=request.top_k, seed=request.seed, pregrasp_offset_m=s.pregrasp_offset_m,
+            max_ik_checks=s.max_ik_checks)
+        counts = GraspCounts(n_sampled=plan.n_sampled, n_rejected=plan.n_rejected, n_ranked=plan.n_ranked,
+                             n_ik_checked=plan.n_ik_checked, n_unreachable=plan.n_unreachable)
+        return PlanGraspReply(T_world_grasp=plan.T_world_grasp, width_m=plan.width_m, s_heat=plan.s_heat,
+                              d_human=plan.d_human, q=plan.q, J=plan.J, full_antipodal=plan.full_antipodal,
+                              q_grasp=plan.q_grasp, q_pregrasp=plan.q_pregrasp, counts=counts,
+                              scorer=self.scorer.name, timings_ms=plan.timings_ms)
+
+    @handles("plan_handover")
+    async def plan_handover(self, request: PlanHandoverRequest, ctx: RequestContext) -> PlanHandoverReply:
+        t0 = time.perf_counter()
+        pose = await self._run(_handover, request, self.planner_settings)
+        return PlanHandoverReply(T_world_grasp_at_handover=pose.T_world_grasp,
+                                 T_world_object_delta=pose.T_world_object_delta, object_centre=pose.object_centre,
+                                 facing_direction=pose.facing_direction, person_direction=pose.person_direction,
+                                 facing_error_deg=pose.facing_error_deg, reachable=pose.reachable, q_handover=pose.q,
+                                 timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})
+
+    @handles("plan_trajectory")
+    async def plan_trajectory(self, request: PlanTrajectoryRequest, ctx: RequestContext) -> PlanTrajectoryReply:
+        t0 = time.perf_counter()
+        plan = await self._run(_trajectory, request)
+        trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(ARM_JOINTS), t_s=plan.t_s, q=plan.q,
+                                     qd=plan.qd, qdd=plan.qdd,
+                                     valid_until_ns=time.time_ns() + int(request.valid_for_s * 1e9),
+                                     gripper_width_m=request.gripper_width_m, label=request.label)
+        return PlanTrajectoryReply(trajectory=trajectory, waypoint_labels=plan.labels,
+                                   waypoint_t_s=plan.waypoint_t_s, waypoint_q=plan.waypoint_q,
+                                   timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})
