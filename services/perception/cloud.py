@@ -103,7 +103,8 @@ def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = 16) -> 
     k = min(k, len(p))
     _, nbr = cKDTree(p).query(p, k=k)
     nbr = nbr.reshape(len(p), k)
-    local = p[nbr] - p[nbr].mean(axis=1, keepdims=True)
+    local = p[nbr]
+    local -= local.mean(axis=1, keepdims=True)
     cov = local.transpose(0, 2, 1) @ local
     _, vectors = np.linalg.eigh(cov)
     normals = vectors[:, :, 0]

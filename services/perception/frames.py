@@ -94,4 +94,10 @@ def view_frame(frame: Frame) -> FrameView:
 def fill_depth_holes(mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``mask`` (H, W) bool plus the pixels without depth (``~valid``) it encloses: a sensor gives
     no return inside many objects (a mug's dark inside) though they are the object's pixels."""
-    return mask | (ndimage.binary_fill_holes(mask) & ~valid)
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return mask.copy()
+    box = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]  # holes lie inside the mask's box
+    filled = mask.copy()
+    filled[box] |= ndimage.binary_fill_holes(mask[box]) & ~valid[box]
+    return filled

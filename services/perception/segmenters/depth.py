@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from services.perception.candidates import choose, summarise
 from services.perception.clusters import label_clusters
@@ -37,14 +38,16 @@ def table_plane(view: FrameView, distance_m: float, rows: np.ndarray | None = No
     return fit_support_plane(points, up_camera=up_in_camera(view.T_world_camera), distance_m=distance_m)
 
 
-def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, *, seed: int = 0) -> np.ndarray:
+def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, reach_m: float, *,
+                        seed: int = 0) -> np.ndarray:
     """Add to the object's ``rows`` the pixels of its base that depth alone gives to the table.
 
     Points less than the noise band above the table cannot be told from it by height. A pixel of
     ``band`` (N,) bool (valid pixels within the band) joins the object when it touches the object
-    in the image (grown ring by ring, at most :data:`MAX_GROW_PX`) and its colour's nearest
-    neighbour among samples of the object and of the nearby table is an object sample. Where the
-    object has the table's colour nothing is added. Returns the enlarged rows (sorted).
+    in the image (grown ring by ring, at most :data:`MAX_GROW_PX`), lies within ``reach_m`` of an
+    object point in 3-D (not the table far behind it), and its colour's nearest neighbour among
+    samples of the object and of the nearby table is an object sample. Where the object has the
+    table's colour little is added. Returns the enlarged rows (sorted).
     """
     h, w = view.shape
     mask = np.zeros(view.shape, dtype=bool)
@@ -60,8 +63,9 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, *, 
     inside = window_rows >= 0
     window_band[inside] = band[window_rows[inside]]
     window_mask = mask[y0:y1, x0:x1]
-    near = ndimage.binary_dilation(window_mask, iterations=MAX_GROW_PX)
-    table_far = window_band & ~ndimage.binary_dilation(near, iterations=MAX_GROW_PX // 2)
+    rings = ndimage.distance_transform_cdt(~window_mask, metric="chessboard")  # pixels to the object
+    near = rings <= MAX_GROW_PX
+    table_far = window_band & (rings > MAX_GROW_PX + MAX_GROW_PX // 2)
     reachable = window_band & near & ~window_mask
     if not reachable.any() or not table_far.any():
         return rows
@@ -73,10 +77,12 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, *, 
     test_rows = window_rows[reachable]
     test = view.colours(test_rows)
     nearest = np.argmin((samples**2).sum(axis=1) - 2.0 * test @ samples.T, axis=1)  # + |test|^2: same argmin
+    anchor = view.points_camera[rows[:: max(1, len(rows) // 4000)]]
+    distance, _ = cKDTree(anchor).query(view.points_camera[test_rows], distance_upper_bound=reach_m)
     objectish = np.zeros(window_rows.shape, dtype=bool)
-    objectish[reachable] = nearest < len(object_colours)
-    grown = ndimage.binary_propagation(window_mask, structure=np.ones((3, 3), dtype=bool),
-                                       mask=window_mask | (objectish & near))
+    objectish[reachable] = (nearest < len(object_colours)) & np.isfinite(distance)
+    pieces, _ = ndimage.label(window_mask | (objectish & near), structure=np.ones((3, 3), dtype=bool))
+    grown = np.isin(pieces, np.unique(pieces[window_mask]))  # the pieces touching the object
     return np.union1d(rows, window_rows[grown & ~window_mask])
 
 
@@ -124,7 +130,7 @@ class DepthSegmenter:
         for i, (c, _) in enumerate(candidates):
             c.score = choice.scores[i]
             c.chosen = i == choice.chosen
-        rows = grow_base_by_colour(view, candidates[choice.chosen][1], in_band)
+        rows = grow_base_by_colour(view, candidates[choice.chosen][1], in_band, 1.5 * s.cluster_voxel_m)
         mask = np.zeros(view.shape, dtype=bool)
         mask.flat[view.pixel_index[rows]] = True
         reason = choice.reason + (f" ({len(rejected)} other clusters set aside)" if rejected else "")
