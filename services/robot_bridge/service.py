@@ -29,7 +29,7 @@ from shared.bus import RequestContext, ServiceError
 from shared.channels import stream
 from shared.messages import ErrorCode
 from shared.service import Service, handles
-from shared.settings import EnvSettings
+from shared.settings import BusSettings, EnvSettings
 from shared.wire.bridge import (
     BridgeStatusReply,
     BridgeStatusRequest,
@@ -103,6 +103,21 @@ class RobotBridgeService(Service):
     settings_model = BridgeSettings
     settings: BridgeSettings
 
+    def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:
+        super().__init__(bus_settings, settings)
+        s = self.settings
+        self.drivers = self.make_drivers()
+        self.events = EventLog()
+        self.watch = ServiceWatch(s.watch_services)
+        self.motion = MotionController(self.drivers.arm, self.bus_settings.robot, self.events, self.watch,
+                                       s.motion_config())
+        self.plan_source: PlanSource | None = None
+        self.plan_source_error = ""
+        self.runs: dict[str, tuple[HandoverContext, HandoverRun]] = {}
+        self.active: asyncio.Task[str] | None = None
+        self.active_id = ""
+        self._tasks: list[asyncio.Task[None]] = []
+
     def make_drivers(self) -> Drivers:
         return make_drivers(self.settings.driver, **self.settings.driver_options())
 
@@ -114,21 +129,11 @@ class RobotBridgeService(Service):
 
     async def setup(self) -> None:
         assert self.bus is not None
-        s = self.settings
-        self.drivers = self.make_drivers()
-        self.events = EventLog()
-        self.watch = ServiceWatch(s.watch_services)
-        self.motion = MotionController(self.drivers.arm, self.bus.robot, self.events, self.watch, s.motion_config())
-        self.plan_source: PlanSource | None = None
-        self.plan_source_error = ""
         try:
             self.plan_source = self.make_plan_source()
         except (ImportError, AttributeError) as exc:
-            self.plan_source_error = f"plan source {s.plan_source} unavailable: {exc}"
+            self.plan_source_error = f"plan source {self.settings.plan_source} unavailable: {exc}"
             log.warning("%s; handover commands will be refused", self.plan_source_error)
-        self.runs: dict[str, tuple[HandoverContext, HandoverRun]] = {}
-        self.active: asyncio.Task[str] | None = None
-        self.active_id = ""
         self._tasks = [asyncio.create_task(self.motion.supervise(), name="supervise"),
                        asyncio.create_task(self._publish_events(), name="events"),
                        asyncio.create_task(self._take_heartbeats(), name="heartbeats")]

@@ -35,7 +35,7 @@ from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.motion import MotionController
 from shared.messages import ErrorCode
-from shared.wire.bridge import HandoverMotion, HandoverPlan
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
 from shared.wire.common import Frame, JointTrajectory
 
 log = logging.getLogger(__name__)
@@ -44,19 +44,6 @@ log = logging.getLogger(__name__)
 # --------------------------------------------------------------------------------------------------
 # the planning seam
 # --------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PlanRequest:
-    """What the bridge asks a plan source: plan a handover of ``object_name`` for ``task`` seen in
-    ``frame``, starting from ``q_start`` (7,) rad; ``person_position_world`` (3,) m or ``None``."""
-
-    handover_id: str
-    frame: Frame
-    object_name: str
-    task: str
-    q_start: np.ndarray
-    person_position_world: np.ndarray | None = None
 
 
 class PlanFailed(Exception):
@@ -71,6 +58,8 @@ class PlanFailed(Exception):
 
 class PlanSource(Protocol):
     """Where the bridge gets its motion from (the pipeline over the bus, or a script in tests).
+    Requests and answers are the wire models of ``shared.wire.bridge``, so an implementation in
+    ``shared/`` needs nothing from this package.
 
     Both methods may raise :class:`PlanFailed` or a ``shared.bus.BusError``; the tree retries.
     """
@@ -215,8 +204,10 @@ class RequestPlan(AsyncStep):
             await asyncio.sleep(ctx.config.plan_backoff_s)
         ctx.plan_requests += 1
         assert ctx.frame is not None
-        request = PlanRequest(ctx.command.handover_id, ctx.frame, ctx.command.object_name, ctx.command.task,
-                              ctx.drivers.arm.state().q, ctx.command.person_position_world)
+        request = PlanRequest(handover_id=ctx.command.handover_id, frame=ctx.frame,
+                              object_name=ctx.command.object_name, task=ctx.command.task,
+                              q_start=ctx.drivers.arm.state().q,
+                              person_position_world=ctx.command.person_position_world)
         ctx.plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
 
 

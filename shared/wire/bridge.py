@@ -104,6 +104,18 @@ class BridgeEvent(WireModel):
     details: dict[str, str] = {}
 
 
+class PlanRequest(WireModel):
+    """What the bridge asks its plan source: plan a handover of ``object_name`` for ``task`` seen in
+    ``frame``, starting from ``q_start`` (7,) rad; ``person_position_world`` or ``None``."""
+
+    handover_id: str
+    frame: Frame
+    object_name: str
+    task: str
+    q_start: Annotated[np.ndarray, Array("float64", (-1,))]
+    person_position_world: Point | None = None
+
+
 class HandoverPlan(WireModel):
     """What the bridge needs from the pipeline to pick the object.
 

@@ -10,8 +10,8 @@ import numpy as np
 
 from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
-from services.robot_bridge.tree import PlanFailed, PlanRequest
-from shared.wire.bridge import HandoverMotion, HandoverPlan
+from services.robot_bridge.tree import PlanFailed
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
 from shared.wire.common import JointTrajectory
 
 PLANNER_SOURCE = "grasp-planner/test"
