@@ -18,6 +18,9 @@ COMMAND_MODULES: list[str] = [
     "cli.stack",
     "cli.bench",
     "cli.demo",
+    "cli.plan",
+    "cli.loadtest",
+    "cli.faults",
 ]
 
 

@@ -48,15 +48,17 @@ class LocalStack:
     def _spawn(self, name: str, cmd: list[str]) -> None:
         env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
         env.setdefault("AFT_LOG_LEVEL", "WARNING")
-        self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
+        quiet = subprocess.DEVNULL if name == "router" else None  # keep our stdout for reports
+        self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=quiet)
 
     def start(self) -> None:
         py = sys.executable
         self._spawn("router", [py, "-m", "cli.main", "router", "--listen", self.endpoint])
         time.sleep(0.3)
-        for service in self.services:
-            self._spawn(service, [py, "-m", service_module(service), "--mode", "peer",
-                                  "--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"])
+        for k, service in enumerate(self.services):
+            name = service if self.services.count(service) == 1 else f"{service}#{k}"
+            self._spawn(name, [py, "-m", service_module(service), "--mode", "peer",
+                               "--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"])
 
     async def wait_healthy(self, timeout_s: float = 120.0) -> dict[str, str]:
         """Poll every service's health until all answer ``ok``; returns ``{service: status}``."""
@@ -64,7 +66,7 @@ class LocalStack:
         status: dict[str, str] = {}
         async with await open_client(self.endpoint, self.robot) as bus:
             while time.monotonic() < deadline:
-                status = await health_of(bus, self.services)
+                status = await health_of(bus, tuple(dict.fromkeys(self.services)))
                 if all(s == "ok" for s in status.values()):
                     return status
                 dead = [n for n, p in self.processes.items() if p.poll() is not None]

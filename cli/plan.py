@@ -1,0 +1,170 @@
+"""``plan``: run the pipeline on a scene file up to the chosen grasp and handover pose."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import sys
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import numpy as np
+
+from shared.channels import SERVICES
+from shared.settings import free_port
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.asynccontextmanager
+async def stack_bus(endpoint: str, robot: str, *, start: bool = True) -> AsyncIterator[object]:
+    """A client bus on a healthy stack: the one at ``endpoint`` if all five services answer there,
+    else (``start``) a local stack of our own on a free port, stopped on exit."""
+    from cli.stack import LocalStack, health_of, open_client
+
+    with contextlib.suppress(Exception):
+        bus = await open_client(endpoint, robot)
+        if all(s == "ok" for s in (await health_of(bus, SERVICES)).values()):
+            try:
+                yield bus
+            finally:
+                await bus.close()
+            return
+        await bus.close()
+    if not start:
+        raise RuntimeError(f"no healthy stack at {endpoint}")
+    stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}", robot=robot)
+    print(f"starting a local stack on {stack.endpoint} ...", file=sys.stderr)
+    stack.start()
+    try:
+        await stack.wait_healthy()
+        bus = await open_client(stack.endpoint, robot)
+        try:
+            yield bus
+        finally:
+            await bus.close()
+    finally:
+        stack.stop()
+
+
+def frame_of(scene_path: Path):
+    """The scene file as a wire :class:`Frame`."""
+    from shared.scene import load_scene, scene_to_frame
+
+    return scene_to_frame(load_scene(scene_path))
+
+
+def write_outputs(result, frame, out: Path) -> None:
+    """``result.json``, ``cloud.npz`` (camera-frame points, heat, area) and ``result.png``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "result.json").write_text(json.dumps(result.summary(), indent=2))
+    seg, tr = result.segment, result.transfer
+    np.savez_compressed(out / "cloud.npz", points=np.asarray(seg.points_camera), human_grasp=np.asarray(tr.human_heat),
+                        human_area=np.asarray(tr.human_area), points_world=np.asarray(seg.points_world))
+    draw_result(result, frame, out / "result.png")
+
+
+def gripper_lines(T: np.ndarray, width_m: float, finger_m: float = 0.045) -> list[np.ndarray]:
+    """Polylines of a parallel-jaw gripper in world coordinates: two fingers, the palm, the stem.
+
+    Convention: origin at the centre of the closing region, y closing, z approach.
+    """
+    h, f = width_m / 2, finger_m / 2
+    local = [np.array([[0, -h, f], [0, -h, -f], [0, h, -f], [0, h, f]]),  # fingers + palm bar
+             np.array([[0, 0, -f], [0, 0, -f - 0.06]])]  # stem toward the wrist
+    return [(T[:3, :3] @ p.T).T + T[:3, 3] for p in local]
+
+
+def draw_result(result, frame, path: Path, top: int = 5) -> None:
+    """Two panels: the image with the object's points coloured by human-grasp heat and the grasps
+    projected; a 3-D view of the cloud with the chosen grasp (solid) and the next ones (faded)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seg, tr, g = result.segment, result.transfer, result.grasp
+    heat = np.asarray(tr.human_heat)
+    cmap = plt.get_cmap("coolwarm")
+    fig = plt.figure(figsize=(13, 5.5))
+    ax_img = fig.add_subplot(1, 2, 1)
+    ax_img.imshow(np.asarray(frame.rgb))
+    K = np.asarray(frame.K)
+    T_cw = np.linalg.inv(np.asarray(frame.T_world_camera))
+
+    def project(p_world: np.ndarray) -> np.ndarray:
+        pc = (T_cw[:3, :3] @ p_world.T).T + T_cw[:3, 3]
+        uv = (K @ pc.T).T
+        return uv[:, :2] / uv[:, 2:3]
+
+    uv = project(np.asarray(seg.points_world, dtype=np.float64))
+    ax_img.scatter(uv[:, 0], uv[:, 1], c=heat, cmap=cmap, vmin=0, vmax=1, s=3)
+    ax_3d = fig.add_subplot(1, 2, 2, projection="3d")
+    pts = np.asarray(seg.points_world)
+    ax_3d.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=heat, cmap=cmap, vmin=0, vmax=1, s=2)
+    for k in reversed(range(min(top, len(g.width_m)))):
+        style = {"color": "k", "lw": 2.5, "alpha": 1.0} if k == 0 else {"color": "g", "lw": 1, "alpha": 0.35}
+        for line in gripper_lines(np.asarray(g.T_world_grasp[k]), float(g.width_m[k])):
+            ax_3d.plot(line[:, 0], line[:, 1], line[:, 2], **style)
+            luv = project(line)
+            ax_img.plot(luv[:, 0], luv[:, 1], **style)
+    span = (pts.max(0) - pts.min(0)).max() / 2 + 0.03
+    mid = (pts.max(0) + pts.min(0)) / 2
+    ax_3d.set(xlim=(mid[0] - span, mid[0] + span), ylim=(mid[1] - span, mid[1] + span),
+              zlim=(mid[2] - span, mid[2] + span), xlabel="x", ylabel="y", zlabel="z")
+    s = result.summary()
+    ax_img.set_title(f"{result.object_name}: {result.task_text}\nred = where the person holds it "
+                     f"({', '.join(s['human_parts'])}); black = chosen grasp", fontsize=10)
+    ax_img.axis("off")
+    t = s["grasp"]["terms"]
+    ax_3d.set_title(f"exemplar {s['exemplar']}; s_heat {t['s_heat']:.2f}, d_human {t['d_human']:.2f}, "
+                    f"q {t['q']:.2f}, J {t['J']:.2f}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from shared.pipeline import Pipeline, PipelineError
+
+    frame = frame_of(Path(args.scene))
+
+    async def run():
+        async with stack_bus(args.endpoint, args.robot) as bus:
+            return await Pipeline(bus).plan(frame, args.object, args.task)
+
+    try:
+        result = asyncio.run(run())
+    except PipelineError as exc:
+        print(f"plan failed at {exc.stage}: {exc.code}: {exc.message}", file=sys.stderr)
+        return 2
+    if args.out:
+        write_outputs(result, frame, Path(args.out))
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        t = summary["grasp"]["terms"]
+        print(f"{args.object} / {args.task}: person holds {', '.join(summary['human_parts'])}; exemplar "
+              f"{summary['exemplar']}; grasp width {summary['grasp']['width_m'] * 100:.1f} cm, "
+              f"s_heat {t['s_heat']:.2f}, J {t['J']:.3f}; total {summary['timings_ms']['total']:.0f} ms")
+        if args.out:
+            print(f"wrote {args.out}/result.json, cloud.npz, result.png")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from cli.stack import LOCAL_ENDPOINT
+
+    p = sub.add_parser("plan", help="run the pipeline on a scene up to the chosen grasp and handover pose")
+    p.add_argument("--scene", required=True, help="scene file (.npz, see README)")
+    p.add_argument("--object", required=True)
+    p.add_argument("--task", required=True)
+    p.add_argument("--json", action="store_true", help="print the result object on stdout")
+    p.add_argument("--out", help="write result.json, cloud.npz and result.png here")
+    p.add_argument("--endpoint", default=LOCAL_ENDPOINT, help="a running stack (started when none is healthy)")
+    p.add_argument("--robot", default="r1")
+    p.set_defaults(func=cmd_plan)
