@@ -21,6 +21,7 @@ COMMAND_MODULES: list[str] = [
     "cli.plan",
     "cli.loadtest",
     "cli.faults",
+    "cli.reason",
 ]
 
 
