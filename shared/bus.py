@@ -250,7 +250,13 @@ class Bus:
 
     async def call(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
                    robot: str | None = None, key: str | None = None) -> Any:
-        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass.
+        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass."""
+        reply, _ = await self.call_with_meta(channel, request, timeout_s=timeout_s, robot=robot, key=key)
+        return reply
+
+    async def call_with_meta(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
+                             robot: str | None = None, key: str | None = None) -> tuple[Any, Meta]:
+        """:meth:`call`, also returning the reply's envelope (``src`` = the answering ``service/instance``).
 
         With several live instances of the service (liveliness), each call goes to the one with the
         fewest calls in flight from this bus, on its instance key; zenoh alone would send every
@@ -274,10 +280,9 @@ class Bus:
                 if instance in load:
                     load[instance] -= 1
         try:
-            reply, _ = decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
+            return decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
         except CodecError as exc:
             raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
-        return reply
 
     def _pick_instance(self, service: str) -> str | None:
         """The least-loaded live instance of ``service`` when there are several, else ``None``."""

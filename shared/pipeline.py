@@ -20,6 +20,7 @@ import numpy as np
 from shared.bus import Bus, BusError
 from shared.channels import rpc
 from shared.messages import WireModel
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
@@ -193,11 +194,96 @@ class Pipeline:
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings)
 
     async def trajectory(self, q_start: np.ndarray, waypoints: list[Waypoint], *, label: str = "",
-                         gripper_width_m: float | None = None) -> PlanTrajectoryReply:
-        """A toppra trajectory from ``q_start`` through ``waypoints`` (the planner's ``plan_trajectory``)."""
+                         gripper_width_m: float | None = None) -> tuple[PlanTrajectoryReply, str, str]:
+        """A toppra trajectory from ``q_start`` through ``waypoints`` (the planner's ``plan_trajectory``),
+        with who answered (``service/instance``) and on which key."""
+        channel = rpc("grasp-planner", "plan_trajectory")
+        request = PlanTrajectoryRequest(q_start=q_start, waypoints=waypoints, label=label,
+                                        gripper_width_m=gripper_width_m)
+        try:
+            reply, meta = await self.bus.call_with_meta(channel, request,
+                                                        timeout_s=self.timeouts_s.get("plan_trajectory"))
+        except BusError as exc:
+            raise PipelineError(f"trajectory {label}", exc.code, exc.message, retryable=exc.retryable) from exc
+        return reply, meta.src, channel.key(self.bus.robot)
+
+
+#: Gripper poses around the grasp: pre-grasp this far back along the approach, lift this high.
+PREGRASP_BACK_M = 0.10
+LIFT_M = 0.12
+RETREAT_BACK_M = 0.15
+
+
+def offset_along_approach(T: np.ndarray, back_m: float) -> np.ndarray:
+    """``T`` moved ``back_m`` against its approach axis z (a gripper pose, (4, 4))."""
+    out = np.array(T, dtype=np.float64)
+    out[:3, 3] -= back_m * out[:3, 2]
+    return out
+
+
+class BusPlanSource:
+    """The robot bridge's plan source over the bus: the pipeline for grasp and handover pose, the
+    planner's ``plan_trajectory`` for the chained motions (so every trajectory comes from the
+    grasp planner's key)."""
+
+    def __init__(self, pipeline: Pipeline, platform: str = "fixed") -> None:
+        self.pipeline = pipeline
+        self.platform = platform
+        self._results: dict[str, PlanResult] = {}
+
+    async def plan(self, request: PlanRequest) -> HandoverPlan:
+        spot = HandoverSpot(position=request.person_position_world, platform=self.platform)
+        result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot)
+        g, width = result.grasp, float(result.grasp.width_m[0])
+        T_grasp = result.T_world_grasp
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += LIFT_M
+        q_pre = None if g.q_pregrasp is None else np.asarray(g.q_pregrasp[0])
+        approach_wp = (Waypoint(label="pregrasp", q=q_pre) if q_pre is not None else
+                       Waypoint(label="pregrasp", T_world_grasp=offset_along_approach(T_grasp, PREGRASP_BACK_M),
+                                linear=False))
+        legs: list[tuple[str, Waypoint, float | None]] = [
+            ("approach", approach_wp, 0.08),
+            ("grasp", Waypoint(label="grasp", T_world_grasp=T_grasp, linear=True), width),
+            ("lift", Waypoint(label="lift", T_world_grasp=T_lift, linear=True), None),
+            ("to_person", Waypoint(label="handover", T_world_grasp=np.asarray(
+                result.handover.T_world_grasp_at_handover), linear=False), None),
+        ]
+        q = np.asarray(request.q_start, dtype=np.float64)
+        trajectories = {}
+        source = key = ""
+        for name, waypoint, gripper in legs:
+            reply, source, key = await self.pipeline.trajectory(q, [waypoint], label=name, gripper_width_m=gripper)
+            trajectories[name] = reply.trajectory
+            q = np.asarray(reply.trajectory.q[-1])
+        plan_id = request.handover_id
+        self._results[plan_id] = result
+        return HandoverPlan(plan_id=plan_id, T_world_grasp=T_grasp, width_m=width,
+                            T_world_handover=np.asarray(result.handover.T_world_grasp_at_handover),
+                            source=source, key=key, details={"exemplar": str(result.match.exemplar_id),
+                                                             "human_parts": ",".join(result.task.human_parts)},
+                            **trajectories)
+
+    async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
+        result = self._results.get(plan.plan_id)
+        if result is None:
+            raise PipelineError("handover_pose", "UNKNOWN_PLAN", f"no plan {plan.plan_id} was made by this source")
         timings: dict[str, float] = {}
-        return await self._call("trajectory", "grasp-planner", "plan_trajectory", PlanTrajectoryRequest(
-            q_start=q_start, waypoints=waypoints, label=label, gripper_width_m=gripper_width_m), timings)
+        spot = (HandoverSpot(palm=hand_world, platform="legged") if self.platform == "legged"
+                else HandoverSpot(position=hand_world))
+        handover = await self.pipeline._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
+            T_world_grasp=plan.T_world_grasp, object_points=result.segment.points_world,
+            human_area=result.transfer.human_area, platform=spot.platform, handover_position=spot.position,
+            palm_position=spot.palm, q_seed=q_start), timings)
+        T_present = np.asarray(handover.T_world_grasp_at_handover)
+        present, source, key = await self.pipeline.trajectory(
+            q_start, [Waypoint(label="present", T_world_grasp=T_present, linear=False)], label="present")
+        retreat, _, _ = await self.pipeline.trajectory(
+            np.asarray(present.trajectory.q[-1]),
+            [Waypoint(label="retreat", T_world_grasp=offset_along_approach(T_present, RETREAT_BACK_M), linear=True)],
+            label="retreat", gripper_width_m=0.08)
+        return HandoverMotion(present=present.trajectory, retreat=retreat.trajectory, T_world_handover=T_present,
+                              source=source, key=key)
 
 
 async def _both(a: Awaitable[Any], b: Awaitable[Any]) -> tuple[Any, Any]:
