@@ -19,8 +19,8 @@ from services.grasp_planner.kinematics import PandaKinematics
 from services.grasp_planner.selection import rotation_angle
 from shared.wire.planner import PlannerErrorCode
 
-#: Default fixed-base handover spot (object centre), world metres: in front of the robot, chest height.
-DEFAULT_HANDOVER_POSITION = np.array([0.55, 0.0, 0.35])
+#: Default fixed-base handover spot (object centre), world metres: 0.5 m in front of the robot, 0.45 m up.
+DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
 #: Default base -> person axis of the fixed base: the person stands in front (+x).
 DEFAULT_PERSON_AXIS = np.array([1.0, 0.0, 0.0])
 

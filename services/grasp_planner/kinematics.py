@@ -102,7 +102,7 @@ class PandaKinematics:
 
     def ik(self, T_target: np.ndarray, q_seed: np.ndarray | None = None, *, restarts: int = 3,
            max_iters: int = 150, pos_tol_m: float = 1e-3, rot_tol_rad: float = 1e-2,
-           damping: float = 1e-4, seed: int = 0) -> IkResult:
+           damping: float = 1e-2, seed: int = 0) -> IkResult:
         """Tool-frame pose (4, 4) -> joint configuration within limits.
 
         Tries ``q_seed`` (default :data:`Q_READY`), then :data:`Q_READY`, then random
