@@ -11,7 +11,7 @@ from shared.channels import health, rpc
 from shared.messages import ErrorCode
 from shared.wire.common import HealthRequest
 from shared.wire.reasoner import LocaliseRequest, MatchRequest, TaskRequest
-from tests.helpers import client_settings, peer_settings, running, wait_healthy
+from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.llm_reasoner.conftest import LIBRARY, PROFILES, profile_regions
 from tests.llm_reasoner.fake_llm import Scripted
 
@@ -63,3 +63,15 @@ async def test_provider_failures_travel_as_coded_errors(router_endpoint, fake_ll
         with pytest.raises(RemoteError) as err:
             await bus.call(TASK, TaskRequest(object_name="spoon", task_text="stir"), timeout_s=1.0)
         assert err.value.code == ErrorCode.DEADLINE_EXCEEDED and "no valid answer" in err.value.message
+
+
+async def test_service_runs_as_its_own_process(router_endpoint):
+    proc = spawn("services.llm_reasoner", peer_settings(router_endpoint),
+                 env={"AFT_LLM_AUDIT_LOG": "off", "AFT_LLM_PROVIDER": "offline"})
+    try:
+        async with await Bus.open(client_settings(router_endpoint), "test") as bus:
+            await wait_healthy(bus, "llm-reasoner")
+            reply = await bus.call(TASK, TaskRequest(object_name="mug", task_text="drink"))
+            assert reply.human_parts == ["handle"]
+    finally:
+        assert stop_process(proc) == 0
