@@ -221,13 +221,13 @@ def offset_along_approach(T: np.ndarray, back_m: float) -> np.ndarray:
     return out
 
 
-class BusPlanSource:
-    """The robot bridge's plan source over the bus: the pipeline for grasp and handover pose, the
-    planner's ``plan_trajectory`` for the chained motions (so every trajectory comes from the
-    grasp planner's key)."""
+class PipelinePlanSource:
+    """The robot bridge's plan source over the bus (``AFT_BRIDGE_PLAN_SOURCE`` default): the pipeline
+    for grasp and handover pose, the planner's ``plan_trajectory`` for the chained motions (so every
+    trajectory comes from the grasp planner's key)."""
 
-    def __init__(self, pipeline: Pipeline, platform: str = "fixed") -> None:
-        self.pipeline = pipeline
+    def __init__(self, bus: Bus, platform: str = "fixed") -> None:
+        self.pipeline = Pipeline(bus)
         self.platform = platform
         self._results: dict[str, PlanResult] = {}
 
