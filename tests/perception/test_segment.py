@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from services.perception.cloud import back_project
+from services.perception.errors import PerceptionError
+from services.perception.frames import view_frame
 from services.perception.pipeline import segment_frame
 from services.perception.segmenters import create
+from services.perception.segmenters.langsam import segmentation_from_masks
 from services.perception.settings import PerceptionSettings
 from shared.wire.common import Frame
-from shared.wire.perception import SegmentReply, SegmentRequest
+from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
 from tests.perception import scenes
 
 SETTINGS = PerceptionSettings()
@@ -25,6 +29,12 @@ SINGLE = {
     "bottle": lambda: ([(scenes.cylinder(0.035, 0.22), (0.2, 0.6, 0.3))], (0.5, 0.3, 0.5)),
     "hammer": lambda: ([(scenes.hammer(yaw_deg=35), ORANGE)], (0.5, 0.05, 0.55)),
 }
+
+
+def _hammer_and_mug() -> scenes.Rendered:
+    """Object 0 a hammer, object 1 a mug."""
+    return scenes.render([(scenes.hammer(at=(0.06, 0.1), yaw_deg=30), ORANGE), (scenes.mug(at=(-0.1, -0.12)), BLUE)],
+                         scenes.look_at((0.5, 0.0, 0.55)))
 
 
 def _segment(frame: Frame, object_name: str, **kw: object) -> SegmentReply:
@@ -94,9 +104,7 @@ def test_cloud_is_bounded_oriented_and_consistent():
 
 
 def test_several_objects_chosen_by_the_query():
-    mug_at, hammer_at = (-0.1, -0.12), (0.06, 0.1)
-    rendered = scenes.render([(scenes.hammer(at=hammer_at, yaw_deg=30), ORANGE), (scenes.mug(at=mug_at), BLUE)],
-                             scenes.look_at((0.5, 0.0, 0.55)))
+    rendered = _hammer_and_mug()
     for name, index in [("hammer", 0), ("mug", 1), ("blue cup", 1)]:
         reply = _segment(rendered.frame, name)
         precision, recall = precision_recall(reply.mask, rendered.object_mask(index))
@@ -135,3 +143,18 @@ def test_real_realsense_mug_frame(shared_data):
     # it stands on the table: its lowest points are near the fitted plane, its top ~10 cm above it
     heights = reply.points_world.astype(np.float64) @ reply.table_plane_world[:3] + reply.table_plane_world[3]
     assert np.percentile(heights, 2) < 0.015 and 0.05 < np.percentile(heights, 99) < 0.14
+
+
+def test_detector_masks_are_cleaned_and_the_most_confident_wins():
+    """The LangSAM adapter's mask handling, on ground-truth masks grown onto the table (bleed)."""
+    rendered = _hammer_and_mug()
+    view = view_frame(rendered.frame)
+    bled = np.stack([ndimage.binary_dilation(rendered.object_mask(i), iterations=5) for i in (0, 1)])
+    seg = segmentation_from_masks(view, bled, np.array([0.4, 0.8]), SETTINGS, "test")
+    assert seg.chosen == 1 and [c.chosen for c in seg.candidates] == [False, True] and not seg.ambiguous
+    precision, recall = precision_recall(seg.mask, rendered.object_mask(1))
+    assert precision >= 0.95 and recall >= 0.95, (precision, recall)
+    assert precision_recall(bled[1], rendered.object_mask(1))[0] < 0.9  # the bleed was real
+    with pytest.raises(PerceptionError) as err:
+        segmentation_from_masks(view, np.zeros((0, *view.shape), bool), np.zeros(0), SETTINGS, "test")
+    assert err.value.code == PerceptionErrorCode.NO_OBJECT

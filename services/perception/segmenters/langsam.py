@@ -14,11 +14,13 @@ import os
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from services.perception.candidates import summarise
 from services.perception.clusters import label_clusters
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
+from services.perception.plane import SupportPlane
 from services.perception.segmenters.base import Query, Segmentation, register
 from services.perception.segmenters.depth import NOISE_SIGMAS, table_plane
 from services.perception.segmenters.mask import rows_in_mask
@@ -68,37 +70,62 @@ class LangSamSegmenter:
 
     def segment(self, view: FrameView, query: Query) -> Segmentation:
         masks, scores = self._masks(view.rgb, query.object_name)
-        if len(masks) == 0:
-            raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"LangSAM found no {query.object_name!r}")
-        outside = np.flatnonzero(~masks.any(axis=0).reshape(-1)[view.pixel_index])
-        plane = table_plane(view, self.settings.plane_distance_m, outside)
-        candidates, kept_rows = [], []
-        for mask, score in zip(masks, scores, strict=True):
-            rows = rows_in_mask(view, mask)
-            if plane is not None:
-                band_m = max(self.settings.min_height_m, NOISE_SIGMAS * plane.noise_m)
-                rows = rows[plane.heights(view.points_camera[rows]) > band_m]
-            labels = label_clusters(view.points_camera[rows], self.settings.cluster_voxel_m)
-            rows = rows[labels == 0]
-            if len(rows) == 0:
-                continue
-            c = summarise(view, rows, plane, len(candidates))
-            c.score = float(score)
-            candidates.append(c)
-            kept_rows.append(rows)
-        if not candidates:
-            raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"LangSAM's {len(masks)} masks of "
-                                  f"{query.object_name!r} hold no valid depth above the table")
-        order = np.argsort([-c.score for c in candidates])
-        best = int(order[0])
-        candidates[best].chosen = True
-        mask = np.zeros(view.shape, dtype=bool)
-        mask.flat[view.pixel_index[kept_rows[best]]] = True
-        best_score = candidates[best].score
-        ambiguous = len(candidates) > 1 and candidates[int(order[1])].score > 0.9 * best_score
-        return Segmentation(mask=mask, plane_camera=None if plane is None else plane.plane,
-                            candidates=candidates, chosen=best, ambiguous=ambiguous,
-                            reason=f"LangSAM's most confident of {len(candidates)} masks (score {best_score:.2f})")
+        return segmentation_from_masks(view, masks, scores, self.settings, f"LangSAM's {query.object_name!r}")
+
+
+def clean_mask_rows(view: FrameView, mask: np.ndarray, plane: SupportPlane | None, settings: PerceptionSettings,
+                    ) -> np.ndarray:
+    """Rows (indices into the view's cloud) of an image mask's object, without its bleed.
+
+    The core is the largest 3-D cluster of the mask's pixels standing clear of the table (above
+    its noise band); of the mask's other pixels only those within reach of the core are kept: the
+    object's base, a band's height below the core, but not the table beside it or the background
+    the mask spilled onto.
+    """
+    rows = rows_in_mask(view, mask)
+    clear = rows
+    reach_m = 1.5 * settings.cluster_voxel_m
+    if plane is not None:
+        band_m = max(settings.min_height_m, NOISE_SIGMAS * plane.noise_m)
+        clear = rows[plane.heights(view.points_camera[rows]) > band_m]
+        reach_m = 1.25 * band_m
+    if len(clear) == 0:
+        return clear
+    core = clear[label_clusters(view.points_camera[clear], settings.cluster_voxel_m) == 0]
+    distance, _ = cKDTree(view.points_camera[core]).query(view.points_camera[rows], distance_upper_bound=reach_m)
+    return rows[np.isfinite(distance)]
+
+
+def segmentation_from_masks(view: FrameView, masks: np.ndarray, scores: np.ndarray, settings: PerceptionSettings,
+                            source: str) -> Segmentation:
+    """The most confident of the detector's ``masks`` (K, H, W) bool with ``scores`` (K,), each
+    cleaned by :func:`clean_mask_rows`; the others are reported as candidates."""
+    if len(masks) == 0:
+        raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"{source}: nothing detected")
+    outside = np.flatnonzero(~masks.any(axis=0).reshape(-1)[view.pixel_index])
+    plane = table_plane(view, settings.plane_distance_m, outside)
+    candidates, kept_rows = [], []
+    for mask, score in zip(masks, scores, strict=True):
+        rows = clean_mask_rows(view, mask, plane, settings)
+        if len(rows) == 0:
+            continue
+        c = summarise(view, rows, plane, len(candidates))
+        c.score = float(score)
+        candidates.append(c)
+        kept_rows.append(rows)
+    if not candidates:
+        raise PerceptionError(PerceptionErrorCode.NO_OBJECT,
+                              f"{source}: {len(masks)} masks, none with valid depth above the table")
+    order = np.argsort([-c.score for c in candidates])
+    best = int(order[0])
+    candidates[best].chosen = True
+    mask = np.zeros(view.shape, dtype=bool)
+    mask.flat[view.pixel_index[kept_rows[best]]] = True
+    best_score = candidates[best].score
+    ambiguous = len(candidates) > 1 and candidates[int(order[1])].score > 0.9 * best_score
+    return Segmentation(mask=mask, plane_camera=None if plane is None else plane.plane, candidates=candidates,
+                        chosen=best, ambiguous=ambiguous,
+                        reason=f"{source}: the most confident of {len(candidates)} masks (score {best_score:.2f})")
 
 
 @register("langsam")
