@@ -18,6 +18,8 @@ COMMAND_MODULES: list[str] = [
     "cli.stack",
     "cli.bench",
     "cli.demo",
+    "cli.certs",
+    "cli.deploy",
     "cli.plan",
     "cli.loadtest",
     "cli.faults",
