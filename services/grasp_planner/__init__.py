@@ -1,1 +1,23 @@
-"""Grasp planner: candidates, Eq. 1 selection, reachability, handover pose, trajectories."""
+"""Grasp planner: candidates, Eq. 1 selection, reachability, handover pose, trajectories.
+
+Conventions, used by every module here and by ``shared.wire.planner``:
+
+- **World** = the robot base frame: the Panda's base at the origin, z up, metres, radians.
+- **Grasp pose** ``T_world_grasp`` (4, 4): origin at the centre of the closing region between the
+  finger pads (the Panda's ``panda_hand_tcp`` frame, 0.1034 m in front of the hand flange), z the
+  approach direction (palm -> fingertips), y the closing direction, x = y × z; with ``width_m`` the
+  opening to command. A grasp turned 180 degrees about z is the same grasp.
+- **Pre-grasp**: the grasp pose moved ``pregrasp_offset_m`` (0.10 m) back along -z.
+- **Table**: the plane ``normal · p = offset_m`` (default z = 0, the robot standing on it); free space
+  is on the normal's side. Normals of the object cloud are oriented toward the camera.
+- **Eq. 1**: ``J = w_heat*s_heat + w_dist*(1 - d_human) + w_feas*(1 - q)``, lowest is best
+  (:mod:`.selection`); ``q`` is grasp quality x feasibility, joint configurations are ``q_*``.
+- **Joints**: ``panda_joint1..7`` (fingers locked); limits from the URDF of example-robot-data,
+  acceleration limits from the Franka datasheet (:mod:`.kinematics`).
+
+Modules: :mod:`.gripper` (Franka hand boxes), :mod:`.cloud` (voxels, FPS, z-buffer),
+:mod:`.antipodal` (candidates), :mod:`.scorers` (quality: analytic default, plug-in slot),
+:mod:`.selection` (Eq. 1, NMS), :mod:`.kinematics` (pinocchio FK/IK), :mod:`.planning`
+(``plan_grasps``), :mod:`.handover`, :mod:`.trajectory` (toppra), :mod:`.checks` (coded input
+errors), :mod:`.synthetic` (primitive clouds), :mod:`.bench`, :mod:`.service`.
+"""
