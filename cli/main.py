@@ -14,7 +14,8 @@ import sys
 from shared.service import setup_logging
 
 #: Command-group modules, in the order ``--help`` lists them.
-COMMAND_MODULES: list[str] = [
+COMMAND_MODULES: list[str    "cli.transfer",
+] = [
     "cli.stack",
     "cli.bench",
     "cli.demo",

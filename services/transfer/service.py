@@ -1,11 +1,140 @@
-"""The transfer service process."""
+"""The transfer service process: canonical alignment and the texture-transfer network.
+
+All torch and geometry work runs on one worker thread that owns the network and the exemplar
+descriptors (computed at start-up); requests wait for it in the bus's bounded per-channel queue
+(``max_concurrency`` in flight, ``max_pending`` queued), so several clients share one worker and
+several replicas can serve the same key.
+"""
 
 from __future__ import annotations
 
-from shared.service import Service
+import asyncio
+import logging
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from shared.bus import RequestContext, ServiceError
+from shared.messages import ErrorCode
+from shared.service import Service, handles
+from shared.settings import EnvSettings
+from shared.wire.transfer import Alignment, PartPair, TransferReply, TransferRequest
+
+log = logging.getLogger(__name__)
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "database" / "models"
+
+
+class TransferSettings(EnvSettings):
+    """``AFT_TRANSFER_*``: weights, device, operator cache, which exemplars to load, lookup method."""
+
+    ENV_PREFIX = "AFT_TRANSFER_"
+
+    weights: Path = MODELS_DIR / "transfer_xyz.pt"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    cache_dir: Path = Path.home() / ".cache" / "aft-handover" / "operators"
+    #: Exemplar ids to load; empty = the whole library.
+    exemplars: list[str] = []
+    method: Literal["diffusion_net", "xyz_nearest"] = "diffusion_net"
+    threads: int = 2
+
+
+def _pairs(pairs: list[PartPair]) -> list[tuple[str, str]]:
+    return [(p.query_part, p.exemplar_part) for p in pairs]
 
 
 class TransferService(Service):
     """Transfer: canonical alignment and the texture-transfer network (human-grasp affordance)."""
 
     name = "transfer"
+    settings_model = TransferSettings
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.worker: ThreadPoolExecutor | None = None
+        self.transferer = None
+        self.device = "cpu"
+
+    @property
+    def cfg(self) -> TransferSettings:
+        assert isinstance(self.settings, TransferSettings)
+        return self.settings
+
+    async def setup(self) -> None:
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="transfer-worker")
+        await asyncio.get_running_loop().run_in_executor(self.worker, self._load)
+
+    def _load(self) -> None:
+        """On the worker thread: torch threads, the network, every exemplar's descriptors."""
+        import torch
+        from database.exemplars import load_library
+
+        from services.transfer.pipeline import Transferer
+
+        torch.set_num_threads(self.cfg.threads)
+        self.device = ("cuda" if torch.cuda.is_available() else "cpu") if self.cfg.device == "auto" else self.cfg.device
+        weights = self.cfg.weights if self.cfg.method == "diffusion_net" else None
+        transferer = Transferer(weights, device=self.device, cache_dir=self.cfg.cache_dir)
+        wanted = set(self.cfg.exemplars)
+        for ex in load_library():
+            if wanted and ex.id not in wanted:
+                continue
+            transferer.add_exemplar(ex.id, ex.object_class, list(ex.part_names), ex.vertices, ex.faces,
+                                    ex.part_labels, ex.human_heat, ex.human_area)
+        missing = wanted - transferer.exemplars.keys()
+        if missing:
+            raise RuntimeError(f"exemplars not in the library: {sorted(missing)}")
+        self.transferer = transferer
+        log.info("transfer ready: %d exemplars, model %s on %s", len(transferer.exemplars),
+                 transferer.model_name, self.device)
+
+    async def teardown(self) -> None:
+        if self.worker is not None:
+            self.worker.shutdown(wait=True, cancel_futures=True)
+
+    def health_details(self) -> dict[str, str]:
+        t = self.transferer
+        return {"device": self.device, "method": self.cfg.method,
+                "model": t.model_name if t else "loading", "exemplars": str(len(t.exemplars) if t else 0)}
+
+    @handles("transfer")
+    async def transfer(self, request: TransferRequest, ctx: RequestContext) -> TransferReply:
+        t = self.transferer
+        assert t is not None and self.worker is not None
+        ex = t.exemplars.get(request.exemplar_id)
+        if ex is None:
+            raise ServiceError(ErrorCode.NOT_FOUND, f"no exemplar {request.exemplar_id!r}",
+                               details={"known": sorted(t.exemplars)})
+        if request.normals is not None and request.normals.shape != request.points.shape:
+            raise ServiceError(ErrorCode.INVALID_ARGUMENT, f"normals {request.normals.shape} do not match "
+                               f"points {request.points.shape}")
+        centres = request.query_part_centres
+        pairs = request.alignment_parts or [p for p in request.part_mapping if p.query_part in centres]
+        unknown = sorted({p.exemplar_part for p in pairs} - set(ex.part_names))
+        if unknown:
+            raise ServiceError("UNKNOWN_PART", f"exemplar {ex.id} has no part {unknown}",
+                               details={"parts": ex.part_names})
+        return await asyncio.get_running_loop().run_in_executor(self.worker, self._run, request, pairs)
+
+    def _run(self, request: TransferRequest, pairs: list[PartPair]) -> TransferReply:
+        from services.transfer.operators import DegenerateGeometry
+
+        assert self.transferer is not None
+        try:
+            result = self.transferer.transfer(
+                request.points, request.exemplar_id, pairs=_pairs(pairs),
+                query_centres={k: np.asarray(v) for k, v in request.query_part_centres.items()},
+                normals=request.normals, camera_position=request.camera_position, method=self.cfg.method)
+        except DegenerateGeometry as exc:
+            raise ServiceError(exc.code, exc.message, details={"points": int(request.points.shape[0])}) from None
+        a = result.alignment
+        T = a.transform
+        return TransferReply(
+            human_heat=result.heat.astype(np.float32), human_area=result.area.astype(bool),
+            alignment=Alignment(T_exemplar_world=T.matrix(), rotation=T.rotation, translation_m=T.translation,
+                                scale=T.scale, method=a.method, roll_deg=a.roll_deg, chamfer_m=a.chamfer,
+                                axis_pairs=[PartPair(query_part=q, exemplar_part=e) for q, e in a.axis_pairs]),
+            exemplar_id=request.exemplar_id, method=result.method, feature=self.transferer.input_type,
+            model=self.transferer.model_name, timings_ms={k: round(v, 2) for k, v in result.timings_ms.items()})

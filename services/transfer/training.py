@@ -305,10 +305,11 @@ def arch_of(config: TrainConfig) -> dict:
 
 
 def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = False,
-          shapes: list[LabelledShape] | None = None, cache_dir: Path | None = None,
-          progress: Callable[[int, int, dict[str, float]], None] | None = None) -> dict:
-    """Train, checkpointing to ``out_dir/checkpoint.pt``; write ``out_dir/transfer_<input>.pt`` (the
-    best validation weights) and its metadata ``.json``. Returns the metadata."""
+          checkpoint_dir: Path | None = None, shapes: list[LabelledShape] | None = None,
+          cache_dir: Path | None = None, progress: Callable[[int, int, dict[str, float]], None] | None = None) -> dict:
+    """Train, checkpointing to ``checkpoint_dir/checkpoint.pt`` (default ``out_dir``) at every
+    validation; write ``out_dir/transfer_<input>.pt`` (the best validation weights, small) and its
+    metadata ``.json`` (config, data hash, metrics, timing). Returns the metadata."""
     torch.set_num_threads(config.threads)
     random.seed(seed)
     started = time.monotonic()
@@ -336,7 +337,9 @@ def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = F
 
     trainer = Trainer(config, seed)
     start, best = 0, {"val_accuracy": -1.0}
-    ckpt = out_dir / "checkpoint.pt"
+    checkpoint_dir = checkpoint_dir or out_dir
+    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = checkpoint_dir / "checkpoint.pt"
     if resume and ckpt.exists():
         start, best = trainer.load_state(torch.load(ckpt, weights_only=False))
         log.info("resumed at iteration %d", start)
