@@ -14,8 +14,7 @@ import sys
 from shared.service import setup_logging
 
 #: Command-group modules, in the order ``--help`` lists them.
-COMMAND_MODULES: list[str    "cli.transfer",
-] = [
+COMMAND_MODULES: list[str] = [
     "cli.stack",
     "cli.bench",
     "cli.demo",
@@ -25,6 +24,7 @@ COMMAND_MODULES: list[str    "cli.transfer",
     "cli.loadtest",
     "cli.faults",
     "cli.reason",
+    "cli.transfer",
 ]
 
 
