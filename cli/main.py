@@ -23,6 +23,7 @@ COMMAND_MODULES: list[str] = [
     "cli.plan",
     "cli.loadtest",
     "cli.faults",
+    "cli.handover",
     "cli.reason",
     "cli.transfer",
 ]

@@ -1,0 +1,86 @@
+"""``handover``: the whole behaviour tree in sim — command the robot bridge, follow its events."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+async def run_handover(bus, frame, object_name: str, task: str, *, person: list[float] | None = None,
+                       timeout_s: float = 300.0, on_event=None) -> dict:
+    """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
+
+    Returns ``{"state", "reason", "handover_id", "events": [...], "duration_s"}``.
+    """
+    from shared.channels import rpc, stream
+    from shared.wire.bridge import BridgeStatusRequest, HandoverRequest
+
+    events = bus.subscribe(stream("robot-bridge", "events"), queue_size=4096)
+    await asyncio.sleep(0.2)  # let the subscription reach the bridge
+    t0 = time.monotonic()
+    reply = await bus.call(rpc("robot-bridge", "handover"), HandoverRequest(
+        object_name=object_name, task=task, frame=frame,
+        person_position_world=None if person is None else np.asarray(person, dtype=np.float64)))
+    seen: list[dict] = []
+    status = None
+    while time.monotonic() - t0 < timeout_s:
+        while not events.queue.empty():
+            event, _ = events.queue.get_nowait()
+            if event.handover_id in ("", reply.handover_id):
+                seen.append(event.model_dump(mode="json"))
+                if on_event:
+                    on_event(event)
+        status = await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=reply.handover_id))
+        if status.state in ("succeeded", "aborted"):
+            break
+        await asyncio.sleep(0.2)
+    state = status.state if status else "unknown"
+    if state not in ("succeeded", "aborted"):
+        state, reason = "timeout", f"no outcome after {timeout_s:g} s"
+    else:
+        reason = status.reason
+    return {"handover_id": reply.handover_id, "state": state, "reason": reason,
+            "duration_s": round(time.monotonic() - t0, 2), "events": seen}
+
+
+def cmd_handover(args: argparse.Namespace) -> int:
+    from cli.plan import frame_of, stack_bus
+
+    frame = frame_of(Path(args.scene))
+
+    def show(event) -> None:
+        if not args.json:
+            print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
+
+    async def run() -> dict:
+        async with stack_bus(args.endpoint, args.robot) as bus:
+            return await run_handover(bus, frame, args.object, args.task, person=args.person,
+                                      timeout_s=args.timeout, on_event=show)
+
+    outcome = asyncio.run(run())
+    if args.json:
+        print(json.dumps(outcome))
+    else:
+        print(f"handover {outcome['handover_id']}: {outcome['state']} after {outcome['duration_s']} s"
+              + (f" ({outcome['reason']})" if outcome["reason"] else ""))
+    return 0 if outcome["state"] == "succeeded" else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from cli.stack import LOCAL_ENDPOINT
+
+    p = sub.add_parser("handover", help="run the whole handover behaviour tree (sim by default)")
+    p.add_argument("--scene", required=True, help="scene file (.npz) the camera sees")
+    p.add_argument("--object", required=True)
+    p.add_argument("--task", required=True)
+    p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"), help="person position, world (m)")
+    p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--endpoint", default=LOCAL_ENDPOINT)
+    p.add_argument("--robot", default="r1")
+    p.set_defaults(func=cmd_handover)
