@@ -88,3 +88,14 @@ def test_content_hash_changes_with_the_table(tmp_path):
     copy.write_text(json.dumps(raw))
     _, after = load_knowledge(copy)
     assert before != after
+
+
+def test_the_generators_part_names_resolve_to_the_tables(table):
+    import numpy as np
+
+    from database.shapes.classes import BUILDERS
+
+    for object_class, builder in BUILDERS.items():
+        names = builder(np.random.default_rng(0)).part_names
+        resolved = [table.canonical_part(n, table.objects[object_class].part_names) for n in names]
+        assert None not in resolved and len(set(resolved)) == len(names), (object_class, names, resolved)
