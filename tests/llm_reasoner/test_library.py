@@ -1,0 +1,47 @@
+"""``match`` without exemplars in the request reads the database's exemplar library."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+import database.exemplars
+from services.llm_reasoner.providers import ProviderError
+from services.llm_reasoner.reasoner import Reasoner
+from services.llm_reasoner.settings import ReasonerSettings
+from shared.messages import ErrorCode
+from shared.wire.reasoner import MatchRequest
+
+
+@pytest.fixture
+async def reasoner():
+    r = Reasoner.from_settings(ReasonerSettings(audit_log="off", library_ttl_s=60))
+    yield r
+    await r.aclose()
+
+
+async def test_match_reads_the_bundled_library_once_per_ttl(reasoner, monkeypatch):
+    calls = []
+    real = database.exemplars.load_library
+
+    def counting(root=None):
+        calls.append(root)
+        return real(root)
+
+    monkeypatch.setattr(database.exemplars, "load_library", counting)
+    reply = await reasoner.match(MatchRequest(object_name="screwdriver", task_text="hammer a nail"))
+    assert reply.exemplar_id == "hammer-hammer"
+    assert [(p.query_part, p.exemplar_part) for p in reply.alignment_parts] == [("shaft", "handle"), ("handle", "head")]
+    reply = await reasoner.match(MatchRequest(object_name="pan", task_text="fry eggs"))
+    assert reply.exemplar_id == "pan-cook"
+    library = {e.id: e for e in real()}
+    assert {p.exemplar_part for p in reply.part_mapping} <= set(library["pan-cook"].part_names)
+    assert len(calls) == 1
+
+
+async def test_no_library_is_a_coded_error(reasoner, monkeypatch):
+    monkeypatch.setitem(sys.modules, "database.exemplars", None)  # import fails
+    with pytest.raises(ProviderError) as err:
+        await reasoner.match(MatchRequest(object_name="spoon", task_text="stir"))
+    assert err.value.code == ErrorCode.FAILED_PRECONDITION
