@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from database.shapes.mesh import read_mesh
 from shared.settings import default_data_dir
 
 #: UMD affordance channels of ``label_rank``, in order.
@@ -67,18 +68,6 @@ def object_ids(root: Path | str | None = None, object_class: str | None = None) 
     return [o["id"] for o in manifest(root)["objects"] if object_class in (None, o["class"])]
 
 
-def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and triangles (F, 3) int64 of a PLY file, in file order."""
-    import open3d as o3d
-
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = np.asarray(mesh.triangles, dtype=np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise DataError(f"{path}: no triangles read")
-    return v, f
-
-
 def load_object(object_id: str, root: Path | str | None = None) -> RealObject:
     """One real mesh with its labels; :class:`DataError` if unknown or inconsistent."""
     base = data_root(root)
@@ -86,7 +75,10 @@ def load_object(object_id: str, root: Path | str | None = None) -> RealObject:
     if object_id not in entries:
         raise DataError(f"no real object {object_id!r}; known: {', '.join(entries)}")
     meta = entries[object_id]
-    v, f = read_ply(base / meta["mesh"])
+    try:
+        v, f = read_mesh(base / meta["mesh"])
+    except ValueError as exc:
+        raise DataError(str(exc)) from exc
     labels = np.load(base / meta["labels"]).astype(np.int64)
     if labels.shape != (len(v),):
         raise DataError(f"{object_id}: {labels.shape[0]} labels for {len(v)} vertices")

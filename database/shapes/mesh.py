@@ -93,6 +93,19 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshCheck:
                      int((~referenced).sum()), degenerate, float(angles.min()) if len(f) else 0.0)
 
 
+def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) float64 and triangles (F, 3) int64 of a mesh file (.ply, .obj, .off, .stl),
+    in file vertex order; ``ValueError`` if it holds no triangles."""
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.triangles, dtype=np.int64)
+    if len(v) == 0 or len(f) == 0:
+        raise ValueError(f"{path}: no triangle mesh could be read")
+    return v, f
+
+
 def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """Quadric edge-collapse decimation (open3d) to about ``target_faces``, then cleanup of
     degenerate faces and unreferenced vertices."""
