@@ -1,0 +1,318 @@
+"""The onboard/offboard split over mutual TLS on loopback, with the shipped configs and policy.
+
+One router process (``router-tls.json5``) and the five services as separate processes, each a
+client of the router with its role's certificate: robot-bridge and perception onboard,
+llm-reasoner and transfer offboard, grasp-planner with the planner's. Nothing else joins them.
+The router-outage test runs last: it kills the router and restarts it on the same port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import secrets
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cli.certs import LEAVES, issue_leaf, make_ca
+from shared.bus import Bus, BusError, NoResponder, RemoteError
+from shared.channels import SERVICES, health, rpc, stream
+from shared.settings import BusSettings, free_port
+from shared.wire.bridge import BridgeStatusReply, BridgeStatusRequest, ExecuteRequest, MotionHeartbeat
+from shared.wire.common import HealthReply, HealthRequest
+from shared.wire.reasoner import TaskRequest
+from tests.deploy.split import RouterProcess, eventually, open_client, spawn_service
+from tests.helpers import REPO, stop_process
+from tests.robot_bridge.scripted import min_jerk
+
+#: Stands for the reasoner's provider key: it must never show up on the onboard side.
+API_KEY = f"sk-test-{secrets.token_hex(12)}"
+
+
+@dataclass
+class Split:
+    configs: Path
+    endpoint: str
+    router: RouterProcess
+    services: dict[str, subprocess.Popen[bytes]]
+    logs: Path
+
+    def log(self, service: str) -> str:
+        return (self.logs / f"{service}.log").read_text(errors="replace")
+
+
+async def healthy(bus: Bus, services: tuple[str, ...] = SERVICES) -> dict[str, HealthReply]:
+    replies = await asyncio.gather(*(bus.call(health(s), HealthRequest(), timeout_s=2.0) for s in services))
+    return dict(zip(services, replies, strict=True))
+
+
+async def all_ok(bus: Bus) -> dict[str, HealthReply] | None:
+    replies = await healthy(bus)
+    return replies if all(r.status == "ok" for r in replies.values()) else None
+
+
+@pytest.fixture(scope="module")
+def split(configs: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Split]:
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    logs = tmp_path_factory.mktemp("logs")
+    router = RouterProcess(configs, endpoint)
+    router.start()
+    env = {"llm-reasoner": {"AFT_LLM_API_KEY": API_KEY},
+           # the transport is under test here, not the network: the lookup that needs no weights
+           "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1"},
+           # stop on an outage, not on a missed heartbeat of the loaded test machine
+           "robot-bridge": {"AFT_BRIDGE_COMMAND_TIMEOUT_S": "3.0"}}
+    services = {s: spawn_service(configs, s, endpoint, logs / f"{s}.log", env.get(s)) for s in SERVICES}
+    stack = Split(configs, endpoint, router, services, logs)
+    try:
+        async def ready(bus: Bus) -> dict[str, HealthReply] | None:
+            dead = {s: p.returncode for s, p in services.items() if p.poll() is not None}
+            if dead:
+                tails = {s: stack.log(s)[-1500:] for s in dead}
+                pytest.fail(f"split processes exited: {dead}; logs: {json.dumps(tails, indent=1)}")
+            with contextlib.suppress(BusError):
+                return await all_ok(bus)
+            return None
+
+        async def wait() -> None:
+            async with await open_client(configs, "onboard", endpoint, "probe") as bus:
+                await eventually(lambda: ready(bus), 150.0, 0.5)
+
+        asyncio.run(wait())
+        yield stack
+    finally:
+        for proc in services.values():
+            stop_process(proc)
+        router.stop()
+
+
+# --------------------------------------------------------------------------------------------------
+# the round trip
+# --------------------------------------------------------------------------------------------------
+
+
+async def test_every_service_answers_health_through_the_tls_router_from_both_sides(split):
+    for role in ("onboard", "offboard", "planner"):
+        async with await open_client(split.configs, role, split.endpoint, "probe") as bus:
+            replies = await healthy(bus)
+            assert {s: r.status for s, r in replies.items()} == dict.fromkeys(SERVICES, "ok")
+            alive = {service for service, _ in await bus.alive(timeout_s=2.0)}
+            assert alive == set(SERVICES)
+    assert replies["robot-bridge"].instance == "onboard-robot-bridge"
+    assert replies["grasp-planner"].instance == "planner-grasp-planner"
+
+
+async def test_reasoner_answers_onboard_without_its_provider_key(split):
+    async with await open_client(split.configs, "onboard", split.endpoint, "robot-bridge") as bus:
+        task = await bus.call(rpc("llm-reasoner", "task"), TaskRequest(object_name="mug", task_text="drink"))
+        assert task.human_parts
+        seen = [task.model_dump_json(), *(r.model_dump_json() for r in (await healthy(bus)).values())]
+    assert not any(API_KEY in text for text in seen)
+
+
+def test_health_and_status_commands_work_over_tls(split):
+    env = {**os.environ, "AFT_ZENOH_CONFIG": str(split.configs / "onboard-tls.json5")}
+    cli = [sys.executable, "-m", "cli.main"]
+    for service in SERVICES:
+        probe = subprocess.run([*cli, "health", service, "--endpoint", split.endpoint, "--json"], cwd=REPO,
+                               env=env, capture_output=True, text=True, timeout=60)
+        assert probe.returncode == 0, probe.stderr
+        assert json.loads(probe.stdout)["service"] == service
+    status = subprocess.run([*cli, "status", "--endpoint", split.endpoint, "--json"], cwd=REPO, env=env,
+                            capture_output=True, text=True, timeout=60)
+    assert status.returncode == 0, status.stderr
+    assert all(v["alive"] and v["health"] == "ok" for v in json.loads(status.stdout).values())
+
+
+# --------------------------------------------------------------------------------------------------
+# refusals
+# --------------------------------------------------------------------------------------------------
+
+
+def _config_with_tls(tmp_path: Path, name: str, tls: dict[str, object]) -> Path:
+    path = tmp_path / f"{name}.json5"
+    path.write_text(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
+                                "transport": {"link": {"tls": tls}}}))
+    return path
+
+
+def test_clients_without_a_valid_certificate_are_refused(split, pki, tmp_path):
+    """A certificate from another CA (even with the bridge's name), and no client certificate."""
+    rogue = tmp_path / "rogue"
+    rogue.mkdir()
+    rogue_ca = make_ca(rogue)
+    onboard = next(leaf for leaf in LEAVES if leaf.name == "onboard")
+    issue_leaf(rogue, onboard, rogue_ca)
+    tls = {"root_ca_certificate": str(pki / "ca.pem"), "enable_mtls": True}
+    configs = {
+        "other CA": _config_with_tls(tmp_path, "rogue", {**tls, "connect_private_key": str(rogue / "onboard.key"),
+                                                        "connect_certificate": str(rogue / "onboard.pem")}),
+        "no client certificate": _config_with_tls(tmp_path, "anonymous", tls),
+    }
+    for why, config in configs.items():
+        probe = subprocess.run([sys.executable, "-m", "cli.main", "health", "robot-bridge", "--endpoint",
+                                split.endpoint, "--config", str(config), "--timeout", "3"], cwd=REPO,
+                               capture_output=True, text=True, timeout=60)
+        assert probe.returncode == 2, (why, probe.stdout, probe.stderr)
+        assert "no answer" in probe.stderr, why
+    good = subprocess.run([sys.executable, "-m", "cli.main", "health", "robot-bridge", "--endpoint", split.endpoint,
+                           "--config", str(split.configs / "onboard-tls.json5")], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert good.returncode == 0, good.stderr
+
+
+async def test_only_the_planner_reaches_the_motion_keys(split):
+    heartbeat = stream("robot-bridge", "heartbeat")
+    execute = rpc("robot-bridge", "execute")
+    async with contextlib.AsyncExitStack() as stack:
+        listener = await stack.enter_async_context(await open_client(split.configs, "onboard", split.endpoint))
+        planner = await stack.enter_async_context(
+            await open_client(split.configs, "planner", split.endpoint, "grasp-planner"))
+        intruders = {role: await stack.enter_async_context(await open_client(
+            split.configs, role, split.endpoint, "grasp-planner")) for role in ("offboard", "onboard")}
+        beats = listener.subscribe(heartbeat, queue_size=64)
+        await asyncio.sleep(0.5)  # let the subscription reach the router
+
+        # heartbeats: the planner's arrive, nobody else's
+        for round_ in range(5):
+            for role, bus in intruders.items():
+                await bus.publish(heartbeat, MotionHeartbeat(plan_id=f"{role}-{round_}"))
+            await planner.publish(heartbeat, MotionHeartbeat(plan_id=f"planner-{round_}"))
+        await eventually(lambda: _has(beats, 5), 5.0)
+        await asyncio.sleep(0.3)
+        received = {msg.plan_id for msg, _ in _drain(beats)}
+        assert received == {f"planner-{i}" for i in range(5)}
+
+        # execute: an intruder's query never reaches the bridge; the planner's does (and the bridge's
+        # gate answers it: this trajectory expired)
+        status = await planner.call(rpc("robot-bridge", "status"), BridgeStatusRequest())
+        stale = min_jerk(status.q, status.q, valid_for_s=-1.0, plan_id="stale")
+        for bus in intruders.values():
+            with pytest.raises(NoResponder):
+                await bus.call(execute, ExecuteRequest(trajectory=stale), timeout_s=2.0)
+        with pytest.raises(RemoteError) as refused:
+            await planner.call(execute, ExecuteRequest(trajectory=stale), timeout_s=2.0)
+        assert refused.value.code == "TRAJECTORY_EXPIRED"
+
+        # replies on the planner's keys: only the planner's role may serve them
+        async def impostor(request: HealthRequest, ctx) -> HealthReply:
+            return HealthReply(service="grasp-planner", instance="impostor", version="0", uptime_s=0.0)
+
+        intruders["offboard"].serve(health("grasp-planner"), impostor, robot="r-impostor")
+        planner.serve(health("grasp-planner"), impostor, robot="r-planner")
+        await asyncio.sleep(0.5)
+        with pytest.raises(NoResponder):
+            await listener.call(health("grasp-planner"), HealthRequest(), robot="r-impostor", timeout_s=2.0)
+        served = await listener.call(health("grasp-planner"), HealthRequest(), robot="r-planner", timeout_s=2.0)
+        assert served.instance == "impostor"  # the same handler, served by the planner's role
+    assert "heartbeat ignored" not in split.log("robot-bridge")
+
+
+async def _has(sub, n: int) -> bool:
+    return sub.queue.qsize() >= n
+
+
+def _drain(sub) -> list:
+    items = []
+    while not sub.queue.empty():
+        items.append(sub.queue.get_nowait())
+    return items
+
+
+# --------------------------------------------------------------------------------------------------
+# router outage (last: it restarts the router)
+# --------------------------------------------------------------------------------------------------
+
+
+async def _beat(bus: Bus, plan_id: str, stop: asyncio.Event) -> None:
+    channel = stream("robot-bridge", "heartbeat")
+    while not stop.is_set():
+        with contextlib.suppress(BusError):
+            await bus.publish(channel, MotionHeartbeat(plan_id=plan_id))
+        await asyncio.sleep(0.1)
+
+
+async def _bridge_status(bus: Bus) -> BridgeStatusReply:
+    return await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(), timeout_s=2.0)
+
+
+async def test_router_outage_stops_motion_and_everything_resumes_when_it_returns(split):
+    execute = rpc("robot-bridge", "execute")
+    planner_settings = BusSettings(mode="client", connect=[split.endpoint], connect_timeout_s=5.0,
+                                   zenoh_config=split.configs / "planner-tls.json5")
+    async with await Bus.open(planner_settings, "grasp-planner") as planner, \
+            await open_client(split.configs, "onboard", split.endpoint, "probe") as probe:
+        start = await _bridge_status(probe)
+        assert not start.outage
+        target = np.asarray(start.q) + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        traj = min_jerk(start.q, target, duration_s=8.0, n=81, plan_id="long", label="outage-test")
+        stop_beats = asyncio.Event()
+        beats = asyncio.create_task(_beat(planner, "long", stop_beats))
+        try:
+            accepted = await planner.call(execute, ExecuteRequest(trajectory=traj))
+            assert accepted.accepted
+            await eventually(lambda: _moving(probe), 5.0, 0.1)
+
+            split.router.kill()
+            t_kill = time.monotonic()
+            await asyncio.sleep(1.5)
+            with pytest.raises(BusError):
+                await _bridge_status(probe)  # no path to the bridge while the router is down
+            split.router.start()
+
+            replies = await eventually(lambda: all_ok(probe), 60.0, 0.3)
+            back_after_s = time.monotonic() - t_kill
+            assert set(replies) == set(SERVICES)
+            after = await eventually(lambda: _no_outage(probe), 20.0, 0.2)
+        finally:
+            stop_beats.set()
+            await beats
+
+        # the arm stopped short of the target because the offboard services went away
+        assert after.motion == "stopped", after
+        assert "gone" in after.stop_reason, after.stop_reason
+        assert np.abs(np.asarray(after.q) - target).max() > 0.05
+        log = split.log("robot-bridge")
+        for service in (s for s in SERVICES if s != "robot-bridge"):  # the router took them all away
+            assert f"event outage {service} gone" in log
+            assert f"event outage {service} back" in log
+        assert "event safety outage-test stopped offboard services gone" in log
+
+        # the next motion runs to its end: same processes, no restart
+        now = await _bridge_status(probe)
+        short = min_jerk(now.q, np.asarray(now.q) - np.array([0.1, 0, 0, 0, 0, 0, 0]), duration_s=1.0,
+                         plan_id="after", label="after-outage")
+        stop_beats.clear()
+        beats = asyncio.create_task(_beat(planner, "after", stop_beats))
+        try:
+            assert (await planner.call(execute, ExecuteRequest(trajectory=short))).accepted
+            done = await eventually(lambda: _finished(probe), 15.0, 0.1)
+        finally:
+            stop_beats.set()
+            await beats
+        np.testing.assert_allclose(done.q, short.q[-1], atol=1e-3)
+    assert all(p.poll() is None for p in split.services.values()), "a service restarted or died"
+    print(f"router outage: all five healthy again {back_after_s:.1f} s after the kill")
+
+
+async def _moving(bus: Bus) -> bool:
+    return (await _bridge_status(bus)).motion == "moving"
+
+
+async def _no_outage(bus: Bus) -> BridgeStatusReply | None:
+    status = await _bridge_status(bus)
+    return status if not status.outage and status.motion != "moving" else None
+
+
+async def _finished(bus: Bus) -> BridgeStatusReply | None:
+    status = await _bridge_status(bus)
+    return status if status.motion == "finished" else None
