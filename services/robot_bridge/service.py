@@ -68,6 +68,8 @@ class BridgeSettings(EnvSettings):
     hand_timeout_s: float = 10.0
     hand_attempts: int = 2
     release_timeout_s: float = 30.0
+    outage_timeout_s: float = 60.0
+    resume_attempts: int = 3
     handover_timeout_s: float = 300.0
     # sim driver
     sim_scene: str | None = None
@@ -75,6 +77,7 @@ class BridgeSettings(EnvSettings):
     sim_appear_after_s: float = 0.5
     sim_pull_after_s: float = 0.5
     sim_miss_grasps: int = 0
+    sim_gripper_speed_m_s: float = 0.1
 
     def tree_config(self) -> TreeConfig:
         return TreeConfig(**{f.name: getattr(self, f.name) for f in fields(TreeConfig)})
@@ -87,7 +90,8 @@ class BridgeSettings(EnvSettings):
         if self.driver != "sim":
             return {}
         return {"scene": self.sim_scene, "hand_world": self.sim_hand_world, "appear_after_s": self.sim_appear_after_s,
-                "pull_after_s": self.sim_pull_after_s, "miss_grasps": self.sim_miss_grasps}
+                "pull_after_s": self.sim_pull_after_s, "miss_grasps": self.sim_miss_grasps,
+                "gripper_speed_m_s": self.sim_gripper_speed_m_s}
 
 
 def load_plan_source(path: str, bus: Any) -> PlanSource:
@@ -211,6 +215,10 @@ class RobotBridgeService(Service):
         if self.watch.gone:
             raise ServiceError(ErrorCode.UNAVAILABLE, f"offboard services gone: {', '.join(self.watch.gone)}",
                                retryable=True, details={"gone": self.watch.gone})
+        if self.drivers.gripper.state().holding:
+            raise ServiceError(ErrorCode.FAILED_PRECONDITION,
+                               f"the gripper still holds the object of handover {self.active_id}; "
+                               "take it from the gripper first", details={"handover_id": self.active_id})
         if request.frame is None and request.scene is not None and not Path(request.scene).is_file():
             raise ServiceError(ErrorCode.NOT_FOUND, f"no scene file {request.scene}", details={"scene": request.scene})
         handover_id = uuid.uuid4().hex[:12]

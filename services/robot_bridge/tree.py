@@ -4,14 +4,20 @@
 
     handover (selector)
       main (sequence, under the handover deadline)
-        receive command            frame from the command or the camera
-        pick (retry: re-plan)      request plan (retry) -> open -> approach -> grasp -> close
+        receive command
+        pick (retry: re-plan)      capture frame -> request plan (retry) -> open -> approach -> grasp -> close
         lift -> check holding
         turn to the person         the plan's to_person trajectory
         find hand (retry)          detect hand (timeout)
         plan presentation (retry)  the pose aligned with the hand, and the retreat
         present -> wait for pull (timeout) -> release -> retreat -> done
       safe abort                   stop, hold position, keep the object, report why
+
+Failures: plan requests are retried with a back-off unless the plan source says retrying cannot
+help (``retryable=False``); a missed grasp re-plans from a fresh frame; a motion stopped by an
+offboard outage (or stale commands), or expired before it could start, pauses until the services
+are back and resumes with the rest planned from where the arm stands; hand detection and the
+person's pull have timeouts; whatever still fails ends in the safe abort.
 
 Nodes never block: asynchronous work (the plan source, the camera) runs as asyncio tasks the nodes
 poll. Every status change of a node is published as an event. The planning step depends only on
@@ -34,8 +40,9 @@ from py_trees.common import Status
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.motion import MotionController
+from services.robot_bridge.safety import GateCode
 from shared.messages import ErrorCode
-from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame, JointTrajectory
 
 log = logging.getLogger(__name__)
@@ -73,6 +80,10 @@ class PlanSource(Protocol):
         (7,) rad (the end of ``to_person``), and the retreat from there."""
         ...
 
+    async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
+        """A trajectory from ``q_start`` to ``q_goal`` (7,) rad: the rest of an interrupted motion."""
+        ...
+
 
 # --------------------------------------------------------------------------------------------------
 # context
@@ -93,6 +104,8 @@ class TreeConfig:
     hand_timeout_s: float = 10.0
     hand_attempts: int = 2
     release_timeout_s: float = 30.0
+    outage_timeout_s: float = 60.0
+    resume_attempts: int = 3
     handover_timeout_s: float = 300.0
 
 
@@ -123,13 +136,18 @@ class HandoverContext:
     presentation: HandoverMotion | None = None
     hand_world: np.ndarray | None = None
     plan_requests: int = 0
+    #: Set by a node whose failure no retry can fix (the plan source said so).
+    fatal: str = ""
     outcome: str = "running"
     reason: str = ""
-    last_failure: str = ""
 
     @property
     def commander(self) -> str:
         return f"tree:{self.command.handover_id}"
+
+
+#: Anything that says where a trajectory came from (``key``) and who made it (``source``).
+Provenance = HandoverPlan | HandoverMotion | PlannedMotion
 
 
 def describe_error(exc: BaseException) -> str:
@@ -178,15 +196,37 @@ class AsyncStep(Step):
         if not self._task.done():
             return Status.RUNNING
         exc = self._task.exception()
-        return Status.SUCCESS if exc is None else self.fail(describe_error(exc))
+        if exc is None:
+            return Status.SUCCESS
+        if getattr(exc, "retryable", True) is False:
+            self.ctx.fatal = f"{self.name}: {describe_error(exc)}"
+        return self.fail(describe_error(exc))
 
     def terminate(self, new_status: Status) -> None:
         if self._task is not None and not self._task.done():
             self._task.cancel()
 
 
+async def services_back(ctx: HandoverContext) -> None:
+    """Wait while watched offboard services are gone (at most ``outage_timeout_s``)."""
+    deadline = time.monotonic() + ctx.config.outage_timeout_s
+    while ctx.motion.watch.gone:
+        if time.monotonic() > deadline:
+            raise PlanFailed(ErrorCode.UNAVAILABLE, f"offboard services gone: {', '.join(ctx.motion.watch.gone)}")
+        await asyncio.sleep(ctx.config.tick_period_s)
+
+
+class ReceiveCommand(Step):
+    """The command is in: say what is asked."""
+
+    def update(self) -> Status:
+        cmd = self.ctx.command
+        self.feedback_message = f"{cmd.object_name}: {cmd.task}"
+        return Status.SUCCESS
+
+
 class CaptureFrame(AsyncStep):
-    """Receive the command: take its frame, or capture one from the camera."""
+    """The command's frame, or a fresh one from the camera (again at every re-plan)."""
 
     timeout_s = 10.0
 
@@ -202,6 +242,7 @@ class RequestPlan(AsyncStep):
         ctx = self.ctx
         if ctx.plan_requests:
             await asyncio.sleep(ctx.config.plan_backoff_s)
+        await services_back(ctx)
         ctx.plan_requests += 1
         assert ctx.frame is not None
         request = PlanRequest(handover_id=ctx.command.handover_id, frame=ctx.frame,
@@ -217,6 +258,7 @@ class PlanPresentation(AsyncStep):
     async def run(self) -> None:
         ctx = self.ctx
         assert ctx.plan is not None and ctx.hand_world is not None
+        await services_back(ctx)
         ctx.presentation = await asyncio.wait_for(
             ctx.source.plan_handover(ctx.plan, ctx.drivers.arm.state().q, ctx.hand_world), ctx.config.plan_timeout_s)
 
@@ -245,32 +287,90 @@ class MoveGripper(Step):
 
 
 class Execute(Step):
-    """Execute one trajectory through the motion controller; fails if refused or stopped early."""
+    """Execute one trajectory through the motion controller.
+
+    When an offboard outage or stale commands stop it, or it expired before it could start, the node
+    pauses until the watched services are back (at most ``outage_timeout_s``) and resumes with the
+    rest planned by the plan source from where the arm stands (at most ``resume_attempts`` times).
+    Any other refusal by the gate fails the node.
+    """
+
+    RESUMABLE = frozenset({GateCode.OUTAGE, GateCode.EXPIRED})
 
     def __init__(self, name: str, ctx: HandoverContext,
-                 select: Callable[[HandoverContext], tuple[JointTrajectory, HandoverPlan | HandoverMotion]]) -> None:
+                 select: Callable[[HandoverContext], tuple[JointTrajectory, Provenance]]) -> None:
         super().__init__(name, ctx)
         self.select = select
-        self._refusal = ""
+        self._goal: JointTrajectory | None = None
+        self._mode = "moving"
+        self._failure = ""
+        self._resumes = 0
+        self._paused_at = 0.0
+        self._task: asyncio.Task[PlannedMotion] | None = None
 
     def initialise(self) -> None:
         traj, origin = self.select(self.ctx)
-        verdict = self.ctx.motion.submit(traj, key=origin.key, source=origin.source, commander=self.ctx.commander)
-        self._refusal = "" if verdict.ok else f"{verdict.code}: {verdict.reason}"
+        self._goal, self._failure, self._resumes, self._task = traj, "", 0, None
+        self._start(traj, origin.key, origin.source)
+
+    def _start(self, traj: JointTrajectory, key: str, source: str) -> None:
+        verdict = self.ctx.motion.submit(traj, key=key, source=source, commander=self.ctx.commander)
+        if verdict.ok:
+            self._mode = "moving"
+        elif verdict.code in self.RESUMABLE:
+            self._pause(f"refused, {verdict.code}: {verdict.reason}")
+        else:
+            self._failure = f"refused, {verdict.code}: {verdict.reason}"
+
+    def _pause(self, why: str) -> None:
+        if self._resumes >= self.ctx.config.resume_attempts:
+            self._failure = f"{why} ({self._resumes} resumes spent)"
+            return
+        self._mode, self._paused_at = "paused", time.monotonic()
+        self.feedback_message = f"paused: {why}"
+        self.ctx.events.emit("motion", why, node=self.name, status="paused")
 
     def update(self) -> Status:
-        if self._refusal:
-            return self.fail(f"refused, {self._refusal}")
-        self.ctx.motion.feed(self.ctx.commander)
-        state = self.ctx.motion.supervise_once()
-        if state.motion == "moving":
-            return Status.RUNNING
-        if state.motion == "finished":
-            return Status.SUCCESS
-        return self.fail(f"stopped: {state.stop_reason or state.motion}")
+        ctx = self.ctx
+        if self._mode == "moving" and not self._failure:
+            ctx.motion.feed(ctx.commander)
+            state = ctx.motion.supervise_once()
+            if state.motion == "moving":
+                return Status.RUNNING
+            if state.motion == "finished":
+                return Status.SUCCESS
+            self._pause(f"stopped: {state.stop_reason or state.motion}")
+        elif self._mode == "paused":
+            if ctx.motion.watch.gone:
+                if time.monotonic() - self._paused_at > ctx.config.outage_timeout_s:
+                    self._failure = f"offboard services still gone: {', '.join(ctx.motion.watch.gone)}"
+            else:
+                assert self._goal is not None
+                self._resumes += 1
+                self._mode = "resuming"
+                self._task = asyncio.get_running_loop().create_task(asyncio.wait_for(
+                    ctx.source.plan_motion(ctx.drivers.arm.state().q, self._goal.q[-1], self._goal.label),
+                    ctx.config.plan_timeout_s))
+                self.feedback_message = f"resuming ({self._resumes})"
+                ctx.events.emit("motion", f"planning the rest of {self._goal.label or self.name}", node=self.name,
+                                status="resuming")
+        elif self._mode == "resuming":
+            assert self._task is not None
+            if self._task.done():
+                exc = self._task.exception()
+                if exc is not None:
+                    self._pause(f"resume not planned, {describe_error(exc)}")
+                else:
+                    rest = self._task.result()
+                    self._start(rest.trajectory, rest.key, rest.source)
+        return self.fail(self._failure) if self._failure else Status.RUNNING
 
     def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID and not self._refusal:
+        if new_status != Status.INVALID:
+            return
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+        if self._mode == "moving":
             self.ctx.motion.stop(f"{self.name} interrupted")
 
 
@@ -317,11 +417,27 @@ class SafeAbort(Step):
     """Stop, hold position, keep whatever is held (never drop an object), record why."""
 
     def update(self) -> Status:
-        reason = self.ctx.last_failure or "handover failed"
+        reason = first_failure(self.parent) if self.parent is not None else ""
+        reason = reason or "handover failed"
         self.ctx.motion.stop(f"abort: {reason}")
         self.ctx.outcome, self.ctx.reason = "aborted", reason
         self.feedback_message = f"stopped safely: {reason}"
         return Status.SUCCESS
+
+
+class RetryUnlessFatal(py_trees.decorators.Retry):
+    """py_trees' Retry, except that a failure marked fatal in the context is final at once."""
+
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, num_failures: int,
+                 ctx: HandoverContext) -> None:
+        super().__init__(name, child, num_failures)
+        self.ctx = ctx
+
+    def update(self) -> Status:
+        if self.decorated.status == Status.FAILURE and self.ctx.fatal:
+            self.feedback_message = f"not retried: {self.ctx.fatal}"
+            return Status.FAILURE
+        return super().update()
 
 
 def _plan(ctx: HandoverContext) -> HandoverPlan:
@@ -337,28 +453,32 @@ def _presentation(ctx: HandoverContext) -> HandoverMotion:
 def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     """The handover tree of the module docstring, bound to ``ctx``."""
     cfg = ctx.config
-    Sequence, Retry, Timeout = py_trees.composites.Sequence, py_trees.decorators.Retry, py_trees.decorators.Timeout
+    Sequence, Timeout = py_trees.composites.Sequence, py_trees.decorators.Timeout
+
+    def retry(name: str, child: py_trees.behaviour.Behaviour, attempts: int) -> py_trees.behaviour.Behaviour:
+        return RetryUnlessFatal(name, child, attempts, ctx)
 
     def gripper(name: str, width: Callable[[HandoverContext], float],
                 grasp: bool = False) -> py_trees.behaviour.Behaviour:
         return Timeout(f"{name} (timeout)", MoveGripper(name, ctx, width, grasp), cfg.gripper_timeout_s)
 
     pick = Sequence("pick", memory=True, children=[
-        Retry("plan (retry)", RequestPlan("request plan", ctx), cfg.plan_attempts),
+        CaptureFrame("capture frame", ctx),
+        retry("plan (retry)", RequestPlan("request plan", ctx), cfg.plan_attempts),
         gripper("open", lambda c: _plan(c).width_m + cfg.pregrasp_margin_m),
         Execute("approach", ctx, lambda c: (_plan(c).approach, _plan(c))),
         Execute("grasp", ctx, lambda c: (_plan(c).grasp, _plan(c))),
         gripper("close", lambda c: _plan(c).width_m, grasp=True),
     ])
     main = Sequence("main", memory=True, children=[
-        CaptureFrame("receive command", ctx),
-        Retry("pick (re-plan)", pick, cfg.grasp_attempts),
+        ReceiveCommand("receive command", ctx),
+        retry("pick (re-plan)", pick, cfg.grasp_attempts),
         Execute("lift", ctx, lambda c: (_plan(c).lift, _plan(c))),
         CheckHolding("check holding", ctx),
         Execute("turn to the person", ctx, lambda c: (_plan(c).to_person, _plan(c))),
-        Retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
+        retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
               cfg.hand_attempts),
-        Retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
+        retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
         Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
         Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
         gripper("release", lambda c: c.drivers.gripper.max_width_m),
@@ -371,30 +491,29 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     ])
 
 
+def first_failure(root: py_trees.behaviour.Behaviour) -> str:
+    """``node: why`` of the deepest failed node under ``root`` (children come before parents)."""
+    for node in root.iterate():
+        if node.status == Status.FAILURE:
+            return f"{node.name}: {node.feedback_message}"
+    return ""
+
+
 class TransitionReporter(py_trees.visitors.VisitorBase):
     """After each tick, publishes every node whose status changed as a ``node`` event (resets to
-    INVALID are tracked, not published), and records the first new failure (the deepest: children
-    are visited before their parents) as the run's ``last_failure``."""
+    INVALID are tracked, not published)."""
 
-    def __init__(self, ctx: HandoverContext) -> None:
+    def __init__(self, events: EventLog) -> None:
         super().__init__(full=True)
-        self.ctx = ctx
+        self.events = events
         self._last: dict[Any, Status] = {}
-        self._failure_seen = False
-
-    def initialise(self) -> None:
-        self._failure_seen = False
 
     def run(self, behaviour: py_trees.behaviour.Behaviour) -> None:
         if self._last.get(behaviour.id) == behaviour.status:
             return
         self._last[behaviour.id] = behaviour.status
-        if behaviour.status == Status.INVALID:
-            return
-        self.ctx.events.emit("node", behaviour.feedback_message, node=behaviour.name, status=behaviour.status.value)
-        if behaviour.status == Status.FAILURE and not self._failure_seen:
-            self._failure_seen = True
-            self.ctx.last_failure = f"{behaviour.name}: {behaviour.feedback_message}"
+        if behaviour.status != Status.INVALID:
+            self.events.emit("node", behaviour.feedback_message, node=behaviour.name, status=behaviour.status.value)
 
 
 def deepest_running(root: py_trees.behaviour.Behaviour) -> str:
@@ -410,7 +529,7 @@ class HandoverRun:
         self.ctx = ctx
         self.root = build_tree(ctx)
         self.tree = py_trees.trees.BehaviourTree(self.root)
-        self.tree.add_visitor(TransitionReporter(ctx))
+        self.tree.add_visitor(TransitionReporter(ctx.events))
 
     @property
     def phase(self) -> str:

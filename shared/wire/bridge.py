@@ -150,3 +150,11 @@ class HandoverMotion(WireModel):
     T_world_handover: Transform
     source: str
     key: str
+
+
+class PlannedMotion(WireModel):
+    """One trajectory from a plan source (e.g. the rest of an interrupted one), with its provenance."""
+
+    trajectory: JointTrajectory
+    source: str
+    key: str

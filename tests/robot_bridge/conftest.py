@@ -55,7 +55,8 @@ async def bench_factory() -> AsyncIterator[Callable[..., Bench]]:
     tasks: list[asyncio.Task[None]] = []
 
     def make(watch: tuple[str, ...] = (), motion: MotionConfig | None = None, **sim: Any) -> Bench:
-        options = {"hand_world": HAND_WORLD, "appear_after_s": 0.2, "pull_after_s": 0.2, **sim}
+        options = {"hand_world": HAND_WORLD, "appear_after_s": 0.1, "pull_after_s": 0.1, "gripper_speed_m_s": 0.5,
+                   **sim}
         drivers = make_sim_drivers(**options)
         events = EventLog()
         service_watch = ServiceWatch(watch)

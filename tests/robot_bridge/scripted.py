@@ -11,7 +11,7 @@ import numpy as np
 from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
 from services.robot_bridge.tree import PlanFailed
-from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import JointTrajectory
 
 PLANNER_SOURCE = "grasp-planner/test"
@@ -20,7 +20,7 @@ PLANNER_KEY = "aft/r1/grasp-planner/rpc/plan_trajectory"
 Q_PREGRASP = PANDA_READY_Q + np.array([0.2, 0.25, 0.0, 0.2, 0.0, -0.05, 0.0])
 Q_GRASP = Q_PREGRASP + np.array([0.0, 0.1, 0.0, 0.1, 0.0, 0.0, 0.0])
 Q_LIFT = Q_PREGRASP
-Q_PERSON = PANDA_READY_Q + np.array([1.2, 0.1, 0.0, 0.3, 0.0, 0.1, 0.0])
+Q_PERSON = PANDA_READY_Q + np.array([0.8, 0.1, 0.0, 0.3, 0.0, 0.1, 0.0])
 Q_PRESENT = Q_PERSON + np.array([0.0, 0.15, 0.0, 0.2, 0.0, 0.0, 0.0])
 #: Where the scripted person's hand is: 10 cm beyond the presented TCP.
 HAND_WORLD = panda_tcp_pose(Q_PRESENT)[:3, 3] + np.array([0.0, 0.1, 0.0])
@@ -50,27 +50,31 @@ class ScriptedPlanSource:
 
     fail_plans: int = 0
     always_fail: bool = False
+    retryable: bool = True
+    #: Seconds the trajectories of a plan stay valid.
+    valid_for_s: float = 30.0
     source: str = PLANNER_SOURCE
     key: str = PLANNER_KEY
     duration_s: float = 0.2
     plan_calls: int = 0
     handover_calls: int = 0
+    motion_calls: int = 0
     requests: list[PlanRequest] = field(default_factory=list)
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
         self.plan_calls += 1
         self.requests.append(request)
         if self.always_fail or self.plan_calls <= self.fail_plans:
-            raise PlanFailed("UNAVAILABLE", f"scripted failure {self.plan_calls}")
+            raise PlanFailed("UNAVAILABLE", f"scripted failure {self.plan_calls}", retryable=self.retryable)
         pid = f"plan-{self.plan_calls}"
-        d = self.duration_s
+        d, v = self.duration_s, self.valid_for_s
         return HandoverPlan(
             plan_id=pid, T_world_grasp=panda_tcp_pose(Q_GRASP), width_m=0.03,
             T_world_handover=panda_tcp_pose(Q_PERSON),
-            approach=min_jerk(request.q_start, Q_PREGRASP, d, plan_id=pid, label="approach"),
-            grasp=min_jerk(Q_PREGRASP, Q_GRASP, d, plan_id=pid, label="grasp"),
-            lift=min_jerk(Q_GRASP, Q_LIFT, d, plan_id=pid, label="lift"),
-            to_person=min_jerk(Q_LIFT, Q_PERSON, d, plan_id=pid, label="to_person"),
+            approach=min_jerk(request.q_start, Q_PREGRASP, d, plan_id=pid, label="approach", valid_for_s=v),
+            grasp=min_jerk(Q_PREGRASP, Q_GRASP, d, plan_id=pid, label="grasp", valid_for_s=v),
+            lift=min_jerk(Q_GRASP, Q_LIFT, d, plan_id=pid, label="lift", valid_for_s=v),
+            to_person=min_jerk(Q_LIFT, Q_PERSON, d, plan_id=pid, label="to_person", valid_for_s=v),
             source=self.source, key=self.key)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
@@ -79,3 +83,8 @@ class ScriptedPlanSource:
         return HandoverMotion(present=min_jerk(q_start, Q_PRESENT, d, plan_id=plan.plan_id, label="present"),
                               retreat=min_jerk(Q_PRESENT, Q_PERSON, d, plan_id=plan.plan_id, label="retreat"),
                               T_world_handover=panda_tcp_pose(Q_PRESENT), source=self.source, key=self.key)
+
+    async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
+        self.motion_calls += 1
+        return PlannedMotion(trajectory=min_jerk(q_start, q_goal, self.duration_s, plan_id=f"rest-{self.motion_calls}",
+                                                 label=label), source=self.source, key=self.key)

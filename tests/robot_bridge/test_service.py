@@ -33,8 +33,10 @@ class ScriptedBridge(RobotBridgeService):
 
 
 def settings(**kw: object) -> BridgeSettings:
-    return BridgeSettings(sim_hand_world=HAND_WORLD.tolist(), sim_appear_after_s=0.2, sim_pull_after_s=0.2,
-                          tick_period_s=0.01, plan_backoff_s=0.01, watch_services=["grasp-planner"], **kw)
+    fast = {"sim_hand_world": HAND_WORLD.tolist(), "sim_appear_after_s": 0.1, "sim_pull_after_s": 0.1,
+            "sim_gripper_speed_m_s": 0.5, "tick_period_s": 0.01, "plan_backoff_s": 0.01,
+            "watch_services": ["grasp-planner"]}
+    return BridgeSettings(**{**fast, **kw})
 
 
 @contextlib.asynccontextmanager
@@ -88,6 +90,20 @@ async def test_bad_handover_commands_get_coded_errors(router_endpoint: str) -> N
         with pytest.raises(RemoteError) as unknown:
             await status(cli, "no-such-id")
         assert unknown.value.code == ErrorCode.NOT_FOUND
+
+
+async def test_an_aborted_handover_is_reported_and_a_held_object_blocks_the_next(router_endpoint: str) -> None:
+    async with bridge(router_endpoint, sim_hand_world=None, hand_timeout_s=0.3, hand_attempts=1) as (_, cli, events):
+        reply = await cli.call(rpc("robot-bridge", "handover"),
+                               HandoverRequest(object_name="mug", task="drink", frame=tiny_frame()))
+        aborted = await wait_event(events, kind="handover", handover_id=reply.handover_id, status="aborted")
+        assert "detect hand" in aborted.message
+        after = await status(cli, reply.handover_id)
+        assert (after.state, after.holding) == ("aborted", True) and after.motion != "moving"
+        with pytest.raises(RemoteError) as refused:
+            await cli.call(rpc("robot-bridge", "handover"),
+                           HandoverRequest(object_name="mug", task="drink", frame=tiny_frame()))
+        assert refused.value.code == ErrorCode.FAILED_PRECONDITION and "holds" in refused.value.message
 
 
 async def test_motion_from_anyone_but_the_planner_is_ignored_and_reported(router_endpoint: str) -> None:

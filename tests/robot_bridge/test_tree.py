@@ -96,19 +96,60 @@ async def test_trajectories_not_from_the_planner_are_ignored_and_reported(bench:
     assert np.allclose(bench.drivers.arm.state().q, PANDA_READY_Q)
 
 
-async def test_an_offboard_outage_stops_motion_and_aborts_safely(bench_factory) -> None:
-    bench = bench_factory(watch=("grasp-planner",))
+async def start_and_cut_the_planner(bench: Bench, source: ScriptedPlanSource,
+                                    config=FAST_TREE) -> tuple[asyncio.Task[str], object]:
+    """Run the tree; once the arm moves, the planner's liveliness goes."""
     bench.watch.update(True, "grasp-planner", "p1")
-    source = ScriptedPlanSource(duration_s=1.0)
-    ctx = bench.context(source)
+    ctx = bench.context(source, config)
     run = asyncio.create_task(HandoverRun(ctx).run())
     for _ in range(500):
-        if bench.drivers.arm.state().plan_id and bench.drivers.arm.state().motion == "moving":
+        if bench.drivers.arm.state().motion == "moving":
             break
         await asyncio.sleep(0.01)
     assert bench.drivers.arm.state().motion == "moving"
     bench.watch.update(False, "grasp-planner", "p1")
-    bench.motion.supervise_once()
+    return run, ctx
+
+
+async def test_an_outage_pauses_motion_and_the_handover_resumes_when_the_planner_returns(bench_factory) -> None:
+    bench = bench_factory(watch=("grasp-planner",))
+    source = ScriptedPlanSource(duration_s=0.5)
+    run, ctx = await start_and_cut_the_planner(bench, source)
+    await asyncio.sleep(0.2)
     state = bench.drivers.arm.state()
     assert state.motion == "stopped" and "grasp-planner" in state.stop_reason
+    q_paused = state.q.copy()
+    await asyncio.sleep(0.2)
+    assert np.allclose(bench.drivers.arm.state().q, q_paused) and source.motion_calls == 0  # holds while gone
+    bench.watch.update(True, "grasp-planner", "p2")
+    assert await asyncio.wait_for(run, 30) == "succeeded", ctx.reason
+    assert source.motion_calls == 1 and source.plan_calls == 1  # the rest was planned, not the whole handover
+    paused = bench.events_of("motion", status="paused")
+    assert len(paused) == 1 and paused[0].message.startswith("stopped: offboard services gone")
+    assert bench.events_of("motion", status="resuming")[0].seq > paused[0].seq
+
+
+async def test_an_outage_that_lasts_aborts_safely(bench_factory) -> None:
+    bench = bench_factory(watch=("grasp-planner",))
+    source = ScriptedPlanSource(duration_s=1.0)
+    run, ctx = await start_and_cut_the_planner(bench, source, replace(FAST_TREE, outage_timeout_s=0.3))
     assert await asyncio.wait_for(run, 30) == "aborted"
+    assert "gone: grasp-planner" in ctx.reason
+    interrupted = bench.events_of("node", node="approach", status="FAILURE")
+    assert interrupted and "still gone: grasp-planner" in interrupted[0].message
+    assert bench.drivers.arm.state().motion == "stopped" and source.motion_calls == 0
+
+
+async def test_a_plan_failure_retrying_cannot_fix_aborts_at_once(bench: Bench) -> None:
+    source = ScriptedPlanSource(always_fail=True, retryable=False)
+    ctx = await bench.run(source)
+    assert ctx.outcome == "aborted" and source.plan_calls == 1
+    assert "request plan" in ctx.reason
+
+
+async def test_an_expired_trajectory_is_replanned_from_where_the_arm_stands(bench: Bench) -> None:
+    source = ScriptedPlanSource(valid_for_s=0.5)  # the plan's to_person expires before the lift ends
+    ctx = await bench.run(source)
+    assert ctx.outcome == "succeeded", ctx.reason
+    expired = bench.events_of("safety", status="TRAJECTORY_EXPIRED")
+    assert expired and source.motion_calls == len(expired)

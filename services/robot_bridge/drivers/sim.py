@@ -232,10 +232,10 @@ class ScriptedPerson:
 
 def make_sim_drivers(scene: str | None = None, hand_world: np.ndarray | None = (0.5, 0.45, 0.45),
                      appear_after_s: float = 0.5, pull_after_s: float = 0.5, miss_grasps: int = 0,
-                     q0: np.ndarray | None = None) -> Drivers:
+                     gripper_speed_m_s: float = 0.1, q0: np.ndarray | None = None) -> Drivers:
     """The sim driver set on the real monotonic clock."""
     arm = SimArm(q0)
-    gripper = SimGripper(miss_grasps=miss_grasps)
+    gripper = SimGripper(speed_m_s=gripper_speed_m_s, miss_grasps=miss_grasps)
     person = ScriptedPerson(arm, gripper, None if hand_world is None else np.asarray(hand_world, dtype=np.float64),
                             appear_after_s=appear_after_s, pull_after_s=pull_after_s)
     return Drivers("sim", arm, gripper, SceneCamera(scene), person)
