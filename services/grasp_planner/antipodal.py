@@ -1,8 +1,10 @@
 """Analytic antipodal grasp candidates on a partial cloud (Edge-Grasp geometry), vectorised with numpy.
 
 Candidates: approach points p_a by farthest-point sampling; every point p_c in a ball around p_a
-is a contact; the closing axis y is the normal at p_c, the approach z the part of p_c - p_a
-orthogonal to it, and the grasp centre sits on the line through p_a at the depth of p_c. Then each
+whose normal is roughly perpendicular to p_a's is a contact; the closing axis y is the normal at
+p_c, the approach z the part of p_c - p_a orthogonal to it, and the grasp centre sits on the line
+through p_a at the depth of p_c (drawn back by up to ``max_table_lift_m`` where the fingertips
+would touch the table: the contact then lies toward the fingertips' end of the pads). Then each
 candidate is re-centred on the object's span along y inside the closing region, and tested in this
 order (the first failure is what it is counted under):
 
@@ -53,6 +55,7 @@ class SamplerConfig:
     min_depth_m: float = 0.002
     max_depth_m: float = 0.04
     max_approach_up: float = 0.1
+    max_normal_dot: float = 0.7
     mu: float = 0.5
     min_contact_points: int = 3
     contact_band_m: float = 0.005
@@ -62,7 +65,12 @@ class SamplerConfig:
     cross_coverage: float = 0.8
     beyond_m: float = 0.01
     half_max_tilt_deg: float = 30.0
+    silhouette_cos: float = 0.35
+    curvature_window_m: float = 0.015
+    min_normal_spread: float = 0.01
+    max_radius_m: float = 0.05
     table_clearance_m: float = 0.005
+    max_table_lift_m: float = 0.009
     occlusion_tol_m: float = 0.01
     chunk: int = 256
 
@@ -110,14 +118,18 @@ class SampleResult:
     n_rejected: dict[str, int]
 
 
-def _edges(points: np.ndarray, config: SamplerConfig, max_candidates: int,
+def _edges(points: np.ndarray, normals: np.ndarray, config: SamplerConfig, max_candidates: int,
            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(approach index, contact index) pairs: FPS approach points x ball neighbours, capped at random."""
+    """(approach index, contact index) pairs: FPS approach points x ball neighbours whose normal is
+    roughly perpendicular to the approach point's (|n_c · n_a| <= ``max_normal_dot``: otherwise the
+    palm cannot face p_a), capped at random."""
     start = int(rng.integers(len(points)))
     approach = farthest_point_sampling(points, config.n_approach, start)
     balls = cKDTree(points).query_ball_point(points[approach], config.ball_radius_m)
     a_idx = np.concatenate([np.full(len(b), a) for a, b in zip(approach, balls, strict=True)])
     c_idx = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
+    useful = np.abs(np.sum(normals[a_idx] * normals[c_idx], axis=1)) <= config.max_normal_dot
+    a_idx, c_idx = a_idx[useful], c_idx[useful]
     if len(a_idx) > max_candidates:
         keep = rng.choice(len(a_idx), max_candidates, replace=False)
         a_idx, c_idx = a_idx[keep], c_idx[keep]
@@ -142,13 +154,26 @@ def _to_local(points: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> np.nda
     return rel @ rot.astype(np.float32)
 
 
-def _check_closing_region(local: np.ndarray, normals: np.ndarray, rot: np.ndarray, y_c: np.ndarray,
-                          hand: ParallelJawHand, config: SamplerConfig) -> dict[str, np.ndarray]:
+def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, table_offset_m: float,
+                hand: ParallelJawHand, config: SamplerConfig) -> np.ndarray:
+    """(E,) how far to draw each hand back along -z (at most ``max_table_lift_m``, keeping the contact on
+    the pads) so that its lowest corner, at any opening, clears the table by the clearance."""
+    boxes = np.concatenate([hand.boxes(np.array([0.0])), hand.boxes(np.array([hand.max_width_m]))], axis=1)
+    corners = box_corners(boxes).reshape(-1, 3)  # (C, 3) in the grasp frame
+    lowest = np.min((corners @ rot.transpose(0, 2, 1) + centre[:, None]) @ table_normal, axis=1) - table_offset_m
+    rise = np.maximum(-(rot[:, :, 2] @ table_normal), 1e-6)  # height gained per metre drawn back
+    lift = np.maximum(config.table_clearance_m - lowest, 0.0) / rise
+    return np.where(lift <= config.max_table_lift_m, lift, 0.0)
+
+
+def _check_closing_region(local: np.ndarray, normals: np.ndarray, grazing: np.ndarray, rot: np.ndarray,
+                          y_c: np.ndarray, hand: ParallelJawHand, config: SamplerConfig) -> dict[str, np.ndarray]:
     """Width, centring and friction of E candidates from the object points in their frames.
 
-    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``y_c`` (E,) the contact's y. Works on the sparse
-    (candidate, point) pairs of the finger slab. Returns per candidate: ``lo``, ``hi`` (the span along
-    y), ``width_ok``, ``contact_ok``, ``full``, ``half``.
+    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``grazing`` (N,) |n · view ray| of each point;
+    ``y_c`` (E,) the contact's y. Works on the sparse (candidate, point) pairs of the finger slab.
+    Returns per candidate: ``lo``, ``hi`` (the span along y, ``lo`` extrapolated past a silhouette),
+    ``width_ok``, ``contact_ok``, ``full``, ``half``.
     """
     n_cand = len(y_c)
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
@@ -161,39 +186,57 @@ def _check_closing_region(local: np.ndarray, normals: np.ndarray, rot: np.ndarra
     region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
     e, p, yr = e_all[region], p_all[region], y_all[region]
     hi = np.full(n_cand, -np.inf)
-    lo = np.full(n_cand, np.inf)
+    lo_seen = np.full(n_cand, np.inf)
     np.maximum.at(hi, e, yr)
-    np.minimum.at(lo, e, yr)
-    span = hi - lo
-    width = span + 2 * hand.width_margin_m
-    width_ok = np.isfinite(span) & (span >= hand.min_width_m) & (width <= hand.max_width_m)
-
+    np.minimum.at(lo_seen, e, yr)
     n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
     n_z = np.einsum("ij,ij->i", normals[p], rot[e, :, 2])
 
     def count(mask: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         return np.bincount(e[mask], weights=None if weights is None else weights[mask], minlength=n_cand)
 
+    def mean(mask: np.ndarray, values: np.ndarray) -> np.ndarray:
+        return count(mask, values) / np.maximum(count(mask), 1)
+
     cos_cone = 1.0 / np.sqrt(1.0 + config.mu**2)
+    near_lo = yr <= lo_seen[e] + config.far_band_m
+    full = count(near_lo & (n_y < -cos_cone)) >= config.min_far_points
+    far_n_y = mean(near_lo, n_y)
+    # where the seen surface ends at a silhouette (the view grazes it), a convex surface curves on
+    # unseen: fit y = centre + rho * (n · y) near the far end and extend it to n · y = -1
+    silhouette = ~full & (mean(near_lo, grazing[p]) < config.silhouette_cos)
+    fit = yr <= lo_seen[e] + config.curvature_window_m
+    s1, sy, sc = count(fit), count(fit, yr), count(fit, n_y)
+    syc, scc = count(fit, yr * n_y), count(fit, n_y * n_y)
+    var = s1 * scc - sc**2
+    rho = np.where(var > config.min_normal_spread * np.maximum(s1, 1) ** 2, (s1 * syc - sy * sc) / np.where(
+        var > 0, var, 1.0), np.inf)
+    curved_ok = silhouette & (rho > 0) & (rho <= config.max_radius_m)
+    hidden = np.where(curved_ok, np.maximum(rho, 0.0) * np.clip(1.0 + far_n_y, 0.0, 2.0), 0.0)
+    lo = lo_seen - hidden
+    span = hi - lo
+    width_ok = (np.isfinite(span) & (span >= hand.min_width_m) & (span + 2 * hand.width_margin_m <= hand.max_width_m)
+                & ~(silhouette & ~curved_ok))
+
     near_hi = yr >= hi[e] - config.contact_band_m
     contact_ok = count(near_hi & (n_y > cos_cone)) >= config.min_contact_points
-    near_lo = yr <= lo[e] + config.far_band_m
-    full = count(near_lo & (n_y < -cos_cone)) >= config.min_far_points
-    far_edge = np.abs(count(near_lo, n_y) / np.maximum(count(near_lo), 1)) < 0.5
-
     n_bins = int(np.ceil(hand.max_width_m / config.cross_bin_m)) + 1
     crossing = np.abs(n_y) < 0.5
-    bins = np.clip(((yr - lo[e]) / config.cross_bin_m).astype(int), 0, n_bins - 1)
+    bins = np.clip(((yr - lo_seen[e]) / config.cross_bin_m).astype(int), 0, n_bins - 1)
+    seen_span = np.where(np.isfinite(hi - lo_seen), hi - lo_seen, 0)
+    bins_needed = np.clip(np.ceil(seen_span / config.cross_bin_m), 1, n_bins)
     occupied = np.zeros((n_cand, n_bins), dtype=bool)
+    occupied[e, bins] = True
+    continuous = occupied.sum(axis=1) / bins_needed >= config.cross_coverage
+    occupied[:] = False
     occupied[e[crossing], bins[crossing]] = True
-    bins_needed = np.clip(np.ceil(np.where(np.isfinite(span), span, 0) / config.cross_bin_m), 1, n_bins)
-    coverage = occupied.sum(axis=1) / bins_needed
-    edge = lo[e_all] - config.far_band_m
+    crosses = occupied.sum(axis=1) / bins_needed >= config.cross_coverage
+    edge = lo_seen[e_all] - config.far_band_m
     beyond = (y_all < edge) & (y_all > edge - b)
     ends_at_lo = np.bincount(e_all[beyond], minlength=n_cand) == 0
-    tilt = -np.cos(np.radians(config.half_max_tilt_deg))
-    faces_palm = count(crossing, n_z) / np.maximum(count(crossing), 1) < tilt
-    half = ~full & far_edge & ends_at_lo & faces_palm & (coverage >= config.cross_coverage)
+    faces_palm = mean(crossing, n_z) < -np.cos(np.radians(config.half_max_tilt_deg))
+    at_edge = ~silhouette & (np.abs(far_n_y) < 0.5) & crosses
+    half = ~full & ends_at_lo & faces_palm & (at_edge | (curved_ok & continuous))
     return {"lo": lo, "hi": hi, "width_ok": width_ok, "contact_ok": contact_ok, "full": full, "half": half}
 
 
@@ -209,7 +252,7 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
     if len(points) < 2:
         return SampleResult(GraspCandidates.empty(), 0, rejected)
 
-    a_idx, c_idx = _edges(points, config, max_candidates, rng)
+    a_idx, c_idx = _edges(points, normals, config, max_candidates, rng)
     n_sampled = len(a_idx)
     p_a, p_c, n_c = points[a_idx], points[c_idx], normals[c_idx]
     rot, centre, depth = _frames(p_a, p_c, n_c)
@@ -220,15 +263,20 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
     keep = np.nonzero(ok)[0]
     rot, centre, p_a, p_c = rot[keep], centre[keep], p_a[keep], p_c[keep]
     n_a = normals[a_idx[keep]]
+    if scene.table_normal is not None:
+        lift = _table_lift(rot, centre, scene.table_normal, scene.table_offset_m, hand, config)
+        centre = centre - lift[:, None] * rot[:, :, 2]
     y_c = np.sum((p_c - centre) * rot[:, :, 1], axis=1)
 
     zbuf = ZBuffer.build(np.vstack([points, obstacles]), scene.camera_position, splat_m=config.voxel_m)
+    rays = points - scene.camera_position
+    grazing = np.abs(np.sum(normals * rays, axis=1)) / np.maximum(np.linalg.norm(rays, axis=1), 1e-12)
     out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     for s in range(0, len(keep), config.chunk):
         sl = slice(s, s + config.chunk)
         r, c = rot[sl], centre[sl]
         local = _to_local(points, c, r)
-        res = _check_closing_region(local, normals, r, y_c[sl], hand, config)
+        res = _check_closing_region(local, normals, grazing, r, y_c[sl], hand, config)
         fail_width = ~res["width_ok"]
         fail_friction = ~fail_width & ~(res["contact_ok"] & (res["full"] | res["half"]))
         alive = ~fail_width & ~fail_friction
