@@ -9,16 +9,19 @@ candidate is re-centred on the object's span along y inside the closing region, 
 order (the first failure is what it is counted under):
 
 - ``approach``: degenerate edge, depth outside (0, max_depth), approach from below the table;
-- ``width``: span + 2 x margin above the hand's opening (or below its minimum);
+- ``width``: span + 2 x margin above the hand's opening (or below its minimum). Where the seen far
+  side ends at a silhouette (the view ray grazes it: |n · ray| < ``silhouette_cos``), the surface
+  curves on out of sight: the span is extended to the far extreme of the circle fitted to
+  y = centre + rho (n · y) near the far end (rho <= ``max_radius_m``, else rejected), so a 7 cm
+  cylinder seen from any side needs its 9 cm;
 - ``friction``: point-contact friction cones (mu): the contact jaw needs points whose normal lies in
   the cone about +y; the far jaw is *full antipodal* when the far extreme lies in the cone about -y,
-  *half antipodal* (occlusion-aware) when it is unseen but the observed surface visibly crosses the
-  gap (points with |n·y| < 0.5 cover ``cross_coverage`` of it) and ends there in an edge: no
-  observed surface continues beyond the far extreme just outside the closing region, and the far
-  extreme's mean |n·y| < 0.5 (neither facing the contact jaw nor the silhouette of a surface that
-  curves on beyond it, as on a cylinder), and the crossing surface faces the palm within
-  ``half_max_tilt_deg`` (the far finger slides down the unseen side, not into it); otherwise
-  rejected;
+  *half antipodal* (occlusion-aware) when it is unseen, no observed surface continues beyond the far
+  extreme just outside the closing region, the crossing surface (|n·y| < 0.5) faces the palm within
+  ``half_max_tilt_deg`` (the far finger slides down the unseen side, not into it), and either the
+  far end is an observed edge (no silhouette, mean |n·y| < 0.5 there, and the crossing surface
+  covers ``cross_coverage`` of the gap: a box's top face) or a curved silhouette as above with the
+  seen surface continuous across the gap; otherwise rejected;
 - ``collision``: observed points (object and scene) inside a finger or the palm;
 - ``table``: a corner of a finger or the palm below the table plane + clearance;
 - ``occlusion``: the contact-side finger or the palm lies behind an observed surface as seen from the
