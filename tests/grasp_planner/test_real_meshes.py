@@ -1,0 +1,59 @@
+"""The planner on single views of real scanned tools (../shared/data, skipped when absent)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from services.grasp_planner.cloud import voxel_downsample
+from services.grasp_planner.gripper import FRANKA_HAND, points_in_boxes
+from services.grasp_planner.planning import plan_grasps
+from tests.grasp_planner.conftest import TABLE
+
+pytestmark = pytest.mark.data
+CAMERA = np.array([0.0, -0.45, 0.55])
+
+
+def single_view(data, object_id: str, n_points: int = 3000):
+    """Ray-cast the mesh lying on the table at (0.5, 0) from CAMERA: points, normals toward the camera,
+    and whether each point lies on the part a person grasps."""
+    o3d = pytest.importorskip("open3d")
+    entry = next(o for o in json.loads((data / "manifest.json").read_text())["objects"] if o["id"] == object_id)
+    mesh = o3d.io.read_triangle_mesh(str(data / entry["mesh"]))
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    labels = np.load(data / entry["labels"])
+    V = V - [*V[:, :2].mean(axis=0), V[:, 2].min()] + [0.5, 0.0, 0.0]
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    rays = scene.create_rays_pinhole(fov_deg=35, center=[0.5, 0.0, 0.05], eye=CAMERA.tolist(), up=[0, 0, 1],
+                                     width_px=640, height_px=480)
+    hit = scene.cast_rays(rays)
+    t = hit["t_hit"].numpy().ravel()
+    r = rays.numpy().reshape(-1, 6)
+    ok = np.isfinite(t)
+    points = r[ok, :3] + t[ok, None] * r[ok, 3:]
+    normals = hit["primitive_normals"].numpy().reshape(-1, 3)[ok]
+    normals = np.where((np.sum((CAMERA - points) * normals, axis=1) > 0)[:, None], normals, -normals)
+    part = labels[F[hit["primitive_ids"].numpy().ravel()[ok], 0]]
+    human = [int(k) for k, v in entry["parts"].items() if v == entry["human_grasp_part"]]
+    keep = np.random.default_rng(0).choice(len(points), min(n_points, len(points)), replace=False)
+    return points[keep].astype(np.float32), normals[keep].astype(np.float32), np.isin(part[keep], human)
+
+
+@pytest.mark.parametrize("object_id", ["ycb_hammer", "ycb_phillips_screwdriver", "ycb_knife", "ycb_power_drill"])
+def test_real_tools_get_collision_free_reachable_grasps(shared_data, scorer, kin, object_id):
+    points, normals, human = single_view(shared_data, object_id)
+    plan = plan_grasps(points, normals, human.astype(np.float32), human, CAMERA, scorer=scorer, table=TABLE,
+                       kin=kin, top_k=3)
+    assert len(plan.J) >= 1
+    assert np.all(plan.width_m <= FRANKA_HAND.max_width_m)
+    seen, _ = voxel_downsample(points, 0.004)
+    local = (seen[None] - plan.T_world_grasp[:, None, :3, 3]) @ plan.T_world_grasp[:, :3, :3]
+    boxes = FRANKA_HAND.boxes(plan.width_m)
+    assert not any(points_in_boxes(local, boxes[:, b]).any() for b in range(3))
+    for T, q in zip(plan.T_world_grasp, plan.q_grasp, strict=True):
+        assert np.allclose(kin.fk(q)[:3, 3], T[:3, 3], atol=1e-3)
+    if object_id == "ycb_power_drill":  # the handle is the person's: the robot takes the body
+        assert plan.s_heat[0] == 0.0
