@@ -68,7 +68,8 @@ class PlanSource(Protocol):
     Requests and answers are the wire models of ``shared.wire.bridge``, so an implementation in
     ``shared/`` needs nothing from this package.
 
-    Both methods may raise :class:`PlanFailed` or a ``shared.bus.BusError``; the tree retries.
+    Every method may raise :class:`PlanFailed` or a ``shared.bus.BusError`` (anything with ``code``,
+    ``message`` and ``retryable``); the tree retries unless ``retryable`` is false.
     """
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
@@ -232,7 +233,10 @@ class CaptureFrame(AsyncStep):
 
     async def run(self) -> None:
         cmd = self.ctx.command
-        self.ctx.frame = cmd.frame or await asyncio.to_thread(self.ctx.drivers.camera.capture, cmd.scene)
+        try:
+            self.ctx.frame = cmd.frame or await asyncio.to_thread(self.ctx.drivers.camera.capture, cmd.scene)
+        except (OSError, ValueError) as exc:  # no such scene, not a scene file: asking again cannot help
+            raise PlanFailed("NO_FRAME", str(exc), retryable=False) from exc
 
 
 class RequestPlan(AsyncStep):
