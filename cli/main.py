@@ -27,6 +27,7 @@ COMMAND_MODULES: list[str] = [
     "cli.reason",
     "cli.transfer",
     "cli.db",
+    "cli.scenes",
 ]
 
 

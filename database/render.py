@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from database.shapes import LabelledMesh, generate, resting_pose
+from database.shapes.mesh import vertex_normals
 from shared.scene import Scene, SceneObject
 
 
@@ -121,28 +122,41 @@ def part_colours(rng: np.random.Generator, n_parts: int) -> np.ndarray:
     return np.array(out)
 
 
+def _cells(points_xy: np.ndarray, cell_m: float) -> set[tuple[int, int]]:
+    """Grid cells of size ``cell_m`` the points fall in."""
+    return set(map(tuple, np.unique(np.floor(points_xy / cell_m).astype(np.int64), axis=0).tolist()))
+
+
+def _dilate(cells: set[tuple[int, int]], k: int) -> set[tuple[int, int]]:
+    return {(a + dx, b + dy) for a, b in cells for dx in range(-k, k + 1) for dy in range(-k, k + 1)}
+
+
 def place_on_table(meshes: Sequence[LabelledMesh], rng: np.random.Generator, table: Table = Table(),
-                   spread_m: float = 0.12, max_tries: int = 200) -> list[PlacedObject]:
-    """Put the meshes in their resting pose at random yaw on the table, apart from each other."""
+                   spread_m: float = 0.12, gap_m: float = 0.015, max_tries: int = 100) -> list[PlacedObject]:
+    """Put the meshes in their resting pose at random yaw and position on the table (within
+    ``spread_m`` of its centre, widened when crowded), at least about ``gap_m`` apart."""
     placed: list[PlacedObject] = []
-    footprints: list[tuple[np.ndarray, float]] = []
+    occupied: set[tuple[int, int]] = set()
+    cell = 0.005
     for i, mesh in enumerate(meshes):
         rest = resting_pose(mesh)
-        radius = 0.5 * float(np.linalg.norm(mesh.extents_m[:2]))
         for attempt in range(max_tries):
-            spread = spread_m if len(meshes) > 1 else 0.05
+            spread = (spread_m if len(meshes) > 1 else 0.04) * (1.0 + attempt / 20)
+            yaw = rng.uniform(-np.pi, np.pi)
+            c, s = np.cos(yaw), np.sin(yaw)
+            T = np.eye(4)
+            T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+            T = T @ rest
+            world = mesh.vertices @ T[:3, :3].T + T[:3, 3]
             xy = np.asarray(table.centre_xy_m) + rng.uniform(-spread, spread, 2)
-            if all(np.linalg.norm(xy - c) > radius + r + 0.01 for c, r in footprints) or attempt == max_tries - 1:
+            T[:3, 3] += [xy[0] - (world[:, 0].max() + world[:, 0].min()) / 2,
+                         xy[1] - (world[:, 1].max() + world[:, 1].min()) / 2, table.height_m]
+            cells = _cells((mesh.vertices @ T[:3, :3].T + T[:3, 3])[:, :2], cell)
+            if not cells & occupied:
                 break
-        yaw = rng.uniform(-np.pi, np.pi)
-        T = np.eye(4)
-        c, s = np.cos(yaw), np.sin(yaw)
-        T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        T = T @ rest
-        centre = mesh.vertices @ T[:3, :3].T + T[:3, 3]
-        T[:3, 3] += [xy[0] - (centre[:, 0].max() + centre[:, 0].min()) / 2,
-                     xy[1] - (centre[:, 1].max() + centre[:, 1].min()) / 2, table.height_m]
-        footprints.append((xy, radius))
+        else:
+            raise ValueError(f"could not place {len(meshes)} objects apart on the table in {max_tries} tries")
+        occupied |= _dilate(cells, int(np.ceil(gap_m / cell)))
         placed.append(PlacedObject(f"{mesh.object_class}-{i}", mesh, T, part_colours(rng, len(mesh.part_names))))
     return placed
 
@@ -211,6 +225,7 @@ def render(objects: Sequence[PlacedObject], T_world_camera: np.ndarray, camera: 
 
     instance = np.zeros(h * w, np.int32)
     part = np.full(h * w, -1, np.int32)
+    shading_normals = normals.copy()  # smooth (interpolated vertex normals) on the objects
     for gid, k in ids.items():
         sel = np.nonzero(geom == gid)[0]
         instance[sel] = k
@@ -218,12 +233,15 @@ def render(objects: Sequence[PlacedObject], T_world_camera: np.ndarray, camera: 
         tri = mesh.faces[prim[sel]]
         bary = np.stack([1 - uvs[sel, 0] - uvs[sel, 1], uvs[sel, 0], uvs[sel, 1]], axis=1)
         part[sel] = mesh.part_labels[tri[np.arange(len(sel)), np.argmax(bary, axis=1)]]
+        vn = vertex_normals(world_meshes[k - 1], mesh.faces)
+        shading_normals[sel] = np.einsum("nk,nkj->nj", bary, vn[tri])
 
     # shading: albedo x (ambient + diffuse x shadow) + a little specular
     points = t[None] + t_hit[:, None] * dirs
     points[~has_hit] = 0.0
     unit_dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-    n = np.where(((normals * unit_dirs).sum(1) > 0)[:, None], -normals, normals)  # face the camera
+    shading_normals /= np.maximum(np.linalg.norm(shading_normals, axis=1, keepdims=True), 1e-12)
+    n = np.where(((shading_normals * unit_dirs).sum(1) > 0)[:, None], -shading_normals, shading_normals)
     light = np.asarray(light_dir, float)
     light /= np.linalg.norm(light)
     albedo = np.full((h * w, 3), 0.55)  # background wall
@@ -234,7 +252,8 @@ def render(objects: Sequence[PlacedObject], T_world_camera: np.ndarray, camera: 
         albedo[sel] = obj.colours[part[sel]] if len(obj.colours) else 0.6
     shadow = np.ones(h * w)
     lit = np.nonzero(has_hit)[0]
-    srays = np.concatenate([points[lit] + 1e-4 * n[lit], np.broadcast_to(light, (len(lit), 3))], 1)
+    facing = np.where(((normals * unit_dirs).sum(1) > 0)[:, None], -normals, normals)
+    srays = np.concatenate([points[lit] + 1e-4 * facing[lit], np.broadcast_to(light, (len(lit), 3))], 1)
     shadow_hit = np.isfinite(rc.cast_rays(o3d.core.Tensor(srays.astype(np.float32)))["t_hit"].numpy())
     shadow[lit[shadow_hit]] = 0.35
     diffuse = np.clip(n @ light, 0.0, 1.0) * shadow

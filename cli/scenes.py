@@ -1,0 +1,105 @@
+"""``scenes``: render synthetic RGB-D scenes of procedural tools, picture scene files, list the
+bundled demo scenes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("scenes", help="render | show | list | build synthetic RGB-D scenes",
+                              description=__doc__.replace("``", "'"))
+    sub = p.add_subparsers(dest="scenes_command", required=True, metavar="ACTION")
+    r = sub.add_parser("render", help="render tools on a table from a random viewpoint")
+    r.add_argument("--object", nargs="+", required=True, metavar="CLASS",
+                   help="object class(es), the first is the target, e.g. mug or knife mug")
+    r.add_argument("--seed", type=int, default=0, help="scene seed (shapes, placement, camera, noise)")
+    r.add_argument("--out", type=Path, default=None, help="write the scene file (.npz)")
+    r.add_argument("--png", type=Path, default=None, help="write RGB, depth and part labels side by side")
+    r.add_argument("--no-noise", action="store_true", help="exact depth, no sensor effects")
+    r.set_defaults(func=cmd_render)
+    s = sub.add_parser("show", help="summarise a scene file or bundled scene (and picture it with --png)")
+    s.add_argument("scene", help="a .npz scene file or a bundled scene name")
+    s.add_argument("--png", type=Path, default=None)
+    s.set_defaults(func=cmd_show)
+    ls = sub.add_parser("list", help="the bundled demo scenes")
+    ls.set_defaults(func=cmd_list)
+    b = sub.add_parser("build", help="re-render the bundled demo scenes into database/scenes/")
+    b.set_defaults(func=cmd_build)
+
+
+def _describe(scene, label: str) -> None:
+    import numpy as np
+
+    h, w = scene.shape
+    valid = scene.valid_depth()
+    cam = scene.T_world_camera[:3, 3]
+    print(f"{label}: {w}x{h}, depth {np.nanmin(scene.depth[valid]):.3f}-{np.nanmax(scene.depth[valid]):.3f} m, "
+          f"{100 * (1 - valid.mean()):.1f} % no return, camera at ({cam[0]:.2f}, {cam[1]:.2f}, {cam[2]:.2f}) m")
+    for k, obj in enumerate(scene.objects, start=1):
+        pixels = int((scene.instance_ids == k).sum()) if scene.instance_ids is not None else 0
+        print(f"  {obj.name}: {obj.object_class}, parts {', '.join(obj.part_names)}, {pixels} pixels")
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from database.render import SensorNoise, random_scene, save_scene_png
+    from database.shapes import CLASSES
+    from shared.scene import save_scene
+
+    unknown = [c for c in args.object if c not in CLASSES]
+    if unknown:
+        print(f"error: unknown object class {', '.join(unknown)}; known: {', '.join(CLASSES)}", file=sys.stderr)
+        return 2
+    if args.out is None and args.png is None:
+        print("error: give --out FILE.npz and/or --png FILE.png", file=sys.stderr)
+        return 2
+    scene = random_scene(args.object, args.seed, noise=None if args.no_noise else SensorNoise())
+    _describe(scene, " + ".join(args.object))
+    if args.out is not None:
+        print(f"wrote {save_scene(args.out, scene)}")
+    if args.png is not None:
+        save_scene_png(scene, str(args.png), title=f"{' + '.join(args.object)} (seed {args.seed})")
+        print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from database.render import save_scene_png
+    from database.scenes import bundled_scene
+    from shared.scene import SceneError, load_scene
+
+    path = Path(args.scene)
+    if not path.suffix:
+        try:
+            path = bundled_scene(args.scene)[0]
+        except KeyError as exc:
+            print(f"error: {exc.args[0]}", file=sys.stderr)
+            return 2
+    try:
+        scene = load_scene(path)
+    except SceneError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    _describe(scene, path.name)
+    if args.png is not None:
+        save_scene_png(scene, str(args.png), title=path.name)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from database.scenes import bundled_scenes
+
+    for s in bundled_scenes():
+        print(f"{s.name:<20} target {s.target:<12} task {s.task!r:<20} objects {', '.join(s.objects)}")
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from database.scenes import build_bundled_scenes
+
+    for s in build_bundled_scenes():
+        print(f"wrote {s.path} ({s.path.stat().st_size // 1024} KB)")
+    return 0
