@@ -125,3 +125,20 @@ def test_scorer_registry_and_plug_in_slot(kin):
     widest = plan_grasps(*args, scorer=make_scorer("widest"), table=TABLE, kin=kin, top_k=3)
     assert default.width_m[0] < 0.065  # the analytic score keeps headroom: across the 4 cm side
     assert widest.width_m[0] > 0.075  # the plug-in's own ranking: across the 6 cm side
+
+
+def test_legged_platform_prefers_grasps_aligned_with_the_current_hand(scorer):
+    cloud = box_cloud((0.06, 0.04, 0.10))
+    n = len(cloud.points)
+    args = (cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool), cloud.camera_position)
+    ee_down = top_down(0.4, z=0.3)
+    plan = plan_grasps(*args, scorer=scorer, table=TABLE, platform="legged", T_world_ee=ee_down, top_k=5)
+    assert plan.q_grasp is None and plan.n_ik_checked == 0
+    assert plan.T_world_grasp[0, 2, 2] < -0.95  # from above, like the hand now
+    feasibility, _ = legged_feasibility(plan.T_world_grasp, ee_down)
+    assert np.all(plan.q <= feasibility + 1e-12)  # quality x feasibility
+    side = np.eye(4)
+    side[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach along +x
+    sideways = plan_grasps(*args, scorer=scorer, table=TABLE, platform="legged", T_world_ee=side, top_k=5)
+    assert sideways.T_world_grasp[0, 0, 2] > plan.T_world_grasp[0, 0, 2]
+

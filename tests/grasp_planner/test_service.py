@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 import pytest
 
@@ -18,7 +20,7 @@ from shared.wire.planner import (
     PlanTrajectoryRequest,
     Waypoint,
 )
-from tests.helpers import client_settings, peer_settings, running, wait_healthy
+from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 
 PLAN_GRASP = rpc("grasp-planner", "plan_grasp")
 PLAN_HANDOVER = rpc("grasp-planner", "plan_handover")
@@ -95,3 +97,22 @@ async def test_grasp_handover_trajectory_over_the_router(router_endpoint):
         with pytest.raises(RemoteError) as err:
             await bus.request_raw(PLAN_GRASP.key(bus.robot), payload, 5.0)
         assert err.value.code == "INVALID_ARGUMENT" and "NaN" in str(err.value)
+
+
+async def test_service_runs_as_its_own_process(router_endpoint):
+    proc = spawn("services.grasp_planner", peer_settings(router_endpoint), env={"AFT_GRASP_SCORER": "analytic"})
+    try:
+        async with await Bus.open(client_settings(router_endpoint), "test") as bus:
+            await wait_healthy(bus, "grasp-planner", timeout_s=30.0)
+            goal = Q_READY + 0.2
+            reply = await bus.call(PLAN_TRAJECTORY, PlanTrajectoryRequest(
+                q_start=Q_READY, waypoints=[Waypoint(label="home", q=goal)]), timeout_s=10.0)
+            assert np.allclose(reply.trajectory.q[-1], goal, atol=1e-6)
+    finally:
+        assert stop_process(proc) == 0
+
+
+def test_unknown_scorer_fails_at_start():
+    svc = GraspPlannerService(settings=GraspPlannerSettings(scorer="no-such-scorer"))
+    with pytest.raises(RuntimeError, match="no-such-scorer"):
+        asyncio.run(svc.setup())
