@@ -71,6 +71,8 @@ async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(ro
         with pytest.raises(RemoteError) as busy:
             await cli.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name="mug", task="drink"))
         assert busy.value.code == ErrorCode.FAILED_PRECONDITION
+        running_now = await status(cli, reply.handover_id)
+        assert running_now.state == "running" and running_now.phase  # the innermost running node
         first = await wait_event(events, kind="handover", status="accepted")
         done = await wait_event(events, kind="handover", handover_id=reply.handover_id, status="succeeded")
         assert first.handover_id == reply.handover_id and done.seq > first.seq
