@@ -20,14 +20,20 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from cli.certs import LEAVES, issue_leaf, make_ca
 from shared.bus import Bus, BusError, NoResponder, RemoteError
 from shared.channels import SERVICES, health, rpc, stream
-from shared.settings import BusSettings, free_port
-from shared.wire.bridge import BridgeStatusReply, BridgeStatusRequest, ExecuteRequest, MotionHeartbeat
+from shared.pipeline import Pipeline
+from shared.settings import free_port
+from shared.wire.bridge import (
+    BridgeStatusReply,
+    BridgeStatusRequest,
+    ExecuteRequest,
+    HandoverRequest,
+    MotionHeartbeat,
+)
 from shared.wire.common import HealthReply, HealthRequest
 from shared.wire.reasoner import TaskRequest
 from tests.deploy.split import RouterProcess, eventually, open_client, spawn_service
@@ -68,9 +74,7 @@ def split(configs: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[S
     router.start()
     env = {"llm-reasoner": {"AFT_LLM_API_KEY": API_KEY},
            # the transport is under test here, not the network: the lookup that needs no weights
-           "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1"},
-           # stop on an outage, not on a missed heartbeat of the loaded test machine
-           "robot-bridge": {"AFT_BRIDGE_COMMAND_TIMEOUT_S": "3.0"}}
+           "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1"}}
     services = {s: spawn_service(configs, s, endpoint, logs / f"{s}.log", env.get(s)) for s in SERVICES}
     stack = Split(configs, endpoint, router, services, logs)
     try:
@@ -131,6 +135,30 @@ def test_health_and_status_commands_work_over_tls(split):
                             capture_output=True, text=True, timeout=60)
     assert status.returncode == 0, status.stderr
     assert all(v["alive"] and v["health"] == "ok" for v in json.loads(status.stdout).values())
+
+
+SCENE = REPO / "database" / "scenes" / "screwdriver_table.npz"
+
+
+async def _command_handover(bus: Bus) -> str:
+    reply = await bus.call(rpc("robot-bridge", "handover"),
+                           HandoverRequest(object_name="screwdriver", task="hammer a nail", scene=str(SCENE)))
+    assert reply.accepted
+    return reply.handover_id
+
+
+async def test_a_full_plan_and_a_handover_complete_across_the_split(split):
+    """Onboard asks, offboard plans (the paper's screwdriver-to-hammer case), the bridge hands over."""
+    from cli.plan import frame_of
+
+    async with await open_client(split.configs, "onboard", split.endpoint, "operator") as bus:
+        result = await Pipeline(bus).plan(frame_of(SCENE), "screwdriver", "hammer a nail")
+        summary = result.summary()
+        assert summary["exemplar"] is not None and summary["grasp"]["n_candidates"] > 0
+        assert set(summary["timings_ms"]) >= {"perception", "transfer", "grasp_planning", "handover_pose"}
+        handover_id = await _command_handover(bus)
+        done = await eventually(lambda: _ended(bus, handover_id), 60.0, 0.2)
+    assert done.state == "succeeded", done.reason
 
 
 # --------------------------------------------------------------------------------------------------
@@ -233,86 +261,46 @@ def _drain(sub) -> list:
 # --------------------------------------------------------------------------------------------------
 
 
-async def _beat(bus: Bus, plan_id: str, stop: asyncio.Event) -> None:
-    channel = stream("robot-bridge", "heartbeat")
-    while not stop.is_set():
-        with contextlib.suppress(BusError):
-            await bus.publish(channel, MotionHeartbeat(plan_id=plan_id))
-        await asyncio.sleep(0.1)
-
-
-async def _bridge_status(bus: Bus) -> BridgeStatusReply:
-    return await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(), timeout_s=2.0)
-
-
-async def test_router_outage_stops_motion_and_everything_resumes_when_it_returns(split):
-    execute = rpc("robot-bridge", "execute")
-    planner_settings = BusSettings(mode="client", connect=[split.endpoint], connect_timeout_s=5.0,
-                                   zenoh_config=split.configs / "planner-tls.json5")
-    async with await Bus.open(planner_settings, "grasp-planner") as planner, \
-            await open_client(split.configs, "onboard", split.endpoint, "probe") as probe:
-        start = await _bridge_status(probe)
-        assert not start.outage
-        target = np.asarray(start.q) + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        traj = min_jerk(start.q, target, duration_s=8.0, n=81, plan_id="long", label="outage-test")
-        stop_beats = asyncio.Event()
-        beats = asyncio.create_task(_beat(planner, "long", stop_beats))
-        try:
-            accepted = await planner.call(execute, ExecuteRequest(trajectory=traj))
-            assert accepted.accepted
-            await eventually(lambda: _moving(probe), 5.0, 0.1)
-
-            split.router.kill()
-            t_kill = time.monotonic()
-            await asyncio.sleep(1.5)
-            with pytest.raises(BusError):
-                await _bridge_status(probe)  # no path to the bridge while the router is down
-            split.router.start()
-
-            replies = await eventually(lambda: all_ok(probe), 60.0, 0.3)
-            back_after_s = time.monotonic() - t_kill
-            assert set(replies) == set(SERVICES)
-            after = await eventually(lambda: _no_outage(probe), 20.0, 0.2)
-        finally:
-            stop_beats.set()
-            await beats
-
-        # the arm stopped short of the target because the offboard services went away
-        assert after.motion == "stopped", after
-        assert "gone" in after.stop_reason, after.stop_reason
-        assert np.abs(np.asarray(after.q) - target).max() > 0.05
-        log = split.log("robot-bridge")
-        for service in (s for s in SERVICES if s != "robot-bridge"):  # the router took them all away
-            assert f"event outage {service} gone" in log
-            assert f"event outage {service} back" in log
-        assert "event safety outage-test stopped offboard services gone" in log
-
-        # the next motion runs to its end: same processes, no restart
-        now = await _bridge_status(probe)
-        short = min_jerk(now.q, np.asarray(now.q) - np.array([0.1, 0, 0, 0, 0, 0, 0]), duration_s=1.0,
-                         plan_id="after", label="after-outage")
-        stop_beats.clear()
-        beats = asyncio.create_task(_beat(planner, "after", stop_beats))
-        try:
-            assert (await planner.call(execute, ExecuteRequest(trajectory=short))).accepted
-            done = await eventually(lambda: _finished(probe), 15.0, 0.1)
-        finally:
-            stop_beats.set()
-            await beats
-        np.testing.assert_allclose(done.q, short.q[-1], atol=1e-3)
-    assert all(p.poll() is None for p in split.services.values()), "a service restarted or died"
-    print(f"router outage: all five healthy again {back_after_s:.1f} s after the kill")
+async def _bridge_status(bus: Bus, handover_id: str | None = None) -> BridgeStatusReply:
+    return await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=handover_id), timeout_s=2.0)
 
 
 async def _moving(bus: Bus) -> bool:
     return (await _bridge_status(bus)).motion == "moving"
 
 
-async def _no_outage(bus: Bus) -> BridgeStatusReply | None:
-    status = await _bridge_status(bus)
-    return status if not status.outage and status.motion != "moving" else None
+async def _ended(bus: Bus, handover_id: str) -> BridgeStatusReply | None:
+    status = await _bridge_status(bus, handover_id)
+    return status if status.state in ("succeeded", "aborted") else None
 
 
-async def _finished(bus: Bus) -> BridgeStatusReply | None:
-    status = await _bridge_status(bus)
-    return status if status.motion == "finished" else None
+async def test_router_outage_stops_motion_reports_it_and_the_next_handover_succeeds(split):
+    async with await open_client(split.configs, "onboard", split.endpoint, "operator") as probe:
+        first = await _command_handover(probe)
+        await eventually(lambda: _moving(probe), 30.0, 0.05)
+
+        split.router.kill()
+        t_kill = time.monotonic()
+        await asyncio.sleep(1.5)
+        with pytest.raises(BusError):
+            await _bridge_status(probe)  # no path to the bridge while the router is down
+        split.router.start()
+
+        await eventually(lambda: all_ok(probe), 60.0, 0.3)
+        back_after_s = time.monotonic() - t_kill
+        # the interrupted handover resumes or ends in the safe abort; either way it ends, arm at rest
+        interrupted = await eventually(lambda: _ended(probe, first), 60.0, 0.2)
+        assert interrupted.motion != "moving" and not interrupted.outage
+
+        log = split.log("robot-bridge")
+        for service in (s for s in SERVICES if s != "robot-bridge"):  # the router took them all away
+            assert f"event outage {service} gone" in log
+            assert f"event outage {service} back" in log
+        assert " stopped offboard services gone: " in log  # the safety stop of the arm
+        assert " paused stopped: offboard services gone" in log  # the tree waits for the services
+
+        second = await _command_handover(probe)
+        after = await eventually(lambda: _ended(probe, second), 60.0, 0.2)
+        assert after.state == "succeeded", after.reason
+    assert all(p.poll() is None for p in split.services.values()), "a service restarted or died"
+    print(f"router outage: all five healthy again {back_after_s:.1f} s after the kill")
