@@ -26,6 +26,7 @@ COMMAND_MODULES: list[str] = [
     "cli.handover",
     "cli.reason",
     "cli.transfer",
+    "cli.eval_toh",
     "cli.db",
     "cli.scenes",
 ]
