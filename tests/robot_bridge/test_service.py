@@ -16,9 +16,10 @@ from services.robot_bridge.tree import PlanSource
 from shared.bus import Bus, RemoteError, Subscription
 from shared.channels import health, rpc, stream
 from shared.messages import ErrorCode
+from shared.scene import load_scene
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.common import HealthRequest
-from tests.helpers import peer_settings, running, spawn, stop_process, wait_healthy
+from tests.helpers import REPO, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.robot_bridge.conftest import tiny_frame
 from tests.robot_bridge.scripted import HAND_WORLD, Q_PERSON, ScriptedPlanSource, min_jerk
 
@@ -63,10 +64,13 @@ async def status(cli: Bus, handover_id: str | None = None):
 
 
 async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(router_endpoint: str) -> None:
+    scene = REPO / "database" / "scenes" / "mug_table.npz"
+    if not scene.is_file():
+        pytest.skip(f"bundled scene {scene} absent")
     async with bridge(router_endpoint) as (svc, cli, events):
         assert (await status(cli)).state == "idle"
         reply = await cli.call(rpc("robot-bridge", "handover"),
-                               HandoverRequest(object_name="mug", task="drink", frame=tiny_frame()))
+                               HandoverRequest(object_name="mug", task="drink", scene=str(scene)))
         assert reply.accepted
         with pytest.raises(RemoteError) as busy:
             await cli.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name="mug", task="drink"))
@@ -79,6 +83,8 @@ async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(ro
         final = await status(cli, reply.handover_id)
         assert (final.state, final.holding, final.motion) == ("succeeded", False, "finished")
         assert np.allclose(final.q, Q_PERSON)
+        served = load_scene(scene).rgb.shape
+        assert ScriptedBridge.source.requests[0].frame.rgb.shape == served  # the sim camera served the scene
         seen = [e for e in svc.events.of(reply.handover_id) if e.kind == "node" and e.status == "SUCCESS"]
         assert {"request plan", "close", "look for hand", "present", "release", "retreat"} <= {e.node for e in seen}
 

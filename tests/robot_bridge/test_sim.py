@@ -15,6 +15,7 @@ from services.robot_bridge.drivers.sim import (
     panda_tcp_pose,
     sample_trajectory,
 )
+from shared.scene import SceneError
 from tests.robot_bridge.scripted import Q_PERSON, min_jerk
 
 
@@ -99,12 +100,13 @@ def test_the_gripper_moves_at_its_speed_and_can_be_scripted_to_miss() -> None:
 
 def test_the_camera_serves_scene_files(tmp_path) -> None:
     path = tmp_path / "scene.npz"
-    np.savez(path, rgb=np.zeros((4, 5, 3), np.uint8), depth=np.ones((4, 5), np.float32), K=np.eye(3),
+    K = np.array([[500.0, 0, 2.5], [0, 500.0, 2.0], [0, 0, 1]])
+    np.savez(path, rgb=np.zeros((4, 5, 3), np.uint8), depth=np.ones((4, 5), np.float32), K=K,
              T_world_camera=np.eye(4))
     frame = SceneCamera(str(path)).capture()
-    assert frame.rgb.shape == (4, 5, 3) and frame.camera == "sim"
+    assert frame.rgb.shape == (4, 5, 3) and frame.camera == "sim" and np.allclose(frame.K, K)
     np.savez(tmp_path / "bad.npz", rgb=np.zeros((4, 5, 3), np.uint8))
-    with pytest.raises(ValueError, match="missing"):
+    with pytest.raises(SceneError, match="missing"):
         SceneCamera().capture(str(tmp_path / "bad.npz"))
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(SceneError, match="no scene"):
         SceneCamera().capture()

@@ -12,12 +12,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
 from services.robot_bridge.safety import PANDA_JOINT_NAMES
+from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
 
 #: Franka's "ready" configuration, rad.
@@ -175,7 +175,7 @@ class SimGripper:
 
 
 class SceneCamera:
-    """A camera that serves scene files (``rgb``, ``depth``, ``K``, ``T_world_camera`` in an npz)."""
+    """A camera that serves scene files (:mod:`shared.scene`); ``default_scene`` when none is named."""
 
     def __init__(self, default_scene: str | None = None) -> None:
         self.default_scene = default_scene
@@ -183,14 +183,8 @@ class SceneCamera:
     def capture(self, scene: str | None = None) -> Frame:
         path = scene or self.default_scene
         if not path:
-            raise FileNotFoundError("the sim camera has no scene: give one in the command or AFT_BRIDGE_SIM_SCENE")
-        with np.load(Path(path)) as data:
-            missing = {"rgb", "depth", "K"} - set(data.files)
-            if missing:
-                raise ValueError(f"{path} is not a scene file: missing {sorted(missing)}")
-            t_world_camera = data["T_world_camera"] if "T_world_camera" in data.files else np.eye(4)
-            return Frame(rgb=data["rgb"], depth=data["depth"], K=data["K"], T_world_camera=t_world_camera,
-                         stamp_ns=time.time_ns(), camera="sim")
+            raise SceneError("the sim camera has no scene: give one in the command or AFT_BRIDGE_SIM_SCENE")
+        return scene_to_frame(load_scene(path), stamp_ns=time.time_ns(), camera="sim")
 
 
 class ScriptedPerson:
