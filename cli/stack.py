@@ -64,7 +64,15 @@ class LocalStack:
         """Poll every service's health until all answer ``ok``; returns ``{service: status}``."""
         deadline = time.monotonic() + timeout_s
         status: dict[str, str] = {}
-        async with await open_client(self.endpoint, self.robot) as bus:
+        bus = None
+        while bus is None:  # the router process may still be starting
+            try:
+                bus = await open_client(self.endpoint, self.robot)
+            except Exception:
+                if time.monotonic() > deadline or self.processes["router"].poll() is not None:
+                    raise RuntimeError(f"the stack's router at {self.endpoint} did not come up") from None
+                await asyncio.sleep(0.2)
+        async with bus:
             while time.monotonic() < deadline:
                 status = await health_of(bus, tuple(dict.fromkeys(self.services)))
                 if all(s == "ok" for s in status.values()):

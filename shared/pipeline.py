@@ -20,7 +20,7 @@ import numpy as np
 from shared.bus import Bus, BusError
 from shared.channels import rpc
 from shared.messages import WireModel
-from shared.wire.bridge import HandoverMotion, HandoverPlan, PlanRequest
+from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
@@ -284,6 +284,13 @@ class PipelinePlanSource:
             label="retreat", gripper_width_m=0.08)
         return HandoverMotion(present=present.trajectory, retreat=retreat.trajectory, T_world_handover=T_present,
                               source=source, key=key)
+
+    async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
+        """The rest of an interrupted motion: a joint-space trajectory from ``q_start`` to ``q_goal``."""
+        reply, source, key = await self.pipeline.trajectory(
+            np.asarray(q_start, dtype=np.float64), [Waypoint(label=label, q=np.asarray(q_goal, dtype=np.float64))],
+            label=label)
+        return PlannedMotion(trajectory=reply.trajectory, source=source, key=key)
 
 
 async def _both(a: Awaitable[Any], b: Awaitable[Any]) -> tuple[Any, Any]:
