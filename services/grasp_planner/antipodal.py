@@ -152,9 +152,10 @@ def _frames(p_a: np.ndarray, p_c: np.ndarray, n_c: np.ndarray) -> tuple[np.ndarr
 
 
 def _to_local(points: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """(N, 3) world points into each of E frames: (E, N, 3) float32."""
-    rel = points[None, :, :].astype(np.float32) - centre[:, None, :].astype(np.float32)
-    return rel @ rot.astype(np.float32)
+    """(N, 3) world points into each of E frames: (E, N, 3)."""
+    n, e = len(points), len(rot)
+    rotated = (points @ rot.transpose(1, 0, 2).reshape(3, 3 * e)).reshape(n, e, 3).transpose(1, 0, 2)
+    return rotated - np.einsum("ek,ekj->ej", centre, rot)[:, None, :]
 
 
 def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, table_offset_m: float,
@@ -169,29 +170,38 @@ def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, t
     return np.where(lift <= config.max_table_lift_m, lift, 0.0)
 
 
-def _check_closing_region(local: np.ndarray, normals: np.ndarray, grazing: np.ndarray, rot: np.ndarray,
-                          y_c: np.ndarray, hand: ParallelJawHand, config: SamplerConfig) -> dict[str, np.ndarray]:
-    """Width, centring and friction of E candidates from the object points in their frames.
+def _segment_extreme(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: int, fill: float) -> np.ndarray:
+    """Per-segment ``ufunc.reduce`` of ``values`` grouped by the sorted ``segment`` ids; ``fill`` where empty."""
+    out = np.full(n, fill)
+    if len(values):
+        starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+        out[segment[starts]] = ufunc.reduceat(values, starts)
+    return out
 
-    ``local`` (E, N, 3); ``normals`` (N, 3) world; ``grazing`` (N,) |n · view ray| of each point;
-    ``y_c`` (E,) the contact's y. Works on the sparse (candidate, point) pairs of the finger slab.
-    Returns per candidate: ``lo``, ``hi`` (the span along y, ``lo`` extrapolated past a silhouette),
+
+def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.ndarray, rot: np.ndarray,
+                          centre: np.ndarray, y_c: np.ndarray, hand: ParallelJawHand,
+                          config: SamplerConfig) -> dict[str, np.ndarray]:
+    """Width, centring and friction of E candidates (``rot`` (E, 3, 3), ``centre`` (E, 3)) from the
+    object ``points`` (N, 3) with ``normals`` (N, 3) and ``grazing`` (N,) |n · view ray|; ``y_c`` (E,)
+    the contact's y. Works on the sparse (candidate, point) pairs of the finger slab. Returns per
+    candidate: ``lo``, ``hi`` (the span along y, ``lo`` extrapolated past a silhouette),
     ``width_ok``, ``contact_ok``, ``full``, ``half``.
     """
     n_cand = len(y_c)
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
     z0, z1, b = hand.finger_base_z_m, hand.tip_z_m, config.beyond_m
-    slab = ((np.abs(x) < hand.finger_breadth_m / 2) & (z >= z0 - b) & (z <= z1 + b)
-            & (y >= (y_c - hand.max_width_m - config.far_band_m - b)[:, None])
-            & (y <= (y_c + hand.width_margin_m)[:, None]))
-    e_all, p_all = np.nonzero(slab)
-    y_all, z_all = y[e_all, p_all], z[e_all, p_all]
+    offset = np.einsum("ek,ekj->ej", centre, rot)  # the centre in each frame
+    x = rot[:, :, 0] @ points.T - offset[:, :1]  # (E, N): the only dense coordinate
+    e_all, p_all = np.nonzero(np.abs(x) < hand.finger_breadth_m / 2)
+    y_all = np.einsum("ij,ij->i", points[p_all], rot[e_all, :, 1]) - offset[e_all, 1]
+    z_all = np.einsum("ij,ij->i", points[p_all], rot[e_all, :, 2]) - offset[e_all, 2]
+    slab = ((z_all >= z0 - b) & (z_all <= z1 + b) & (y_all <= y_c[e_all] + hand.width_margin_m)
+            & (y_all >= y_c[e_all] - hand.max_width_m - config.far_band_m - b))
+    e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
     region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
     e, p, yr = e_all[region], p_all[region], y_all[region]
-    hi = np.full(n_cand, -np.inf)
-    lo_seen = np.full(n_cand, np.inf)
-    np.maximum.at(hi, e, yr)
-    np.minimum.at(lo_seen, e, yr)
+    hi = _segment_extreme(np.maximum, yr, e, n_cand, -np.inf)
+    lo_seen = _segment_extreme(np.minimum, yr, e, n_cand, np.inf)
     n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
     n_z = np.einsum("ij,ij->i", normals[p], rot[e, :, 2])
 
@@ -278,8 +288,7 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
     for s in range(0, len(keep), config.chunk):
         sl = slice(s, s + config.chunk)
         r, c = rot[sl], centre[sl]
-        local = _to_local(points, c, r)
-        res = _check_closing_region(local, normals, grazing, r, y_c[sl], hand, config)
+        res = _check_closing_region(points, normals, grazing, r, c, y_c[sl], hand, config)
         fail_width = ~res["width_ok"]
         fail_friction = ~fail_width & ~(res["contact_ok"] & (res["full"] | res["half"]))
         alive = ~fail_width & ~fail_friction
@@ -293,10 +302,10 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
         r = r[idx]
         c = c[idx] + mid[:, None] * r[:, :, 1]
         boxes = hand.boxes(width)  # (E, 3, 2, 3)
-        object_local = local[idx] - np.array([0.0, 1.0, 0.0], dtype=np.float32) * mid[:, None, None]
         hit = np.zeros(len(idx), dtype=bool)
-        for loc in (object_local, _to_local(obstacles, c, r) if len(obstacles) else None):
-            if loc is not None:
+        for cloud in (points, obstacles):
+            if len(cloud):
+                loc = _to_local(cloud, c, r)
                 hit |= np.any(np.stack([points_in_boxes(loc, boxes[:, b]) for b in range(3)]), axis=(0, 2))
         r_t = r.transpose(0, 2, 1)
         corners = box_corners(boxes).reshape(len(idx), -1, 3) @ r_t + c[:, None]

@@ -30,7 +30,8 @@ def bench_plan_grasp(n_points: int = 3000, repeats: int = 5, scorer: str = "anal
 
     once()
     runs = [once() for _ in range(max(1, repeats))]
-    stages = {f"{k}_median": statistics.median(r[1][k] for r in runs) for k in runs[0][1]}
+    stages = {k.replace("_ms", "_median_ms"): round(statistics.median(r[1][k] for r in runs), 1)
+              for k in runs[0][1] if k != "total_ms"}
     return {"n_points": len(cloud.points), "repeats": len(runs),
-            "median_ms": statistics.median(r[0] for r in runs), "max_ms": max(r[0] for r in runs),
+            "median_ms": round(statistics.median(r[0] for r in runs), 1), "max_ms": round(max(r[0] for r in runs), 1),
             "n_grasps": runs[-1][2], **stages}
