@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -86,6 +87,15 @@ def test_no_config_carries_the_reasoner_provider_key():
     for path in [*DEPLOY.glob("*.json5"), DEPLOY / "Dockerfile"]:
         text = path.read_text().lower()
         assert "api_key" not in text and "sk-" not in text, path.name
+
+
+def test_the_cli_the_onboard_image_runs_imports_nothing_heavy():
+    """The onboard image's router and health check run ``aft-handover`` without torch or open3d."""
+    probe = ("import sys, cli.main; cli.main.build_parser(); "
+             "print(','.join(m for m in ('torch', 'open3d', 'scipy', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"aft-handover imports {out.stdout.strip()} at start"
 
 
 # ---- compose --------------------------------------------------------------------------------------
