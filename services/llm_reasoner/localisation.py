@@ -3,8 +3,9 @@
 Perception cuts the object into coarse regions along its principal axis. A tool's parts follow each
 other along that axis (handle then head), so naming the regions is a segmentation of the ordered
 regions into contiguous runs, one per part, in the table's part order or its reverse (the axis
-sign is arbitrary). Each segmentation is scored by the per-part shape priors; the best one gives
-the labels and the max-marginals give each region's confidence. Pure functions on numbers.
+sign is arbitrary). A max-product dynamic programme over the runs scores segmentations by the
+per-part shape priors; the best one gives the labels and the max-marginals give each region's
+confidence. Pure functions on numbers.
 """
 
 from __future__ import annotations
@@ -80,13 +81,6 @@ def region_log_likelihood(features: RegionFeatures, priors: Sequence[dict[str, R
     return ll
 
 
-def _compositions(n: int, k: int):
-    """All ways to split ``n`` ordered items into ``k`` runs of length >= 0 (as run lengths)."""
-    for cuts in itertools.combinations_with_replacement(range(n + 1), k - 1):
-        bounds = (0, *cuts, n)
-        yield [bounds[j + 1] - bounds[j] for j in range(k)]
-
-
 @dataclass(frozen=True)
 class Segmentation:
     """Best labelling of the sorted regions: part index and confidence per region, and the fit."""
@@ -96,9 +90,62 @@ class Segmentation:
     score: float  #: total log-likelihood of the best segmentation (<= 0)
 
 
+def _run_scores(features: RegionFeatures, ll: np.ndarray, priors: Sequence[dict[str, Range]]) -> np.ndarray:
+    """(k, n + 1, n + 1) score of part ``j`` covering the sorted regions ``[s, e)``: region
+    log-likelihoods plus the part's length prior; ``s == e`` (part absent) costs
+    :data:`MISSING_PART_COST`; ``e < s`` is impossible (-inf)."""
+    n, k = ll.shape
+    cum_ll = np.vstack([np.zeros((1, k)), np.cumsum(ll, axis=0)])
+    cum_len = np.concatenate([[0.0], np.cumsum(features.length_frac)])
+    span = cum_len[None, :] - cum_len[:, None]  # [s, e]
+    upper = np.triu(np.ones((n + 1, n + 1), dtype=bool), k=1)
+    runs = np.full((k, n + 1, n + 1), -np.inf)
+    for j, prior in enumerate(priors):
+        score = cum_ll[None, :, j] - cum_ll[:, None, j]
+        if "length_frac" in prior:
+            score = score + range_log_likelihood(span, *prior["length_frac"])
+        runs[j][upper] = score[upper]
+        np.fill_diagonal(runs[j], -MISSING_PART_COST)
+    return runs
+
+
+def _segment_chain(runs: np.ndarray, perm: Sequence[int]) -> tuple[float, np.ndarray, np.ndarray]:
+    """Max-product dynamic programme over contiguous runs in the order ``perm``.
+
+    Returns the best score, the best labels (n,) and the max-marginals (n, k): the best score of
+    any segmentation that gives region ``r`` part ``p``.
+    """
+    k, m, _ = runs.shape
+    n = m - 1
+    forward = np.full((k + 1, m), -np.inf)
+    forward[0, 0] = 0.0
+    back = np.zeros((k + 1, m), dtype=int)
+    for j, part in enumerate(perm):
+        total = forward[j][:, None] + runs[part]
+        back[j + 1] = np.argmax(total, axis=0)
+        forward[j + 1] = total[back[j + 1], np.arange(m)]
+    backward = np.full((k + 1, m), -np.inf)
+    backward[k, n] = 0.0
+    for j in range(k - 1, -1, -1):
+        backward[j] = np.max(runs[perm[j]] + backward[j + 1][None, :], axis=1)
+    marginal = np.full((n, k), -np.inf)
+    for j, part in enumerate(perm):
+        through = forward[j][:, None] + runs[part] + backward[j + 1][None, :]  # [s, e]
+        best_from = np.maximum.accumulate(through, axis=0)  # max over s' <= s
+        best_span = np.maximum.accumulate(best_from[:, ::-1], axis=1)[:, ::-1]  # max over e' >= e
+        marginal[:, part] = best_span[np.arange(n), np.arange(1, n + 1)]  # s <= r < e
+    labels = np.zeros(n, dtype=int)
+    e = n
+    for j in range(k, 0, -1):
+        s = back[j, e]
+        labels[s:e] = perm[j - 1]
+        e = s
+    return float(forward[k, n]), labels, marginal
+
+
 def segment_regions(features: RegionFeatures, priors: Sequence[dict[str, Range]], *,
                     ordered: bool = True) -> Segmentation:
-    """Split the sorted regions into contiguous runs, one per part.
+    """Split the sorted regions into contiguous runs, one per part (a part may get none).
 
     ``ordered``: the parts follow each other in the given order (either direction along the axis);
     otherwise every order is tried (up to :data:`MAX_PERMUTED_PARTS` parts).
@@ -106,33 +153,17 @@ def segment_regions(features: RegionFeatures, priors: Sequence[dict[str, Range]]
     n, k = len(features.order), len(priors)
     if k == 0:
         raise ValueError("at least one part is needed")
-    ll = region_log_likelihood(features, priors)
-    cum_ll = np.vstack([np.zeros((1, k)), np.cumsum(ll, axis=0)])
-    cum_len = np.concatenate([[0.0], np.cumsum(features.length_frac)])
+    runs = _run_scores(features, region_log_likelihood(features, priors), priors)
     base = list(range(k))
     orders = ([base, base[::-1]] if ordered or k > MAX_PERMUTED_PARTS
               else [list(p) for p in itertools.permutations(base)])
     max_marginal = np.full((n, k), -np.inf)
     best_score, best_labels = -np.inf, np.zeros(n, dtype=int)
     for perm in orders:
-        for counts in _compositions(n, k):
-            score, start, spans = 0.0, 0, []
-            for part, count in zip(perm, counts, strict=True):
-                if count == 0:
-                    score -= MISSING_PART_COST
-                    continue
-                end = start + count
-                score += cum_ll[end, part] - cum_ll[start, part]
-                lo_hi = priors[part].get("length_frac")
-                if lo_hi is not None:
-                    score += float(range_log_likelihood(cum_len[end] - cum_len[start], *lo_hi))
-                spans.append((start, end, part))
-                start = end
-            for s, e, part in spans:
-                np.maximum(max_marginal[s:e, part], score, out=max_marginal[s:e, part])
-            if score > best_score:
-                best_score = score
-                best_labels = np.concatenate([np.full(e - s, part) for s, e, part in spans])
+        score, labels, marginal = _segment_chain(runs, perm)
+        np.maximum(max_marginal, marginal, out=max_marginal)
+        if score > best_score:
+            best_score, best_labels = score, labels
     shifted = np.exp(max_marginal - max_marginal.max(axis=1, keepdims=True))
     posterior = shifted / shifted.sum(axis=1, keepdims=True)
     fit = float(np.exp(best_score / n))

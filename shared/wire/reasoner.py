@@ -104,7 +104,7 @@ class LocaliseRequest(WireModel):
     regions: list[Region] = Field(min_length=1, max_length=64)
     object_length_m: float = Field(gt=0.0, le=5.0)
     #: Part names to choose from (e.g. from task reasoning or the knowledge table); empty = any.
-    known_part_names: list[PartName] = Field(default_factory=list)
+    known_part_names: list[PartName] = Field(default_factory=list, max_length=16)
 
     _clean = field_validator("known_part_names")(_clean_parts)
 
@@ -158,7 +158,7 @@ class MatchRequest(WireModel):
 
     object_name: str = Field(min_length=1, max_length=200)
     task_text: str = Field(min_length=1, max_length=1000)
-    query_parts: list[PartName] = Field(default_factory=list)
+    query_parts: list[PartName] = Field(default_factory=list, max_length=16)
     exemplars: list[ExemplarSummary] = Field(default_factory=list, max_length=500)
 
     _clean = field_validator("query_parts")(_clean_parts)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from services.llm_reasoner.localisation import (
+    MISSING_PART_COST,
     part_centres,
     range_log_likelihood,
     region_features,
+    region_log_likelihood,
     segment_regions,
 )
 from tests.llm_reasoner.conftest import profile_regions
@@ -72,3 +76,58 @@ def test_part_centres_weight_by_point_count():
     want = (n0 * regions[0].centre_world + n1 * regions[1].centre_world) / (n0 + n1)
     np.testing.assert_allclose(weighted["handle"], want)
     assert set(weighted) == {"handle"}
+
+
+def _brute_force(features, priors, orders):
+    """Every contiguous segmentation enumerated: best score and max-marginals (reference)."""
+    n, k = len(features.order), len(priors)
+    ll = region_log_likelihood(features, priors)
+    best, marginal = -np.inf, np.full((n, k), -np.inf)
+    for perm in orders:
+        for cuts in itertools.combinations_with_replacement(range(n + 1), k - 1):
+            bounds = (0, *cuts, n)
+            score, spans = 0.0, []
+            for j, part in enumerate(perm):
+                s, e = bounds[j], bounds[j + 1]
+                if s == e:
+                    score -= MISSING_PART_COST
+                    continue
+                score += ll[s:e, part].sum()
+                if "length_frac" in priors[part]:
+                    score += float(range_log_likelihood(features.length_frac[s:e].sum(), *priors[part]["length_frac"]))
+                spans.append((s, e, part))
+            for s, e, part in spans:
+                marginal[s:e, part] = np.maximum(marginal[s:e, part], score)
+            best = max(best, score)
+    return best, marginal
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dynamic_programme_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n, k = int(rng.integers(2, 8)), int(rng.integers(1, 4))
+    profile = [(rng.uniform(0.01, 0.05), rng.uniform(0.005, 0.08), rng.uniform(0.002, 0.05)) for _ in range(n)]
+    regions, length = profile_regions(profile)
+    features = region_features(regions, length)
+    priors = []
+    for _ in range(k):
+        lo = rng.uniform(0, 0.7)
+        priors.append({"width_rel": (lo, lo + 0.3), "length_frac": (0.1, rng.uniform(0.3, 0.9))})
+    for ordered in (True, False):
+        seg = segment_regions(features, priors, ordered=ordered)
+        base = list(range(k))
+        orders = [base, base[::-1]] if ordered else list(itertools.permutations(base))
+        best, marginal = _brute_force(features, priors, orders)
+        assert seg.score == pytest.approx(best)
+        labelled = marginal[np.arange(n), seg.labels]
+        np.testing.assert_allclose(labelled, best)  # the best labelling is consistent with the best score
+        shifted = np.exp(marginal - marginal.max(axis=1, keepdims=True))
+        want = shifted[np.arange(n), seg.labels] / shifted.sum(axis=1) * np.exp(best / n)
+        np.testing.assert_allclose(seg.confidence, np.clip(want, 0, 1))
+
+
+def test_many_regions_and_parts_stay_fast():
+    regions, length = profile_regions([(0.01, 0.01 + 0.001 * i, 0.01) for i in range(64)])
+    priors = [{"width_rel": (i / 8, (i + 1) / 8)} for i in range(8)]
+    seg = segment_regions(region_features(regions, length), priors)  # 8 parts, 64 regions: a DP, not 10^8 splits
+    assert (np.diff(seg.labels) >= 0).all() or (np.diff(seg.labels) <= 0).all()
