@@ -67,14 +67,16 @@ def write_outputs(result, frame, out: Path) -> None:
     draw_result(result, frame, out / "result.png")
 
 
-def gripper_lines(T: np.ndarray, width_m: float, finger_m: float = 0.045) -> list[np.ndarray]:
-    """Polylines of a parallel-jaw gripper in world coordinates: two fingers, the palm, the stem.
+def gripper_lines(T: np.ndarray, width_m: float) -> list[np.ndarray]:
+    """Polylines of the Franka hand in world coordinates: two finger pads, the palm bar, the stem.
 
-    Convention: origin at the centre of the closing region, y closing, z approach.
+    Convention: origin at the TCP between the finger pads, y closing, z approach.
     """
-    h, f = width_m / 2, finger_m / 2
-    local = [np.array([[0, -h, f], [0, -h, -f], [0, h, -f], [0, h, f]]),  # fingers + palm bar
-             np.array([[0, 0, -f], [0, 0, -f - 0.06]])]  # stem toward the wrist
+    from services.grasp_planner.gripper import FRANKA_HAND as hand
+
+    h, tip, base = width_m / 2, hand.tip_z_m, hand.finger_base_z_m
+    local = [np.array([[0, -h, tip], [0, -h, base], [0, h, base], [0, h, tip]]),  # fingers + palm bar
+             np.array([[0, 0, base], [0, 0, base - 0.06]])]  # stem toward the wrist
     return [(T[:3, :3] @ p.T).T + T[:3, 3] for p in local]
 
 
