@@ -1,7 +1,7 @@
 """Candidate object clusters: their size, shape and colour, and the choice of the queried one.
 
 The cues are the ones a person (or the reasoner) would use to tell objects on a table apart:
-how long the object is, how elongated, and a colour named in the query ("the red mug").
+how long, wide and thick the object is, and a colour named in the query ("the red mug").
 """
 
 from __future__ import annotations
@@ -20,32 +20,34 @@ from shared.wire.perception import Candidate
 
 @dataclass(frozen=True)
 class ShapePrior:
-    """Typical largest extent (metres) and elongation (largest / middle extent) of a class."""
+    """Typical extents of a class (metres), largest first: length, width, thickness."""
 
     length_m: tuple[float, float]
-    elongation: tuple[float, float]
+    width_m: tuple[float, float]
+    thickness_m: tuple[float, float]
 
 
 #: Typical sizes of the tool classes of the database and of everyday handover objects.
 SHAPE_PRIORS: dict[str, ShapePrior] = {
-    "mug": ShapePrior((0.07, 0.16), (1.0, 1.9)),
-    "cup": ShapePrior((0.06, 0.14), (1.0, 1.9)),
-    "bowl": ShapePrior((0.10, 0.28), (1.0, 1.8)),
-    "pitcher": ShapePrior((0.15, 0.30), (1.0, 2.0)),
-    "bottle": ShapePrior((0.12, 0.35), (1.5, 6.0)),
-    "wine glass": ShapePrior((0.12, 0.26), (1.2, 3.5)),
-    "pan": ShapePrior((0.25, 0.60), (1.3, 4.0)),
-    "hammer": ShapePrior((0.20, 0.45), (2.0, 12.0)),
-    "knife": ShapePrior((0.15, 0.38), (4.0, 25.0)),
-    "screwdriver": ShapePrior((0.10, 0.32), (4.0, 25.0)),
-    "scissors": ShapePrior((0.10, 0.28), (1.5, 6.0)),
-    "spoon": ShapePrior((0.10, 0.25), (3.0, 15.0)),
-    "fork": ShapePrior((0.12, 0.25), (3.0, 15.0)),
-    "spatula": ShapePrior((0.20, 0.40), (2.5, 12.0)),
-    "wrench": ShapePrior((0.10, 0.40), (2.5, 12.0)),
-    "flashlight": ShapePrior((0.10, 0.32), (2.5, 10.0)),
-    "toothbrush": ShapePrior((0.14, 0.24), (6.0, 30.0)),
-    "drill": ShapePrior((0.15, 0.32), (1.2, 3.5)),
+    "mug": ShapePrior((0.07, 0.16), (0.06, 0.12), (0.05, 0.12)),
+    "cup": ShapePrior((0.06, 0.14), (0.05, 0.11), (0.04, 0.11)),
+    "bowl": ShapePrior((0.10, 0.28), (0.10, 0.28), (0.04, 0.12)),
+    "pitcher": ShapePrior((0.15, 0.30), (0.10, 0.22), (0.08, 0.20)),
+    "bottle": ShapePrior((0.12, 0.35), (0.04, 0.12), (0.04, 0.12)),
+    "wine glass": ShapePrior((0.12, 0.26), (0.05, 0.11), (0.05, 0.11)),
+    "pan": ShapePrior((0.25, 0.60), (0.15, 0.32), (0.03, 0.12)),
+    "hammer": ShapePrior((0.20, 0.45), (0.06, 0.16), (0.02, 0.06)),
+    "knife": ShapePrior((0.15, 0.38), (0.012, 0.05), (0.004, 0.03)),
+    "screwdriver": ShapePrior((0.10, 0.32), (0.015, 0.045), (0.012, 0.04)),
+    "scissors": ShapePrior((0.10, 0.28), (0.04, 0.12), (0.006, 0.03)),
+    "spoon": ShapePrior((0.10, 0.25), (0.02, 0.06), (0.005, 0.035)),
+    "fork": ShapePrior((0.12, 0.25), (0.015, 0.04), (0.005, 0.03)),
+    "ladle": ShapePrior((0.23, 0.40), (0.06, 0.12), (0.03, 0.10)),
+    "spatula": ShapePrior((0.20, 0.40), (0.04, 0.10), (0.005, 0.04)),
+    "wrench": ShapePrior((0.10, 0.40), (0.025, 0.08), (0.005, 0.025)),
+    "flashlight": ShapePrior((0.10, 0.32), (0.025, 0.06), (0.025, 0.06)),
+    "toothbrush": ShapePrior((0.14, 0.24), (0.01, 0.03), (0.01, 0.03)),
+    "drill": ShapePrior((0.15, 0.32), (0.05, 0.25), (0.05, 0.25)),
 }
 
 #: Colour names and their hue (degrees); the achromatic ones are told by value and saturation.
@@ -134,8 +136,9 @@ class Choice:
 def choose(candidates: list[Candidate], object_name: str, task_text: str = "") -> Choice:
     """Pick the candidate that best fits the query's size, shape and colour cues.
 
-    Each cue the query allows (a known class for size and elongation, a colour word in the
-    name or task) adds to a candidate's score; ties go to the larger cluster. When no cue applies
+    Each cue the query allows (a known class for its extents, a colour word in the name or
+    task) adds to a candidate's score (minus two per factor of two a length or width lies outside
+    the class's range, minus one for the thickness); ties go to the larger cluster. When no cue applies
     or the best two are within :data:`AMBIGUITY_MARGIN`, the choice is marked ambiguous.
     """
     if not candidates:
@@ -148,10 +151,10 @@ def choose(candidates: list[Candidate], object_name: str, task_text: str = "") -
     for c in candidates:
         score = 0.0
         if prior is not None:
-            extents = sorted((c.length_m, c.width_m, c.height_m), reverse=True)
-            elongation = extents[0] / max(extents[1], 1e-3)
-            score -= 2.0 * _outside_penalty(extents[0], prior[1].length_m)
-            score -= 1.0 * _outside_penalty(elongation, prior[1].elongation)
+            length, width, thickness = sorted((c.length_m, c.width_m, c.height_m), reverse=True)
+            score -= 2.0 * _outside_penalty(length, prior[1].length_m)
+            score -= 2.0 * _outside_penalty(width, prior[1].width_m)
+            score -= 1.0 * _outside_penalty(thickness, prior[1].thickness_m)
         if colours:
             score += 2.0 if c.colour_name in colours else -2.0
         scores.append(score)

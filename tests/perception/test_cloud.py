@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from database.render import look_at
 from services.perception.cloud import (
     back_project,
     downsample_indices,
@@ -13,7 +14,6 @@ from services.perception.cloud import (
     principal_axes,
     transform_points,
 )
-from tests.perception.scenes import look_at
 
 K = np.array([[500.0, 0.0, 4.0], [0.0, 400.0, 3.0], [0.0, 0.0, 1.0]])
 
@@ -27,7 +27,7 @@ def test_back_project_known_pixels():
 
 
 def test_transform_and_plane_to_world_agree():
-    T = look_at((0.5, 0.2, 0.6))
+    T = look_at(np.array([0.5, 0.2, 0.6]), np.zeros(3))
     rng = np.random.default_rng(1)
     world = np.c_[rng.uniform(-0.3, 0.3, (50, 2)), np.zeros(50)]  # on z = 0
     camera = transform_points(np.linalg.inv(T), world)

@@ -24,12 +24,11 @@ TIMEOUT_S = 30.0
 
 @pytest.fixture(scope="module")
 def mug_frame() -> Frame:
-    return scenes.render([(scenes.mug(), (0.15, 0.25, 0.8))], scenes.look_at((0.45, 0.1, 0.45))).frame
+    return scenes.frame(scenes.scene(("mug",), 0))
 
 
 def _bad_frames(good: Frame) -> dict[str, tuple[Frame, str]]:
     h, w = good.depth.shape
-    view = scenes.look_at((0.0, -0.6, 0.6))
     return {
         "all zero depth": (good.model_copy(update={"depth": np.zeros((h, w), np.float32)}),
                            PerceptionErrorCode.NO_VALID_DEPTH),
@@ -41,10 +40,8 @@ def _bad_frames(good: Frame) -> dict[str, tuple[Frame, str]]:
                                  PerceptionErrorCode.INVALID_FRAME),
         "pose not rigid": (good.model_copy(update={"T_world_camera": np.diag([2.0, 1, 1, 1])}),
                            PerceptionErrorCode.INVALID_FRAME),
-        "empty table": (scenes.render([], scenes.look_at((0.45, 0.1, 0.45))).frame,
-                        PerceptionErrorCode.NO_OBJECT),
-        "object too small": (scenes.render([(scenes.box((0.01, 0.01, 0.01)), (0.8, 0.1, 0.1))], view).frame,
-                             PerceptionErrorCode.CLOUD_TOO_SMALL),
+        "empty table": (scenes.frame(scenes.empty_table()), PerceptionErrorCode.NO_OBJECT),
+        "object too small": (scenes.frame(scenes.tiny_cube(0.01)), PerceptionErrorCode.CLOUD_TOO_SMALL),
         "looking at a wall only": (good.model_copy(update={"depth": _wall_depth(good)}),
                                    PerceptionErrorCode.NO_SUPPORT_PLANE),
     }

@@ -26,7 +26,7 @@ class Query:
 class Segmentation:
     """A segmenter's answer.
 
-    ``mask`` (H, W) bool: the object's pixels, all with valid depth; ``plane_camera`` (4,) the
+    ``mask`` (H, W) bool: the object's pixels (its cloud: those with valid depth); ``plane_camera`` (4,) the
     support plane in the camera frame (unit normal toward the camera) or ``None``;
     ``candidates`` the clusters considered, ``chosen`` the index of the object among them.
     """

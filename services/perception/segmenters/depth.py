@@ -23,6 +23,8 @@ MAX_BASE_GAP_M = 0.04
 COLOUR_SAMPLES = 96
 #: Pixel rings the object's base may grow by into the band near the table.
 MAX_GROW_PX = 12
+#: Pixel rings it may grow by into pixels without depth (dropped depth edges).
+MAX_EDGE_PX = 3
 
 
 def up_in_camera(T_world_camera: np.ndarray) -> np.ndarray | None:
@@ -38,52 +40,64 @@ def table_plane(view: FrameView, distance_m: float, rows: np.ndarray | None = No
     return fit_support_plane(points, up_camera=up_in_camera(view.T_world_camera), distance_m=distance_m)
 
 
+def colour_features(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 RGB -> (..., 3) float32 features that shadows change little: chromaticity
+    (r, g over r + g + b) and a down-weighted brightness."""
+    c = rgb.astype(np.float32) / np.float32(255)
+    total = c.sum(axis=-1, keepdims=True) + np.float32(1e-3)
+    return np.concatenate([c[..., :2] / total, 0.25 * total / 3], axis=-1)
+
+
 def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, reach_m: float, *,
                         seed: int = 0) -> np.ndarray:
-    """Add to the object's ``rows`` the pixels of its base that depth alone gives to the table.
+    """The object's mask (H, W) bool: its ``rows`` plus the pixels of its silhouette that depth
+    alone cannot give it.
 
-    Points less than the noise band above the table cannot be told from it by height. A pixel of
-    ``band`` (N,) bool (valid pixels within the band) joins the object when it touches the object
-    in the image (grown ring by ring, at most :data:`MAX_GROW_PX`), lies within ``reach_m`` of an
-    object point in 3-D (not the table far behind it), and its colour's nearest neighbour among
-    samples of the object and of the nearby table is an object sample. Where the object has the
-    table's colour little is added. Returns the enlarged rows (sorted).
+    Two kinds of pixel touching the object in the image (grown ring by ring, at most
+    :data:`MAX_GROW_PX`) join it when their colour's nearest neighbour among samples of the
+    object and of the table around it is an object sample (in :func:`colour_features`, so a
+    shadow on the table stays table): the object's base, valid pixels of ``band`` (N,) bool
+    (less than the noise band above the table) within ``reach_m`` of an object point in 3-D;
+    and pixels without depth at most :data:`MAX_EDGE_PX` from it (sensors drop depth edges).
+    Where the object has the table's colour little is added.
     """
     h, w = view.shape
     mask = np.zeros(view.shape, dtype=bool)
     mask.flat[view.pixel_index[rows]] = True
     ys, xs = np.nonzero(mask)
     pad = 2 * MAX_GROW_PX
-    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
-    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
+    box = np.s_[max(0, ys.min() - pad):min(h, ys.max() + pad + 1), max(0, xs.min() - pad):min(w, xs.max() + pad + 1)]
     row_image = np.full(h * w, -1, dtype=np.int64)
     row_image[view.pixel_index] = np.arange(len(view.pixel_index))
-    window_rows = row_image.reshape(h, w)[y0:y1, x0:x1]
+    window_rows = row_image.reshape(h, w)[box]
+    valid = window_rows >= 0
     window_band = np.zeros(window_rows.shape, dtype=bool)
-    inside = window_rows >= 0
-    window_band[inside] = band[window_rows[inside]]
-    window_mask = mask[y0:y1, x0:x1]
+    window_band[valid] = band[window_rows[valid]]
+    window_mask = mask[box]
     rings = ndimage.distance_transform_cdt(~window_mask, metric="chessboard")  # pixels to the object
-    near = rings <= MAX_GROW_PX
     table_far = window_band & (rings > MAX_GROW_PX + MAX_GROW_PX // 2)
-    reachable = window_band & near & ~window_mask
-    if not reachable.any() or not table_far.any():
-        return rows
-    rng = np.random.default_rng(seed)
-    object_colours = view.colours(rng.choice(rows, min(COLOUR_SAMPLES, len(rows)), replace=False))
-    table_rows = window_rows[table_far]
-    table_colours = view.colours(rng.choice(table_rows, min(COLOUR_SAMPLES, len(table_rows)), replace=False))
-    samples = np.concatenate([object_colours, table_colours])
-    test_rows = window_rows[reachable]
-    test = view.colours(test_rows)
-    nearest = np.argmin((samples**2).sum(axis=1) - 2.0 * test @ samples.T, axis=1)  # + |test|^2: same argmin
+    base = window_band & (rings <= MAX_GROW_PX)
+    base_rows = window_rows[base]
     anchor = view.points_camera[rows[:: max(1, len(rows) // 4000)]]
-    distance, _ = cKDTree(anchor).query(view.points_camera[test_rows], distance_upper_bound=reach_m)
+    distance, _ = cKDTree(anchor).query(view.points_camera[base_rows], distance_upper_bound=reach_m)
+    base[base] = np.isfinite(distance)
+    reachable = base | (~valid & (rings <= MAX_EDGE_PX))
+    if not reachable.any() or not table_far.any():
+        return mask
+    features = colour_features(view.rgb[box])
+    rng = np.random.default_rng(seed)
+    object_samples = features[window_mask][rng.choice(len(rows), min(COLOUR_SAMPLES, len(rows)), replace=False)]
+    table_features = features[table_far]
+    table_samples = table_features[rng.choice(len(table_features), min(COLOUR_SAMPLES, len(table_features)),
+                                              replace=False)]
+    samples = np.concatenate([object_samples, table_samples])
+    test = features[reachable]
+    nearest = np.argmin((samples**2).sum(axis=1) - 2.0 * test @ samples.T, axis=1)  # + |test|^2: same argmin
     objectish = np.zeros(window_rows.shape, dtype=bool)
-    objectish[reachable] = (nearest < len(object_colours)) & np.isfinite(distance)
-    pieces, _ = ndimage.label(window_mask | (objectish & near), structure=np.ones((3, 3), dtype=bool))
-    grown = np.isin(pieces, np.unique(pieces[window_mask]))  # the pieces touching the object
-    return np.union1d(rows, window_rows[grown & ~window_mask])
+    objectish[reachable] = nearest < len(object_samples)
+    pieces, _ = ndimage.label(window_mask | objectish, structure=np.ones((3, 3), dtype=bool))
+    mask[box] = np.isin(pieces, np.unique(pieces[window_mask]))  # the pieces touching the object
+    return mask
 
 
 class DepthSegmenter:
@@ -130,9 +144,7 @@ class DepthSegmenter:
         for i, (c, _) in enumerate(candidates):
             c.score = choice.scores[i]
             c.chosen = i == choice.chosen
-        rows = grow_base_by_colour(view, candidates[choice.chosen][1], in_band, 1.5 * s.cluster_voxel_m)
-        mask = np.zeros(view.shape, dtype=bool)
-        mask.flat[view.pixel_index[rows]] = True
+        mask = grow_base_by_colour(view, candidates[choice.chosen][1], in_band, 1.5 * s.cluster_voxel_m)
         reason = choice.reason + (f" ({len(rejected)} other clusters set aside)" if rejected else "")
         return Segmentation(mask=mask, plane_camera=plane.plane, candidates=[c for c, _ in candidates],
                             chosen=choice.chosen, reason=reason, ambiguous=choice.ambiguous)
