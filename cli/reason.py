@@ -1,5 +1,10 @@
 """``reason``: ask the reasoner how an object is held for a task (and which exemplar it matches),
-in this process, with the provider the ``AFT_LLM_*`` settings choose."""
+in this process, with the provider the ``AFT_LLM_*`` settings choose.
+
+``eval localise``: accuracy of the offline part localisation on the regions perception makes of
+rendered procedural tools (``database.render`` scenes, the ``mask`` segmenter); a region's truth is
+the majority part of its points (nearest ground-truth pixel).
+"""
 
 from __future__ import annotations
 
@@ -21,6 +26,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--base-url", help="server URL (AFT_LLM_BASE_URL)")
     p.add_argument("--json", action="store_true", help="print the replies as JSON")
     p.set_defaults(func=run)
+
+    from cli.transfer import _group
+
+    e = _group(subparsers, "eval", "evaluate components").add_parser(
+        "localise", help="offline part localisation accuracy on perceived regions of rendered tools")
+    e.add_argument("--classes", nargs="+", help="object classes (default: every generated class)")
+    e.add_argument("--scenes", type=int, default=4, help="rendered scenes per class (default 4)")
+    e.add_argument("--regions", type=int, default=6, help="coarse regions per object (default 6)")
+    e.add_argument("--json", action="store_true", help="print the figures as JSON")
+    e.set_defaults(func=run_eval_localise)
 
 
 def _print_task(reply) -> None:
@@ -90,3 +105,67 @@ async def _reason(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     return asyncio.run(_reason(args))
+
+
+def perceived_regions(object_class: str, seed: int, n_regions: int = 6):
+    """Perception's reply for one rendered scene of a generated tool, and each region's true part
+    (``{region index: generator part name}``)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from database.render import random_scene
+    from services.perception.pipeline import segment_frame
+    from services.perception.segmenters import create
+    from services.perception.settings import PerceptionSettings
+    from shared.scene import scene_to_frame
+    from shared.wire.perception import SegmentRequest
+
+    scene = random_scene([object_class], seed)
+    frame = scene_to_frame(scene)
+    settings = PerceptionSettings()
+    request = SegmentRequest(frame=frame, object_name=object_class, n_regions=n_regions, with_crops=False)
+    reply = segment_frame(frame, request, create("mask", settings), settings)
+    pixels = scene.mask & scene.valid_depth()
+    _, nearest = cKDTree(scene.points_world(pixels)).query(np.asarray(reply.points_world))
+    point_parts = scene.part_ids[pixels][nearest]
+    names = scene.objects[0].part_names
+    truth = {r.index: names[np.bincount(point_parts[r.point_indices]).argmax()] for r in reply.regions}
+    return reply, truth
+
+
+def localisation_accuracy(object_class: str, seed: int, n_regions: int = 6) -> float:
+    """Fraction of perceived regions the offline provider names with their true part."""
+    from database.knowledge import load_knowledge
+    from services.llm_reasoner.providers.offline import localise_parts
+    from shared.wire.reasoner import LocaliseRequest
+
+    table = load_knowledge()[0]
+    reply, truth = perceived_regions(object_class, seed, n_regions)
+    answer = localise_parts(table, LocaliseRequest(object_name=object_class, regions=reply.regions,
+                                                   object_length_m=reply.length_m))
+    axial = table.objects[object_class].part_names
+    correct = [table.canonical_part(truth[lab.region_index], axial) == lab.part for lab in answer.labels]
+    return sum(correct) / len(correct)
+
+
+def run_eval_localise(args: argparse.Namespace) -> int:
+    from database.shapes import CLASSES
+
+    classes = args.classes or list(CLASSES)
+    unknown = sorted(set(classes) - set(CLASSES))
+    if unknown:
+        print(f"eval localise: unknown classes {unknown}; known: {', '.join(CLASSES)}", file=sys.stderr)
+        return 2
+    rows = {}
+    for object_class in classes:
+        scores = [localisation_accuracy(object_class, seed, args.regions) for seed in range(args.scenes)]
+        rows[object_class] = {"mean": round(sum(scores) / len(scores), 3), "min": round(min(scores), 3)}
+        if not args.json:
+            print(f"{object_class:12s} region accuracy {rows[object_class]['mean']:.2f} "
+                  f"(worst scene {rows[object_class]['min']:.2f})", flush=True)
+    overall = round(sum(r["mean"] for r in rows.values()) / len(rows), 3)
+    if args.json:
+        print(json.dumps({"classes": rows, "mean": overall, "scenes": args.scenes, "regions": args.regions}))
+    else:
+        print(f"{'all':12s} region accuracy {overall:.2f} ({args.scenes} scenes x {args.regions} regions per class)")
+    return 0
