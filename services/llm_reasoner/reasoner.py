@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any, TypeVar
 
+from pydantic import ValidationError
+
 from services.llm_reasoner.audit import AuditLog
 from services.llm_reasoner.cache import AnswerCache, cache_key
 from services.llm_reasoner.localisation import part_centres, region_summary
@@ -133,11 +135,10 @@ class Reasoner:
                                   "prompt_version": p.prompt_version, "cache_key": key,
                                   "request": summarise_request(request)}
         t0 = time.perf_counter()
-        cached = self.cache.get(key)
+        cached = self._cached(key, model)
         if cached is not None:
-            answer = model.model_validate(cached)
-            await self._audit(record, t0, answer=answer, cached=True)
-            return answer, Provenance(provider=p.name, model=p.model, prompt_version=p.prompt_version, cached=True)
+            await self._audit(record, t0, answer=cached, cached=True)
+            return cached, Provenance(provider=p.name, model=p.model, prompt_version=p.prompt_version, cached=True)
         result: ProviderResult[A] | None = None
         try:
             deadline = self._deadline(remaining_s)
@@ -157,6 +158,16 @@ class Reasoner:
         self.cache.put(key, result.answer.model_dump(mode="json"))
         await self._audit(record, t0, answer=result.answer, result=result)
         return result.answer, Provenance(provider=p.name, model=p.model, prompt_version=p.prompt_version)
+
+    def _cached(self, key: str, model: type[A]) -> A | None:
+        value = self.cache.get(key)
+        if value is None:
+            return None
+        try:
+            return model.model_validate(value)
+        except ValidationError:  # written by an older schema: a miss
+            log.warning("cache entry %s no longer validates as %s; asking again", key[:12], model.__name__)
+            return None
 
     async def _fallback(self, method: str, request: WireModel, error: ProviderError,
                         remaining_s: float | None) -> tuple[Any, Provenance]:

@@ -302,3 +302,13 @@ async def test_vision_sends_the_crops(provider, fake_llm, make_reasoner):
         assert len(images) == len(regions) and images[0]["image_url"]["url"] == f"data:image/png;base64,{encoded}"
     else:
         assert user["images"] == [encoded] * len(regions)
+
+
+async def test_a_stale_cache_entry_is_a_miss(fake_llm, make_reasoner, tmp_path):
+    cache_dir = tmp_path / "cache"
+    fake_llm.push(answer_for("openai", TASK_ANSWER), answer_for("openai", TASK_ANSWER))
+    await make_reasoner("openai", cache_dir=str(cache_dir)).task(TASK)
+    (entry,) = cache_dir.glob("*.json")
+    entry.write_text(json.dumps({"object_class": "screwdriver"}))  # an older, incomplete answer
+    reply = await make_reasoner("openai", cache_dir=str(cache_dir)).task(TASK)
+    assert not reply.cached and len(fake_llm.received) == 2

@@ -15,6 +15,7 @@ the server's reply (:meth:`ChatProvider.read_reply`); everything else is here:
 
 from __future__ import annotations
 
+import abc
 import asyncio
 import base64
 import email.utils
@@ -93,7 +94,7 @@ def b64(data: bytes) -> str:
     return base64.b64encode(data).decode("ascii")
 
 
-class ChatProvider:
+class ChatProvider(abc.ABC):
     """Base of the HTTP providers; subclasses set ``name`` and implement the two hooks."""
 
     name = "chat"
@@ -115,14 +116,14 @@ class ChatProvider:
     def headers(self) -> dict[str, str]:
         return {}
 
+    @abc.abstractmethod
     def request_body(self, messages: list[Message], schema_name: str,
                      schema: dict[str, Any]) -> tuple[str, dict[str, Any]]:
         """``(path under base_url, JSON body)`` of one chat request."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def read_reply(self, data: Any) -> ChatReply:
         """The assistant's text and usage from the server's JSON; ``ValueError`` if malformed."""
-        raise NotImplementedError
 
     # ---- the three calls ----------------------------------------------------------------------------
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from services.llm_reasoner.providers import Deadline, ProviderError, ProviderResult, register_provider
 from services.llm_reasoner.providers.chat import ChatProvider, ChatReply, Message, b64
+from services.llm_reasoner.settings import ReasonerSettings
 from shared.messages import ErrorCode
 
 log = logging.getLogger(__name__)
@@ -25,7 +26,7 @@ _DOWNGRADE = {"json_schema": "json_object", "json_object": "none"}
 class OpenAIProvider(ChatProvider):
     name = "openai"
 
-    def __init__(self, settings) -> None:
+    def __init__(self, settings: ReasonerSettings) -> None:
         super().__init__(settings)
         self.response_format = settings.response_format
 
