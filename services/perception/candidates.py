@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.perception.cloud import transform_points
 from services.perception.frames import FrameView
 from services.perception.plane import SupportPlane
+from shared.scene import transform_points
 from shared.wire.perception import Candidate
 
 

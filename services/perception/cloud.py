@@ -1,29 +1,10 @@
-"""Point-cloud geometry of the perception stage: pure numpy/scipy functions."""
+"""Point-cloud geometry of the perception stage: pure numpy/scipy functions (back-projection and
+rigid transforms are ``shared.scene``'s)."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
-
-
-def back_project(depth: np.ndarray, K: np.ndarray, pixel_index: np.ndarray) -> np.ndarray:
-    """Pixels ``pixel_index`` (N,) (flat ``row * W + col``) of ``depth`` (H, W) metres through the
-    pinhole ``K`` (3, 3) -> (N, 3) float32 camera-frame points (x right, y down, z forward)."""
-    h, w = depth.shape
-    fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
-    ray_y = ((np.arange(h, dtype=np.float64) - cy) / fy).astype(np.float32)
-    ray_x_col = ((np.arange(w, dtype=np.float64) - cx) / fx).astype(np.float32)
-    rows, cols = np.divmod(pixel_index, w)
-    z = depth.reshape(-1)[pixel_index].astype(np.float32)
-    y = ray_y[rows]
-    x = ray_x_col[cols] - np.float32(skew / fx) * y
-    return np.stack([x * z, y * z, z], axis=1)
-
-
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply the rigid transform ``T`` (4, 4) to ``points`` (N, 3); same dtype as ``points``."""
-    out = points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    return out.astype(points.dtype)
 
 
 def plane_to_world(plane_camera: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:

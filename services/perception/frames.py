@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from services.perception.cloud import back_project
 from services.perception.errors import PerceptionError
+from shared.scene import SceneError, check_intrinsics, check_rigid, depth_to_points, valid_depth_mask
 from shared.wire.common import Frame
 from shared.wire.perception import PerceptionErrorCode
 
@@ -64,29 +64,26 @@ def check_geometry(frame: Frame) -> None:
     if frame.mask is not None and frame.mask.shape != (h, w):
         raise _invalid(f"mask is {frame.mask.shape[1]}x{frame.mask.shape[0]} but depth is {w}x{h}",
                        mask_shape=list(frame.mask.shape), depth_shape=[h, w])
-    K = frame.K
-    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1 and K[1, 0] == K[2, 0] == K[2, 1] == 0):
-        raise _invalid("K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", K=K.tolist())
-    T = frame.T_world_camera
-    R = T[:3, :3]
-    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
-            and np.allclose(T[3], [0, 0, 0, 1])):
-        raise _invalid("T_world_camera is not a rigid transform", T_world_camera=T.tolist())
+    try:
+        check_intrinsics(frame.K, (h, w))
+        check_rigid(frame.T_world_camera)
+    except SceneError as exc:
+        raise _invalid(str(exc), K=frame.K.tolist(), T_world_camera=frame.T_world_camera.tolist()) from None
 
 
 def view_frame(frame: Frame) -> FrameView:
     """Validate ``frame`` and back-project its valid depth; raises :class:`PerceptionError`."""
     check_geometry(frame)
     depth = frame.depth
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(depth) & (depth > 0) & (depth <= MAX_DEPTH_M)
+    valid = valid_depth_mask(depth)
+    valid &= np.where(valid, depth, 0) <= MAX_DEPTH_M
     n_valid = int(valid.sum())
     if n_valid < MIN_VALID_PIXELS:
         raise PerceptionError(PerceptionErrorCode.NO_VALID_DEPTH,
                               f"only {n_valid} of {depth.size} depth pixels are valid (finite, > 0)",
                               n_valid=n_valid, n_pixels=int(depth.size))
-    pixel_index = np.flatnonzero(valid)
-    points = back_project(depth, frame.K, pixel_index)
+    pixel_index = np.flatnonzero(valid)  # row-major, the order of depth_to_points
+    points = depth_to_points(depth, frame.K, valid).astype(np.float32)
     return FrameView(rgb=frame.rgb, depth=depth, K=frame.K, T_world_camera=frame.T_world_camera,
                      mask=frame.mask, valid=valid, pixel_index=pixel_index, points_camera=points)
 

@@ -13,7 +13,6 @@ from services.perception.cloud import (
     estimate_normals,
     plane_to_world,
     principal_axes,
-    transform_points,
 )
 from services.perception.crops import encode_png, region_crop
 from services.perception.errors import PerceptionError
@@ -22,6 +21,7 @@ from services.perception.regions import assign_regions, build_regions
 from services.perception.segmenters import Query, Segmenter
 from services.perception.segmenters.mask import rows_in_mask
 from services.perception.settings import PerceptionSettings
+from shared.scene import transform_points
 from shared.wire.common import Frame
 from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
 
@@ -62,7 +62,7 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
     T = view.T_world_camera
     camera_world = view.camera_position_world
     with timings.stage("downsample"):
-        world_all = transform_points(T, view.points_camera[rows])
+        world_all = transform_points(T, view.points_camera[rows]).astype(np.float32)
         keep = downsample_indices(world_all, request.max_points)
         points_world = world_all[keep]
     with timings.stage("normals"):

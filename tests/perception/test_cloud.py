@@ -7,31 +7,20 @@ import pytest
 
 from database.render import look_at
 from services.perception.cloud import (
-    back_project,
     downsample_indices,
     estimate_normals,
     plane_to_world,
     principal_axes,
-    transform_points,
 )
-
-K = np.array([[500.0, 0.0, 4.0], [0.0, 400.0, 3.0], [0.0, 0.0, 1.0]])
-
-
-def test_back_project_known_pixels():
-    depth = np.full((6, 8), 2.0, dtype=np.float32)
-    # pixel (row 3, col 4) is the principal point; (row 3, col 6) is 2 px right; (row 5, col 4) 2 px down
-    pts = back_project(depth, K, np.array([3 * 8 + 4, 3 * 8 + 6, 5 * 8 + 4]))
-    assert pts.dtype == np.float32
-    np.testing.assert_allclose(pts, [[0, 0, 2], [2 * 2 / 500, 0, 2], [0, 2 * 2 / 400, 2]], atol=1e-6)
+from shared.scene import transform_points
 
 
-def test_transform_and_plane_to_world_agree():
+def test_plane_to_world_of_the_table_seen_by_a_camera():
     T = look_at(np.array([0.5, 0.2, 0.6]), np.zeros(3))
     rng = np.random.default_rng(1)
     world = np.c_[rng.uniform(-0.3, 0.3, (50, 2)), np.zeros(50)]  # on z = 0
     camera = transform_points(np.linalg.inv(T), world)
-    n, d = np.linalg.svd(camera - camera.mean(0))[2][2], 0.0
+    n = np.linalg.svd(camera - camera.mean(0))[2][2]
     d = -n @ camera.mean(0)
     plane_world = plane_to_world(np.append(n, d), T)
     np.testing.assert_allclose(np.abs(plane_world), [0, 0, 1, 0], atol=1e-9)
