@@ -20,6 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 DEFAULT_PATH = Path(__file__).with_name("knowledge.json")
 
+#: Similarity of two different tasks (or object classes) with identical tags: below a same-class match.
+RELATED_CAP = 0.8
 #: Shape features a prior may constrain (see the table's ``about``).
 SHAPE_FEATURES = ("width_rel", "flatness", "width_to_length", "off_axis_rel", "length_frac")
 
@@ -220,10 +222,12 @@ class KnowledgeTable(_Model):
         return self.generic_parts[generic].model_copy(update={"name": generic}) if generic else None
 
     def task_similarity(self, a: str, b: str) -> float:
-        return 1.0 if a == b else jaccard(self.tasks[a].tags, self.tasks[b].tags)
+        """1 for the same task, else the tag overlap (Jaccard) scaled by :data:`RELATED_CAP`."""
+        return 1.0 if a == b else RELATED_CAP * jaccard(self.tasks[a].tags, self.tasks[b].tags)
 
     def object_similarity(self, a: str, b: str) -> float:
-        return 1.0 if a == b else jaccard(self.objects[a].tags, self.objects[b].tags)
+        """1 for the same class, else the tag overlap (Jaccard) scaled by :data:`RELATED_CAP`."""
+        return 1.0 if a == b else RELATED_CAP * jaccard(self.objects[a].tags, self.objects[b].tags)
 
 
 def _best(candidates, text: tuple[str, ...], min_score: float) -> Resolved | None:

@@ -99,3 +99,9 @@ def test_the_generators_part_names_resolve_to_the_tables(table):
         names = builder(np.random.default_rng(0)).part_names
         resolved = [table.canonical_part(n, table.objects[object_class].part_names) for n in names]
         assert None not in resolved and len(set(resolved)) == len(names), (object_class, names, resolved)
+
+
+def test_different_tasks_or_classes_never_count_as_the_same(table):
+    assert table.tasks["flip"].tags == table.tasks["cook"].tags
+    assert table.task_similarity("flip", "cook") < 1.0 == table.task_similarity("cook", "cook")
+    assert table.object_similarity("screwdriver", "wrench") < 1.0

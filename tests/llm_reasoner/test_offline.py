@@ -28,6 +28,7 @@ PAIRS = [  # object, task, held, free (paper Sec. 4.4-4.5)
     ("hammer", "hammer a nail", ["handle"], ["head"]),
     ("bottle", "pour water", ["body"], ["neck"]),
     ("spoon", "open a jar", ["bowl"], ["handle"]),
+    ("toothbrush", "push a pin", ["head"], ["handle"]),
 ]
 
 
