@@ -5,7 +5,8 @@ whose normal is roughly perpendicular to p_a's is a contact; the closing axis y 
 p_c, the approach z the part of p_c - p_a orthogonal to it, and the grasp centre sits on the line
 through p_a at the depth of p_c (drawn back by up to ``max_table_lift_m`` where the fingertips
 would touch the table: the contact then lies toward the fingertips' end of the pads). Then each
-candidate is re-centred on the object's span along y inside the closing region, and tested in this
+candidate is re-centred on the span along y of the piece of surface it closes on (the closing-region
+points from the contact down to the first gap wider than ``gap_m``), and tested in this
 order (the first failure is what it is counted under):
 
 - ``approach``: degenerate edge, depth outside (0, max_depth), approach from below the table;
@@ -67,6 +68,7 @@ class SamplerConfig:
     cross_bin_m: float = 0.005
     cross_coverage: float = 0.8
     beyond_m: float = 0.01
+    gap_m: float = 0.015
     half_max_tilt_deg: float = 30.0
     silhouette_cos: float = 0.35
     curvature_window_m: float = 0.015
@@ -179,6 +181,19 @@ def _segment_extreme(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n
     return out
 
 
+def _contact_piece(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
+    """Keep, per candidate ``e``, the closing-region points from the contact side (largest y) down to
+    the first gap wider than ``gap_m`` along y: the piece of surface the fingers close on, not the
+    far wall of a mug seen through its opening. Returns (e, p, y) sorted by candidate."""
+    order = np.lexsort((-y, e))
+    e, p, y = e[order], p[order], y[order]
+    cut = np.r_[False, (y[:-1] - y[1:] > gap_m) & (e[:-1] == e[1:])]
+    gaps = np.cumsum(cut)
+    first = np.r_[True, e[1:] != e[:-1]]
+    keep = gaps == np.maximum.accumulate(np.where(first, gaps, 0))
+    return e[keep], p[keep], y[keep]
+
+
 def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.ndarray, rot: np.ndarray,
                           centre: np.ndarray, y_c: np.ndarray, hand: ParallelJawHand,
                           config: SamplerConfig) -> dict[str, np.ndarray]:
@@ -199,7 +214,7 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
             & (y_all >= y_c[e_all] - hand.max_width_m - config.far_band_m - b))
     e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
     region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
-    e, p, yr = e_all[region], p_all[region], y_all[region]
+    e, p, yr = _contact_piece(e_all[region], p_all[region], y_all[region], config.gap_m)
     hi = _segment_extreme(np.maximum, yr, e, n_cand, -np.inf)
     lo_seen = _segment_extreme(np.minimum, yr, e, n_cand, np.inf)
     n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])

@@ -42,7 +42,8 @@ def single_view(data, object_id: str, n_points: int = 3000):
     return points[keep].astype(np.float32), normals[keep].astype(np.float32), np.isin(part[keep], human)
 
 
-@pytest.mark.parametrize("object_id", ["ycb_hammer", "ycb_phillips_screwdriver", "ycb_knife", "ycb_power_drill"])
+@pytest.mark.parametrize("object_id", ["ycb_hammer", "ycb_phillips_screwdriver", "ycb_knife", "ycb_power_drill",
+                                       "contactdb_mug", "contactdb_cup"])
 def test_real_tools_get_collision_free_reachable_grasps(shared_data, scorer, kin, object_id):
     points, normals, human = single_view(shared_data, object_id)
     plan = plan_grasps(points, normals, human.astype(np.float32), human, CAMERA, scorer=scorer, table=TABLE,
@@ -57,3 +58,6 @@ def test_real_tools_get_collision_free_reachable_grasps(shared_data, scorer, kin
         assert np.allclose(kin.fk(q)[:3, 3], T[:3, 3], atol=1e-3)
     if object_id == "ycb_power_drill":  # the handle is the person's: the robot takes the body
         assert plan.s_heat[0] == 0.0
+    if object_id in ("contactdb_mug", "contactdb_cup"):  # 8 cm bodies: only the rim fits the hand
+        top = points[:, 2].max()
+        assert np.all(plan.width_m < 0.045) and np.all(plan.T_world_grasp[:, 2, 3] > top - 0.04)
