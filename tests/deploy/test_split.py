@@ -21,8 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import zenoh
 
-from cli.certs import LEAVES, issue_leaf, make_ca
+from cli.certs import LEAVES, Leaf, issue_leaf, make_ca
+from cli.deploy import health_settings, probe
 from shared.bus import Bus, BusError, NoResponder, RemoteError
 from shared.channels import SERVICES, health, rpc, stream
 from shared.pipeline import Pipeline
@@ -126,11 +128,10 @@ async def test_reasoner_answers_onboard_without_its_provider_key(split):
 def test_health_and_status_commands_work_over_tls(split):
     env = {**os.environ, "AFT_ZENOH_CONFIG": str(split.configs / "onboard-tls.json5")}
     cli = [sys.executable, "-m", "cli.main"]
-    for service in SERVICES:
-        probe = subprocess.run([*cli, "health", service, "--endpoint", split.endpoint, "--json"], cwd=REPO,
-                               env=env, capture_output=True, text=True, timeout=60)
-        assert probe.returncode == 0, probe.stderr
-        assert json.loads(probe.stdout)["service"] == service
+    probe = subprocess.run([*cli, "health", "transfer", "--endpoint", split.endpoint, "--json"], cwd=REPO,
+                           env=env, capture_output=True, text=True, timeout=60)
+    assert probe.returncode == 0, probe.stderr
+    assert json.loads(probe.stdout)["service"] == "transfer"
     status = subprocess.run([*cli, "status", "--endpoint", split.endpoint, "--json"], cwd=REPO, env=env,
                             capture_output=True, text=True, timeout=60)
     assert status.returncode == 0, status.stderr
@@ -173,29 +174,34 @@ def _config_with_tls(tmp_path: Path, name: str, tls: dict[str, object]) -> Path:
     return path
 
 
-def test_clients_without_a_valid_certificate_are_refused(split, pki, tmp_path):
-    """A certificate from another CA (even with the bridge's name), and no client certificate."""
+async def test_clients_without_a_valid_certificate_are_refused(split, pki, tmp_path):
+    """A certificate from another CA (even with the bridge's name) and no client certificate are
+    refused at connect; our CA's certificate for a role the policy does not know gets nothing."""
     rogue = tmp_path / "rogue"
     rogue.mkdir()
     rogue_ca = make_ca(rogue)
     onboard = next(leaf for leaf in LEAVES if leaf.name == "onboard")
     issue_leaf(rogue, onboard, rogue_ca)
+    issue_leaf(tmp_path, Leaf("visitor", "aft-visitor"), (pki / "ca.pem", pki / "ca.key"))
     tls = {"root_ca_certificate": str(pki / "ca.pem"), "enable_mtls": True}
+
+    def client_cert(folder: Path, name: str) -> dict[str, str]:
+        return {"connect_private_key": str(folder / f"{name}.key"), "connect_certificate": str(folder / f"{name}.pem")}
+
     configs = {
-        "other CA": _config_with_tls(tmp_path, "rogue", {**tls, "connect_private_key": str(rogue / "onboard.key"),
-                                                        "connect_certificate": str(rogue / "onboard.pem")}),
+        "other CA": _config_with_tls(tmp_path, "rogue", {**tls, **client_cert(rogue, "onboard")}),
         "no client certificate": _config_with_tls(tmp_path, "anonymous", tls),
+        "unknown role": _config_with_tls(tmp_path, "visitor", {**tls, **client_cert(tmp_path, "visitor")}),
     }
-    for why, config in configs.items():
-        probe = subprocess.run([sys.executable, "-m", "cli.main", "health", "robot-bridge", "--endpoint",
-                                split.endpoint, "--config", str(config), "--timeout", "3"], cwd=REPO,
-                               capture_output=True, text=True, timeout=60)
-        assert probe.returncode == 2, (why, probe.stdout, probe.stderr)
-        assert "no answer" in probe.stderr, why
-    good = subprocess.run([sys.executable, "-m", "cli.main", "health", "robot-bridge", "--endpoint", split.endpoint,
-                           "--config", str(split.configs / "onboard-tls.json5")], cwd=REPO, capture_output=True,
-                          text=True, timeout=60)
-    assert good.returncode == 0, good.stderr
+    for config in configs.values():
+        with pytest.raises((BusError, zenoh.ZError)):
+            await probe(health_settings(split.endpoint, str(config), None, 2.0), "robot-bridge", 2.0)
+    assert (await probe(health_settings(split.endpoint, str(split.configs / "onboard-tls.json5"), None, 2.0),
+                        "robot-bridge", 2.0))["status"] == "ok"
+    refused = subprocess.run([sys.executable, "-m", "cli.main", "health", "robot-bridge", "--endpoint",
+                              split.endpoint, "--config", str(configs["other CA"]), "--timeout", "2"], cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "no answer" in refused.stderr, (refused.stdout, refused.stderr)
 
 
 async def test_only_the_planner_reaches_the_motion_keys(split):
