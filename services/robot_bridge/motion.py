@@ -47,7 +47,7 @@ class MotionController:
         if verdict.ok:
             verdict = check_trajectory(traj, self.arm.state().q, self.config.gate)
         if not verdict.ok:
-            self.report_refusal(traj, verdict, key=key, source=source)
+            self._report_refusal(traj, verdict, key=key, source=source)
             return verdict
         self.arm.execute(traj, self.arm.now_s() + self.config.keepalive_s)
         self.watchdog.arm(commander)
@@ -56,7 +56,7 @@ class MotionController:
                          node=traj.label, status="started", details={"plan_id": traj.plan_id, "source": source})
         return verdict
 
-    def report_refusal(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str) -> None:
+    def _report_refusal(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str) -> None:
         """Report an ignored motion command as a ``safety`` event."""
         self.events.emit("safety", f"ignored: {verdict.reason}", node=traj.label or traj.plan_id, status=verdict.code,
                          details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})

@@ -263,14 +263,11 @@ class RobotBridgeService(Service):
     async def execute(self, request: ExecuteRequest, ctx: RequestContext) -> ExecuteReply:
         traj = request.trajectory
         assert self.bus is not None
-        verdict = authorize(ctx.key, ctx.meta.src, self.bus.robot)
-        if verdict.ok and self.busy:
+        if self.busy and authorize(ctx.key, ctx.meta.src, self.bus.robot).ok:
             raise ServiceError(ErrorCode.FAILED_PRECONDITION, f"handover {self.active_id} commands the arm",
                                details={"handover_id": self.active_id})
-        if verdict.ok:
-            verdict = self.motion.submit(traj, key=ctx.key, source=ctx.meta.src, commander=f"planner:{traj.plan_id}")
-        else:
-            self.motion.report_refusal(traj, verdict, key=ctx.key, source=ctx.meta.src)
+        # authority, outage and gate; a refusal is reported as a safety event
+        verdict = self.motion.submit(traj, key=ctx.key, source=ctx.meta.src, commander=f"planner:{traj.plan_id}")
         if not verdict.ok:
             code = ErrorCode.PERMISSION_DENIED if verdict.code == GateCode.NOT_THE_PLANNER else verdict.code
             raise ServiceError(code, verdict.reason, retryable=False, details={**verdict.details, "gate": verdict.code})

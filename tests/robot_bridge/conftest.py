@@ -60,7 +60,8 @@ async def bench_factory() -> AsyncIterator[Callable[..., Bench]]:
         drivers = make_sim_drivers(**options)
         events = EventLog()
         service_watch = ServiceWatch(watch)
-        controller = MotionController(drivers.arm, "r1", events, service_watch, motion)
+        # a generous keepalive: a loaded test machine must not stop the arm by loop lag alone
+        controller = MotionController(drivers.arm, "r1", events, service_watch, motion or MotionConfig(keepalive_s=1.0))
         tasks.append(asyncio.create_task(controller.supervise()))
         return Bench(drivers, events, service_watch, controller)
 

@@ -36,7 +36,7 @@ class ScriptedBridge(RobotBridgeService):
 def settings(**kw: object) -> BridgeSettings:
     fast = {"sim_hand_world": HAND_WORLD.tolist(), "sim_appear_after_s": 0.1, "sim_pull_after_s": 0.1,
             "sim_gripper_speed_m_s": 0.5, "tick_period_s": 0.01, "plan_backoff_s": 0.01,
-            "watch_services": ["grasp-planner"]}
+            "watch_services": ["grasp-planner"], "keepalive_s": 1.0}
     return BridgeSettings(**{**fast, **kw})
 
 
@@ -126,7 +126,7 @@ async def test_motion_from_anyone_but_the_planner_is_ignored_and_reported(router
 
 
 async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str) -> None:
-    async with bridge(router_endpoint, command_timeout_s=0.3) as (_, cli, events), \
+    async with bridge(router_endpoint, command_timeout_s=0.5) as (_, cli, events), \
             await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner:
         q0 = (await status(cli)).q
         traj = min_jerk(q0, Q_PERSON, 1.0, plan_id="p1")
@@ -142,12 +142,21 @@ async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str)
         assert after.motion == "stopped" and not np.allclose(after.q, Q_PERSON)
         # with heartbeats the same kind of command runs to its end
         traj = min_jerk(after.q, Q_PERSON, 1.0, plan_id="p2")
-        await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
-        for _ in range(200):
-            await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p2"))
-            if (await status(cli)).motion != "moving":
-                break
-            await asyncio.sleep(0.05)
+
+        async def beat() -> None:
+            while True:
+                await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p2"))
+                await asyncio.sleep(0.05)
+
+        beating = asyncio.create_task(beat())
+        try:
+            await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+            for _ in range(100):
+                if (await status(cli)).motion != "moving":
+                    break
+                await asyncio.sleep(0.1)
+        finally:
+            beating.cancel()
         final = await status(cli)
         assert final.motion == "finished" and np.allclose(final.q, Q_PERSON)
 

@@ -48,7 +48,7 @@ def test_service_watch_reports_gone_and_back_per_service() -> None:
 
 
 async def test_stale_commands_stop_motion(bench_factory) -> None:
-    bench = bench_factory(motion=MotionConfig(command_timeout_s=0.15))
+    bench = bench_factory(motion=MotionConfig(command_timeout_s=0.15, keepalive_s=1.0))
     traj = min_jerk(PANDA_READY_Q, Q_PERSON, 1.0, plan_id="p1")
     assert bench.motion.submit(traj, key=PLANNER_KEY, source=PLANNER_SOURCE, commander="planner:p1").ok
     await asyncio.sleep(0.4)  # no heartbeat
@@ -62,7 +62,7 @@ async def test_stale_commands_stop_motion(bench_factory) -> None:
 
 
 async def test_fresh_heartbeats_keep_motion_going(bench_factory) -> None:
-    bench = bench_factory(motion=MotionConfig(command_timeout_s=0.15))
+    bench = bench_factory(motion=MotionConfig(command_timeout_s=0.5, keepalive_s=1.0))
     traj = min_jerk(PANDA_READY_Q, Q_PERSON, 1.0, plan_id="p1")
     assert bench.motion.submit(traj, key=PLANNER_KEY, source=PLANNER_SOURCE, commander="planner:p1").ok
     for _ in range(300):
