@@ -45,7 +45,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     started = time.monotonic()
     ckpt_dir = args.checkpoint_dir or CACHE_DIR / "train" / f"{config.name}-{config.input_type}-{args.seed}"
     meta = train(config, args.out, seed=args.seed, resume=args.resume, checkpoint_dir=ckpt_dir,
-                 cache_dir=CACHE_DIR / "operators", progress=progress)
+                 cache_root=CACHE_DIR, progress=progress)
     bar.close()
     best = meta["metrics"]["best"]
     net, xyz = (100 * best.get(k, float("nan")) for k in ("val_accuracy", "val_accuracy_xyz"))
@@ -77,7 +77,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         bar.n = i
         bar.refresh()
 
-    report, records = evaluate(settings, models, default_data_dir(), cache_dir=CACHE_DIR / "operators",
+    report, records = evaluate(settings, models, default_data_dir(), cache_root=CACHE_DIR,
                                progress=progress)
     bar.close()
     text = markdown(report["summary"], report["meta"])

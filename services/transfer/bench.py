@@ -11,26 +11,20 @@ from services.transfer.service import MODELS_DIR
 
 
 def bench_transfer(n_points: int = 3000, repeats: int = 3, weights: Path | None = None,
-                   device: str = "cpu") -> dict:
+                   device: str = "cpu", threads: int = 2, cache_root: Path | None = None) -> dict:
     """Median milliseconds per step over ``repeats`` transfers of a ``n_points`` partial view of a
     procedural hammer onto another hammer (exemplar descriptors computed once, outside the timing)."""
     import torch
 
     from services.transfer.alignment import part_centres
-    from services.transfer.evaluation import (
-        EXEMPLAR_SEED,
-        TEST_SEED,
-        _generated,
-        human_part,
-        part_mapping,
-        render_partial,
-    )
+    from services.transfer.evaluation import EXEMPLAR_SEED, TEST_SEED, human_part, part_mapping, render_partial
     from services.transfer.pipeline import Transferer
+    from services.transfer.training import generated_shape
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     weights = weights or MODELS_DIR / "transfer_xyz.pt"
-    exemplar = _generated("hammer", EXEMPLAR_SEED, "hammer_exemplar")
-    query = _generated("hammer", TEST_SEED, "hammer_query")
+    exemplar = generated_shape("hammer", EXEMPLAR_SEED, cache_root)
+    query = generated_shape("hammer", TEST_SEED, cache_root)
     t = Transferer(weights, device=device)
     area = exemplar.part_labels == exemplar.part_names.index(human_part(exemplar.part_names))
     t.add_exemplar("hammer", "hammer", exemplar.part_names, exemplar.vertices, exemplar.faces,

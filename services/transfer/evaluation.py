@@ -28,7 +28,7 @@ import numpy as np
 
 from services.transfer.alignment import AlignmentResult, Similarity, axis_angle, part_centres
 from services.transfer.pipeline import Transferer
-from services.transfer.training import LabelledShape
+from services.transfer.training import LabelledShape, generated_shape
 
 log = logging.getLogger(__name__)
 
@@ -162,22 +162,15 @@ def centre_scale_only(query: np.ndarray, exemplar: np.ndarray) -> Similarity:
 # --------------------------------------------------------------------------------------------------
 
 
-def _generated(cls: str, seed: int, name: str) -> LabelledShape:
-    from database.shapes import generate
-
-    m = generate(cls, seed)
-    return LabelledShape(name, cls, m.vertices, m.faces, m.part_labels, list(m.part_names))
-
-
-def procedural_cases(settings: EvalSettings) -> Iterator[Case]:
+def procedural_cases(settings: EvalSettings, cache_root: Path | None = None) -> Iterator[Case]:
     from database.shapes import CLASSES, TRAIN_CLASSES
 
     classes = settings.classes or CLASSES
-    exemplars = {c: _generated(c, EXEMPLAR_SEED, f"{c}_exemplar") for c in
+    exemplars = {c: generated_shape(c, EXEMPLAR_SEED, cache_root) for c in
                  {*classes, *(s for s, t in CROSS_CLASS if settings.cross and t in classes)}}
     for cls in classes:
         for i in range(settings.shapes_per_class):
-            q = _generated(cls, TEST_SEED + i, f"{cls}_{TEST_SEED + i}")
+            q = generated_shape(cls, TEST_SEED + i, cache_root)
             sources = [cls] + [s for s, t in CROSS_CLASS if settings.cross and t == cls]
             for src in sources:
                 ex = exemplars[src]

@@ -21,6 +21,8 @@ from services.transfer.alignment import AlignmentResult, Similarity, align, part
 from services.transfer.diffusion_net import DiffusionNet, ShapeTensors, input_features, load_weights
 from services.transfer.fmaps import nearest_neighbours
 from services.transfer.operators import (
+    MIN_POINTS,
+    DegenerateGeometry,
     Operators,
     compute_operators,
     deduplicate,
@@ -139,6 +141,8 @@ class Transferer:
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         unique, inverse = deduplicate(points)
+        if len(unique) < MIN_POINTS:
+            raise DegenerateGeometry("CLOUD_TOO_SMALL", f"{len(unique)} distinct points, at least {MIN_POINTS} needed")
         if alignment is None:
             alignment = self.align(unique, ex, list(pairs), query_centres or {})
         aligned = ex.normalise(alignment.transform.apply(unique))

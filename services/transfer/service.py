@@ -37,6 +37,8 @@ class TransferSettings(EnvSettings):
     cache_dir: Path = Path.home() / ".cache" / "aft-handover" / "operators"
     #: Exemplar ids to load; empty = the whole library.
     exemplars: list[str] = []
+    #: The exemplar library folder (default: ``database/exemplars``).
+    library_dir: Path | None = None
     method: Literal["diffusion_net", "xyz_nearest"] = "diffusion_net"
     threads: int = 2
 
@@ -69,8 +71,8 @@ class TransferService(Service):
     def _load(self) -> None:
         """On the worker thread: torch threads, the network, every exemplar's descriptors."""
         import torch
-        from database.exemplars import load_library
 
+        from database.exemplars import load_library
         from services.transfer.pipeline import Transferer
 
         torch.set_num_threads(self.cfg.threads)
@@ -78,7 +80,7 @@ class TransferService(Service):
         weights = self.cfg.weights if self.cfg.method == "diffusion_net" else None
         transferer = Transferer(weights, device=self.device, cache_dir=self.cfg.cache_dir)
         wanted = set(self.cfg.exemplars)
-        for ex in load_library():
+        for ex in load_library(self.cfg.library_dir):
             if wanted and ex.id not in wanted:
                 continue
             transferer.add_exemplar(ex.id, ex.object_class, list(ex.part_names), ex.vertices, ex.faces,

@@ -71,7 +71,8 @@ class TrainConfig:
     sinkhorn_temperature: float = 0.2
     grad_clip: float = 1.0
     val_every: int = 250
-    threads: int = 2
+    #: torch threads; 1 because on a shared 2-core machine two OpenMP threads ran 10x slower (spin-waits)
+    threads: int = 1
     data_seed: int = 0
 
 
@@ -155,18 +156,32 @@ def visible_vertices(vertices: np.ndarray, rng: np.random.Generator, min_fractio
     return np.arange(len(vertices))
 
 
-def procedural_shapes(classes: Iterable[str], per_class: int, seed: int) -> list[LabelledShape]:
-    """``per_class`` meshes of each class from the project's procedural generator."""
+def generated_shape(object_class: str, seed: int, cache_dir: Path | None = None) -> LabelledShape:
+    """``database.shapes.generate(object_class, seed)`` as a :class:`LabelledShape`, kept in
+    ``cache_dir/shapes`` (the generator is deterministic and takes seconds per mesh)."""
+    name = f"{object_class}_{seed}"
+    path = None if cache_dir is None else Path(cache_dir) / "shapes" / f"{name}.npz"
+    if path is not None and path.exists():
+        with np.load(path) as z:
+            return LabelledShape(name, object_class, z["vertices"], z["faces"], z["part_labels"],
+                                 [str(n) for n in z["part_names"]])
     from database.shapes import generate
 
-    out = []
-    for cls in classes:
-        for i in range(per_class):
-            m = generate(cls, seed * 100_003 + i)
-            out.append(LabelledShape(f"{cls}_{i}", cls, np.asarray(m.vertices, dtype=np.float64),
-                                     np.asarray(m.faces, dtype=np.int64), np.asarray(m.part_labels),
-                                     list(m.part_names)))
-    return out
+    m = generate(object_class, seed)
+    shape = LabelledShape(name, object_class, np.asarray(m.vertices, dtype=np.float64),
+                          np.asarray(m.faces, dtype=np.int64), np.asarray(m.part_labels, dtype=np.int64),
+                          list(m.part_names))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, vertices=shape.vertices, faces=shape.faces, part_labels=shape.part_labels,
+                 part_names=np.array(shape.part_names))
+    return shape
+
+
+def procedural_shapes(classes: Iterable[str], per_class: int, seed: int,
+                      cache_dir: Path | None = None) -> list[LabelledShape]:
+    """``per_class`` meshes of each class from the project's procedural generator."""
+    return [generated_shape(cls, seed * 100_003 + i, cache_dir) for cls in classes for i in range(per_class)]
 
 
 def prepare(shape: LabelledShape, config: TrainConfig, rng: np.random.Generator,
@@ -306,10 +321,11 @@ def arch_of(config: TrainConfig) -> dict:
 
 def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = False,
           checkpoint_dir: Path | None = None, shapes: list[LabelledShape] | None = None,
-          cache_dir: Path | None = None, progress: Callable[[int, int, dict[str, float]], None] | None = None) -> dict:
+          cache_root: Path | None = None, progress: Callable[[int, int, dict[str, float]], None] | None = None) -> dict:
     """Train, checkpointing to ``checkpoint_dir/checkpoint.pt`` (default ``out_dir``) at every
     validation; write ``out_dir/transfer_<input>.pt`` (the best validation weights, small) and its
-    metadata ``.json`` (config, data hash, metrics, timing). Returns the metadata."""
+    metadata ``.json`` (config, data hash, metrics, timing). ``cache_root`` keeps generated shapes
+    (``shapes/``) and operators (``operators/``). Returns the metadata."""
     torch.set_num_threads(config.threads)
     random.seed(seed)
     started = time.monotonic()
@@ -321,10 +337,12 @@ def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = F
         source = f"database.shapes.generate (data_seed {config.data_seed})"
 
         classes = config.classes or tuple(TRAIN_CLASSES)
-        shapes = procedural_shapes(classes, config.meshes_per_class + config.val_meshes_per_class, config.data_seed)
+        shapes = procedural_shapes(classes, config.meshes_per_class + config.val_meshes_per_class, config.data_seed,
+                                   cache_root)
     data_rng = np.random.default_rng(config.data_seed)
     log.info("preparing %d shapes", len(shapes))
-    prepared = [prepare(s, config, data_rng, cache_dir) for s in shapes]
+    ops_cache = None if cache_root is None else cache_root / "operators"
+    prepared = [prepare(s, config, data_rng, ops_cache) for s in shapes]
     prep_s = time.monotonic() - started
     by_class: dict[str, list[PreparedShape]] = {}
     for p in prepared:
