@@ -10,14 +10,17 @@ import statistics
 import sys
 import time
 from collections import defaultdict
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from shared.scene import Scene
 
 
-def bench_segment(repeats: int = 5, *, object_class: str = "mug", seed: int = 0,
-                  segmenter: str = "depth") -> dict[str, Any]:
+def bench_segment(repeats: int = 5, *, object_class: str = "mug", seed: int = 0, segmenter: str = "depth",
+                  scene: Scene | None = None) -> dict[str, Any]:
     """Run :func:`segment_frame` ``repeats`` times (after one warm-up) on a rendered scene of
-    ``object_class`` (``database.render``: 640x480, sensor noise) and report the median and the
-    spread of the wall time, and the median of each stage (milliseconds)."""
+    ``object_class`` (``database.render``: 640x480, sensor noise; or the given ``scene`` of it)
+    and report the median and the spread of the wall time, and the median of each stage (ms)."""
     from database.render import random_scene
     from services.perception.pipeline import segment_frame
     from services.perception.segmenters import create
@@ -25,7 +28,8 @@ def bench_segment(repeats: int = 5, *, object_class: str = "mug", seed: int = 0,
     from shared.scene import scene_to_frame
     from shared.wire.perception import SegmentRequest
 
-    scene = random_scene([object_class], seed)
+    if scene is None:
+        scene = random_scene([object_class], seed)
     frame = scene_to_frame(scene).model_copy(update={"mask": None})
     settings = PerceptionSettings()
     stage = create(segmenter, settings)
