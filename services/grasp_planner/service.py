@@ -98,10 +98,7 @@ class GraspPlannerService(Service):
 
     name = "grasp-planner"
     settings_model = GraspPlannerSettings
-
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        self.scorer: GraspScorer | None = None
+    scorer: GraspScorer | None = None
 
     @property
     def planner_settings(self) -> GraspPlannerSettings:
