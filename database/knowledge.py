@@ -58,11 +58,13 @@ def stem(word: str) -> str:
     return word
 
 
+@lru_cache(maxsize=8192)
 def tokens(text: str) -> tuple[str, ...]:
     """Stemmed content words of ``text``."""
     return tuple(stem(t) for t in _TOKEN.findall(text.lower()) if t not in _STOPWORDS)
 
 
+@lru_cache(maxsize=65536)
 def _token_similarity(a: str, b: str) -> float:
     if a == b:
         return 1.0
