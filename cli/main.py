@@ -29,6 +29,7 @@ COMMAND_MODULES: list[str] = [
     "cli.eval_toh",
     "cli.db",
     "cli.scenes",
+    "cli.perception",
 ]
 
 
