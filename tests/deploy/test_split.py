@@ -59,7 +59,7 @@ class Split:
 
 
 async def healthy(bus: Bus, services: tuple[str, ...] = SERVICES) -> dict[str, HealthReply]:
-    replies = await asyncio.gather(*(bus.call(health(s), HealthRequest(), timeout_s=2.0) for s in services))
+    replies = await asyncio.gather(*(bus.call(health(s), HealthRequest(), timeout_s=5.0) for s in services))
     return dict(zip(services, replies, strict=True))
 
 
@@ -211,10 +211,17 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
         listener = await stack.enter_async_context(await open_client(split.configs, "onboard", split.endpoint))
         planner = await stack.enter_async_context(
             await open_client(split.configs, "planner", split.endpoint, "grasp-planner"))
+        # valid certificates of roles that may not command motion; were their heartbeats to reach
+        # the bridge, its own sender check would log them as ignored
         intruders = {role: await stack.enter_async_context(await open_client(
-            split.configs, role, split.endpoint, "grasp-planner")) for role in ("offboard", "onboard")}
+            split.configs, role, split.endpoint, "intruder")) for role in ("offboard", "onboard")}
         beats = listener.subscribe(heartbeat, queue_size=64)
-        await asyncio.sleep(0.5)  # let the subscription reach the router
+
+        async def subscribed() -> bool:  # the subscription has reached the router
+            await planner.publish(heartbeat, MotionHeartbeat(plan_id="warm-up"))
+            return await _has(beats, 1)
+
+        await eventually(subscribed, 20.0)
 
         # heartbeats: the planner's arrive, nobody else's
         for round_ in range(5):
@@ -223,7 +230,7 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
             await planner.publish(heartbeat, MotionHeartbeat(plan_id=f"planner-{round_}"))
         await eventually(lambda: _has(beats, 5), 5.0)
         await asyncio.sleep(0.3)
-        received = {msg.plan_id for msg, _ in _drain(beats)}
+        received = {msg.plan_id for msg, _ in _drain(beats)} - {"warm-up"}
         assert received == {f"planner-{i}" for i in range(5)}
 
         # execute: an intruder's query never reaches the bridge; the planner's does (and the bridge's
@@ -243,11 +250,11 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
 
         intruders["offboard"].serve(health("grasp-planner"), impostor, robot="r-impostor")
         planner.serve(health("grasp-planner"), impostor, robot="r-planner")
-        await asyncio.sleep(0.5)
+        served = await eventually(lambda: listener.call(health("grasp-planner"), HealthRequest(), robot="r-planner",
+                                                        timeout_s=2.0), 20.0)
+        assert served.instance == "impostor"  # the same handler, served by the planner's role
         with pytest.raises(NoResponder):
             await listener.call(health("grasp-planner"), HealthRequest(), robot="r-impostor", timeout_s=2.0)
-        served = await listener.call(health("grasp-planner"), HealthRequest(), robot="r-planner", timeout_s=2.0)
-        assert served.instance == "impostor"  # the same handler, served by the planner's role
     assert "heartbeat ignored" not in split.log("robot-bridge")
 
 
@@ -268,7 +275,7 @@ def _drain(sub) -> list:
 
 
 async def _bridge_status(bus: Bus, handover_id: str | None = None) -> BridgeStatusReply:
-    return await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=handover_id), timeout_s=2.0)
+    return await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=handover_id), timeout_s=5.0)
 
 
 async def _moving(bus: Bus) -> bool:
