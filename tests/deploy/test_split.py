@@ -128,10 +128,10 @@ async def test_reasoner_answers_onboard_without_its_provider_key(split):
 def test_health_and_status_commands_work_over_tls(split):
     env = {**os.environ, "AFT_ZENOH_CONFIG": str(split.configs / "onboard-tls.json5")}
     cli = [sys.executable, "-m", "cli.main"]
-    probe = subprocess.run([*cli, "health", "transfer", "--endpoint", split.endpoint, "--json"], cwd=REPO,
-                           env=env, capture_output=True, text=True, timeout=60)
-    assert probe.returncode == 0, probe.stderr
-    assert json.loads(probe.stdout)["service"] == "transfer"
+    answer = subprocess.run([*cli, "health", "transfer", "--endpoint", split.endpoint, "--json"], cwd=REPO,
+                            env=env, capture_output=True, text=True, timeout=60)
+    assert answer.returncode == 0, answer.stderr
+    assert json.loads(answer.stdout)["service"] == "transfer"
     status = subprocess.run([*cli, "status", "--endpoint", split.endpoint, "--json"], cwd=REPO, env=env,
                             capture_output=True, text=True, timeout=60)
     assert status.returncode == 0, status.stderr
