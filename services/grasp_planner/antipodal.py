@@ -268,6 +268,27 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     return {"lo": lo, "hi": hi, "width_ok": width_ok, "contact_ok": contact_ok, "full": full, "half": half}
 
 
+def _check_hand(rot: np.ndarray, centre: np.ndarray, width_m: np.ndarray, clouds: tuple[np.ndarray, ...],
+                scene: ObservedScene, zbuf: ZBuffer, hand: ParallelJawHand,
+                config: SamplerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per candidate (E,): observed points inside a finger or the palm; a hand corner below the table
+    + clearance; the contact-side finger or the palm behind an observed surface."""
+    boxes = hand.boxes(width_m)  # (E, 3, 2, 3): +y finger, -y finger, palm
+    hit = np.zeros(len(rot), dtype=bool)
+    for cloud in clouds:
+        if len(cloud):
+            local = _to_local(cloud, centre, rot)
+            hit |= np.any(np.stack([points_in_boxes(local, boxes[:, b]) for b in range(3)]), axis=(0, 2))
+    rot_t = rot.transpose(0, 2, 1)
+    below = np.zeros(len(rot), dtype=bool)
+    if scene.table_normal is not None:
+        corners = box_corners(boxes).reshape(len(rot), -1, 3) @ rot_t + centre[:, None]
+        below = np.any(corners @ scene.table_normal - scene.table_offset_m < config.table_clearance_m, axis=1)
+    samples = box_grid(boxes[:, [0, 2]]).reshape(len(rot), -1, 3) @ rot_t + centre[:, None]
+    hidden = np.any(zbuf.occluded(samples, config.occlusion_tol_m), axis=1)
+    return hit, below, hidden
+
+
 def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: ParallelJawHand = FRANKA_HAND,
                   config: SamplerConfig | None = None, seed: int = 0) -> SampleResult:
     """Antipodal candidates that pass every test of the module docstring, with the rejection counts."""
@@ -316,20 +337,7 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
         width = res["hi"][idx] - res["lo"][idx] + 2 * hand.width_margin_m
         r = r[idx]
         c = c[idx] + mid[:, None] * r[:, :, 1]
-        boxes = hand.boxes(width)  # (E, 3, 2, 3)
-        hit = np.zeros(len(idx), dtype=bool)
-        for cloud in (points, obstacles):
-            if len(cloud):
-                loc = _to_local(cloud, c, r)
-                hit |= np.any(np.stack([points_in_boxes(loc, boxes[:, b]) for b in range(3)]), axis=(0, 2))
-        r_t = r.transpose(0, 2, 1)
-        corners = box_corners(boxes).reshape(len(idx), -1, 3) @ r_t + c[:, None]
-        below = np.zeros(len(idx), dtype=bool)
-        if scene.table_normal is not None:
-            height = corners @ scene.table_normal - scene.table_offset_m
-            below = np.any(height < config.table_clearance_m, axis=1)
-        samples = box_grid(boxes[:, [0, 2]]).reshape(len(idx), -1, 3)
-        hidden = np.any(zbuf.occluded(samples @ r_t + c[:, None], config.occlusion_tol_m), axis=1)
+        hit, below, hidden = _check_hand(r, c, width, (points, obstacles), scene, zbuf, hand, config)
         rejected["collision"] += int(hit.sum())
         rejected["table"] += int((~hit & below).sum())
         rejected["occlusion"] += int((~hit & ~below & hidden).sum())
