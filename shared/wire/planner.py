@@ -201,7 +201,7 @@ class PlanTrajectoryRequest(WireModel):
     velocity_scale: float = Field(default=0.5, gt=0.0, le=1.0)
     acceleration_scale: float = Field(default=0.5, gt=0.0, le=1.0)
     sample_dt_s: float = Field(default=0.01, ge=0.001, le=0.1)
-    valid_for_s: float = Field(default=10.0, gt=0.0, le=600.0)
+    valid_for_s: float = Field(default=30.0, gt=0.0, le=600.0)
     label: str = Field(default="", max_length=64)
 
 

@@ -9,6 +9,7 @@ from services.grasp_planner.antipodal import GraspCandidates, ObservedScene
 from services.grasp_planner.planning import plan_grasps
 from services.grasp_planner.scorers import (
     AnalyticScorer,
+    ScorerUnavailable,
     available_scorers,
     make_scorer,
     register_scorer,
@@ -142,3 +143,26 @@ def test_legged_platform_prefers_grasps_aligned_with_the_current_hand(scorer):
     sideways = plan_grasps(*args, scorer=scorer, table=TABLE, platform="legged", T_world_ee=side, top_k=5)
     assert sideways.T_world_grasp[0, 0, 2] > plan.T_world_grasp[0, 0, 2]
 
+
+
+def needs_weights(weights_path: str = "/nonexistent/edge_grasp.pt"):
+    """A plug-in factory whose weights are absent here."""
+    raise ScorerUnavailable(f"no weights at {weights_path}")
+
+
+def test_installed_plug_ins_are_found_by_entry_point_and_loaded_only_when_present(tmp_path, monkeypatch):
+    dist = tmp_path / "aft_fake_scorers-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: aft-fake-scorers\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(
+        "[aft_handover.grasp_scorers]\n"
+        "widest_plugin = tests.grasp_planner.test_selection:WidestFirst\n"
+        "edge_grasp_fake = tests.grasp_planner.test_selection:needs_weights\n"
+        "broken = no_such_module_anywhere:make\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert {"widest_plugin", "edge_grasp_fake", "broken"} <= set(available_scorers())
+    assert make_scorer("widest_plugin").name == "widest"
+    with pytest.raises(ScorerUnavailable, match="no weights"):
+        make_scorer("edge_grasp_fake")
+    with pytest.raises(ScorerUnavailable, match="cannot be imported"):
+        make_scorer("broken")
