@@ -12,13 +12,12 @@ import pytest
 import zenoh
 
 from cli.certs import LEAVES
-from shared.channels import SERVICES
+from shared.channels import CHANNELS, SERVICES, RpcChannel
 from tests.deploy.split import DEPLOY, ROLE_OF_SERVICE
 from tests.helpers import REPO
 
 MODES = {"local": "peer", "router": "router", "router-tls": "router", "onboard": "client", "offboard": "client",
          "onboard-tls": "client", "offboard-tls": "client", "planner-tls": "client"}
-MOTION_KEYS = ("aft/*/robot-bridge/rpc/execute", "aft/*/robot-bridge/stream/heartbeat")
 
 
 def get(config: zenoh.Config, key: str):
@@ -48,39 +47,75 @@ def test_tls_configs_use_mutual_tls_with_their_roles_certificate(configs, pki):
         assert all(ep.startswith("tls/") for ep in get(config, "connect/endpoints"))
 
 
-def _policy() -> tuple[dict, dict[str, dict], dict[str, set[str]]]:
-    """The router's ACL block, its rules by id, and the rule ids each subject gets."""
-    acl = get(zenoh.Config.from_file(str(DEPLOY / "router-tls.json5")), "access_control")
-    rules = {r["id"]: r for r in acl["rules"]}
-    granted: dict[str, set[str]] = {s["id"]: set() for s in acl["subjects"]}
-    for policy in acl["policies"]:
-        for subject in policy["subjects"]:
-            granted[subject] |= set(policy["rules"])
-    return acl, rules, granted
+class Policy:
+    """The router's ingress policy (``router-tls.json5``) evaluated as zenoh does: an explicit deny
+    beats an explicit allow beats the default; a rule applies when one of its key expressions
+    includes the message's key."""
+
+    def __init__(self, path: Path = DEPLOY / "router-tls.json5") -> None:
+        self.acl = get(zenoh.Config.from_file(str(path)), "access_control")
+        rules = {r["id"]: r for r in self.acl["rules"]}
+        self.rules: dict[str, list[dict]] = {s["id"]: [] for s in self.acl["subjects"]}
+        for policy in self.acl["policies"]:
+            for subject in policy["subjects"]:
+                self.rules[subject] += [rules[r] for r in policy["rules"]]
+
+    def allows(self, subject: str, message: str, key: str) -> bool:
+        verdicts = {r["permission"] for r in self.rules[subject] if message in r["messages"]
+                    and "ingress" in r.get("flows", ["ingress", "egress"])
+                    and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in r["key_exprs"])}
+        if "deny" in verdicts:
+            return False
+        return "allow" in verdicts or self.acl["default_permission"] == "allow"
+
+    def who(self, message: str, key: str) -> set[str]:
+        return {s for s in self.rules if self.allows(s, message, key)}
+
+
+#: Who serves each service under the policy (perception runs on either side).
+SERVING_ROLES = {"robot-bridge": {"onboard"}, "perception": {"onboard", "offboard"},
+                 "llm-reasoner": {"offboard"}, "transfer": {"offboard"}, "grasp-planner": {"planner"}}
 
 
 def test_policy_subjects_are_the_certificate_roles_and_default_deny():
-    acl, _, _ = _policy()
+    acl = Policy().acl
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     names = {cn for s in acl["subjects"] for cn in s["cert_common_names"]}
     assert names == {leaf.common_name for leaf in LEAVES if not leaf.server}
 
 
 def test_policy_gives_the_motion_keys_to_the_planner_alone():
-    _, rules, granted = _policy()
-    for subject, rule_ids in granted.items():
-        allows = [rules[r] for r in rule_ids if rules[r]["permission"] == "allow" and "ingress" in rules[r]["flows"]]
-        denies = [rules[r] for r in rule_ids if rules[r]["permission"] == "deny"]
-        sends_motion = any(set(r["messages"]) & {"put", "query"} and set(r["key_exprs"]) & set(MOTION_KEYS)
-                           for r in allows)
-        serves_planner = any("reply" in r["messages"] and "aft/*/grasp-planner/rpc/**" in r["key_exprs"]
-                             for r in allows)
-        if subject == "planner":
-            assert sends_motion and serves_planner and not denies
+    policy = Policy()
+    assert policy.who("query", "aft/r1/robot-bridge/rpc/execute") == {"planner"}
+    assert policy.who("put", "aft/r1/robot-bridge/stream/heartbeat") == {"planner"}
+    assert policy.who("delete", "aft/r1/robot-bridge/stream/heartbeat") == set()
+    assert policy.who("declare_subscriber", "aft/r1/robot-bridge/stream/heartbeat") == {"onboard"}
+    for method in ("plan_grasp", "plan_handover", "plan_trajectory", "health"):
+        key = f"aft/r1/grasp-planner/rpc/{method}"
+        assert policy.who("reply", key) == policy.who("declare_queryable", key) == {"planner"}
+    assert policy.who("query", "aft/r1/robot-bridge/rpc/handover") == {"onboard"}
+    assert policy.who("liveliness_token", "@aft/r1/alive/grasp-planner/x") == {"planner"}
+
+
+def test_policy_lets_every_registered_channel_work_and_nothing_else():
+    """Each rpc of the registry is served by its role and callable; each stream has a publisher and a
+    subscriber; keys outside the scheme are nobody's (a new channel needs a line in the policy)."""
+    policy = Policy()
+    for channel in CHANNELS:
+        if channel.service not in SERVICES:
+            continue  # the bus benchmark runs without the policy
+        key = channel.key("r1")
+        if isinstance(channel, RpcChannel):
+            for message in ("declare_queryable", "reply"):
+                assert policy.who(message, key) == SERVING_ROLES[channel.service], (message, key)
+            assert policy.who("query", key), key
         else:
-            assert not serves_planner, subject
-            assert any(set(MOTION_KEYS) <= set(r["key_exprs"]) and {"put", "query"} <= set(r["messages"])
-                       for r in denies), f"{subject} lacks the explicit motion deny"
+            assert policy.who("put", key) and policy.who("declare_subscriber", key), key
+    for service, roles in SERVING_ROLES.items():
+        assert policy.who("liveliness_token", f"@aft/r1/alive/{service}/i1") == roles
+    for key in ("aft/r1/robot-bridge/stream/anything", "other/key", "aft/r1/unknown/rpc/x"):
+        assert not any(policy.who(m, key) for m in ("put", "query", "declare_queryable", "reply")), key
+    assert policy.who("declare_subscriber", "aft/**") == set()  # whole-tree subscribers are refused
 
 
 def test_no_config_carries_the_reasoner_provider_key():
