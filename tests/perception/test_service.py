@@ -14,7 +14,7 @@ from shared.bus import Bus, RemoteError
 from shared.channels import health, rpc, stream
 from shared.wire.common import Frame, HealthRequest
 from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
-from tests.helpers import client_settings, peer_settings, running, wait_healthy
+from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.perception import scenes
 
 SEGMENT = rpc("perception", "segment")
@@ -138,3 +138,21 @@ async def test_stale_streamed_frame_is_refused(router_endpoint, mug_frame):
         with pytest.raises(RemoteError) as err:
             await _call(bus, SegmentRequest(object_name="mug"))
         assert err.value.code == PerceptionErrorCode.STALE_FRAME and err.value.retryable
+
+
+async def test_runs_as_its_own_process_with_env_settings(router_endpoint, mug_frame):
+    """``python -m services.perception`` reads ``AFT_PERCEPTION_*``: here the default segmenter."""
+    proc = spawn("services.perception", peer_settings(router_endpoint, instance="p9"),
+                 env={"AFT_PERCEPTION_SEGMENTER": "mask"})
+    try:
+        async with await Bus.open(client_settings(router_endpoint), "test") as bus:
+            await wait_healthy(bus, "perception", timeout_s=60)
+            status = await bus.call(health("perception"), HealthRequest())
+            assert (status.instance, status.details["segmenter"]) == ("p9", "mask")
+            with pytest.raises(RemoteError) as err:
+                await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug"))
+            assert err.value.code == PerceptionErrorCode.MASK_MISSING
+            reply = await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="depth"))
+            assert reply.segmenter == "depth"
+    finally:
+        assert stop_process(proc) == 0
