@@ -81,7 +81,7 @@ def mug(rng: np.random.Generator) -> Blueprint:
     handle = S.subtract(S.tube(np.stack([x, 0 * x, z], 1), r_handle), cavity)
     ext = r_top + 0.005
     return Blueprint(("body", "handle"), [body, handle], (-ext, -ext, -0.004),
-                     (r_top + reach + r_handle + 0.005, ext, h + 0.004), voxel_m=wall / 3,
+                     (r_top + reach + r_handle + 0.005, ext, h + 0.004), voxel_m=wall / 2.4,
                      params=dict(radius_m=r, height_m=h, top_radius_m=r_top, wall_m=wall, reach_m=reach))
 
 
@@ -113,7 +113,7 @@ def hammer(rng: np.random.Generator) -> Blueprint:
     head = S.union(block, face, back)
     zmax = r_face + 0.004
     return Blueprint(("handle", "head"), [handle, head], (-0.004, -y_face - 0.004, -zmax),
-                     (length + 0.01, y_back + 0.006, zmax), voxel_m=0.0012,
+                     (length + 0.01, y_back + 0.006, zmax), voxel_m=0.0016,
                      params=dict(length_m=length, handle_half_width_m=hw, face_length_m=y_face,
                                  back_length_m=y_back, claw=float(claw)))
 
@@ -139,7 +139,7 @@ def pan(rng: np.random.Generator) -> Blueprint:
     handle = S.subtract(S.placed(bar, (-x0, 0, z0), _X_TO_MINUS_X), cavity)
     ext = r_t + 0.004
     return Blueprint(("pan", "handle"), [dish, handle], (-(x0 + length + 0.006), -ext, -0.004),
-                     (ext, ext, max(h, z0 + rise * length + ht) + 0.006), voxel_m=0.0019,
+                     (ext, ext, max(h, z0 + rise * length + ht) + 0.006), voxel_m=0.0024,
                      params=dict(bottom_radius_m=r_b, top_radius_m=r_t, height_m=h,
                                  handle_length_m=length, hanging_hole=float(hole)))
 
@@ -161,7 +161,7 @@ def knife(rng: np.random.Generator) -> Blueprint:
                     width_offset_m=(top + bot) / 2 + shift)
     ymax = max(hw, 0.5 * wb + shift) + 0.004
     return Blueprint(("handle", "blade"), [handle, blade], (-0.004, min(-hw, -0.5 * wb + shift) - 0.004,
-                     -ht - 0.004), (lh + lb + 0.004, ymax, ht + 0.004), voxel_m=0.0007, fillet_m=0.0015,
+                     -ht - 0.004), (lh + lb + 0.004, ymax, ht + 0.004), voxel_m=0.00095, fillet_m=0.0015,
                      params=dict(handle_length_m=lh, blade_length_m=lb, blade_width_m=wb))
 
 
@@ -184,7 +184,7 @@ def screwdriver(rng: np.random.Generator) -> Blueprint:
         tip = S.revolve([end - tip_len - 0.001, end - 0.001, end], [rs, rs * 0.35, rs * 0.2], axis=0)
     e = rh * 1.1 + 0.004
     return Blueprint(("handle", "shaft"), [handle, S.union(rod, tip)], (-0.004, -e, -e), (end + 0.004, e, e),
-                     voxel_m=0.0007, fillet_m=0.0015,
+                     voxel_m=0.00095, fillet_m=0.0015,
                      params=dict(handle_length_m=lh, handle_radius_m=rh, shaft_length_m=ls,
                                  shaft_radius_m=rs, flat_tip=float(flat), flutes=float(flutes)))
 
@@ -211,7 +211,7 @@ def scissors(rng: np.random.Generator) -> Blueprint:
     ext_x = reach + 2 * 0.023 + rt + 0.006
     ext_y = 2 * 0.012 + 2 * rt + 0.008 + ext_x * np.sin(half_open)
     return Blueprint(("handles", "blades"), [S.union(*handles), S.union(pivot, *blades)],
-                     (-ext_x, -ext_y, -rt - 0.004), (lb + 0.004, ext_y, rt + 0.004), voxel_m=0.0007,
+                     (-ext_x, -ext_y, -rt - 0.004), (lb + 0.004, ext_y, rt + 0.004), voxel_m=0.00095,
                      fillet_m=0.0012, params=dict(blade_length_m=lb, half_open_rad=half_open))
 
 
@@ -228,7 +228,7 @@ def spoon(rng: np.random.Generator) -> Blueprint:
     bowl = S.intersect(S.shell(cup, tb), S.half_space((0, 0, 1), c))
     return Blueprint(("handle", "bowl"), [handle, bowl], (-0.004, -max(b, w_end) - 0.005, -tb - 0.004),
                      (lh + 2 * a + tb + 0.004, max(b, w_end) + 0.005, c + lift + tb + 0.004),
-                     voxel_m=0.0007, fillet_m=0.0015,
+                     voxel_m=0.00095, fillet_m=0.0015,
                      params=dict(handle_length_m=lh, bowl_length_m=2 * a, bowl_width_m=2 * b, depth_m=c))
 
 
@@ -248,7 +248,7 @@ def flashlight(rng: np.random.Generator) -> Blueprint:
         solid = S.smooth_union([solid, button], 0.001)
         parts[0] = S.union(parts[0], button)
     e = rh + 0.005
-    return Blueprint(("body", "head"), parts, (-0.004, -e, -e), (lb + lh + 0.004, e, e), voxel_m=0.0011,
+    return Blueprint(("body", "head"), parts, (-0.004, -e, -e), (lb + lh + 0.004, e, e), voxel_m=0.0015,
                      solid=solid, params=dict(body_length_m=lb, body_radius_m=rb, head_radius_m=rh))
 
 
@@ -271,7 +271,7 @@ def bottle(rng: np.random.Generator) -> Blueprint:
     parts = [S.intersect(solid, S.half_space((0, 0, 1), z_cut)), S.intersect(solid, S.half_space((0, 0, -1), -z_cut))]
     e = rb + 0.004
     return Blueprint(("body", "neck_cap"), parts, (-e, -e * oval, -0.004), (e, e * oval, h + 0.004),
-                     voxel_m=0.0015, solid=solid, params=dict(radius_m=rb, height_m=h, neck_radius_m=rn,
+                     voxel_m=0.002, solid=solid, params=dict(radius_m=rb, height_m=h, neck_radius_m=rn,
                                                               ellipticity=oval))
 
 
@@ -293,7 +293,7 @@ def spatula(rng: np.random.Generator) -> Blueprint:
         blade = S.subtract(blade, *cutters)
     e = wb + 0.005
     return Blueprint(("handle", "blade"), [handle, blade], (-0.004, -e, -drop * lbl - tb - 0.005),
-                     (lh + lbl + 0.004, e, ht + 0.004), voxel_m=0.0008, fillet_m=0.0015,
+                     (lh + lbl + 0.004, e, ht + 0.004), voxel_m=0.0011, fillet_m=0.0015,
                      params=dict(handle_length_m=lh, blade_length_m=lbl, blade_width_m=2 * wb, slots=float(slots)))
 
 
@@ -313,7 +313,7 @@ def wrench(rng: np.random.Generator) -> Blueprint:
     head = S.subtract(disc, slot)
     e = rh + 0.005
     return Blueprint(("handle", "head"), [handle, head], (-0.004, -e, -t_head - 0.004),
-                     (lh + 1.7 * rh + 0.004, e, t_head + 0.004), voxel_m=0.0008, fillet_m=0.003,
+                     (lh + 1.7 * rh + 0.004, e, t_head + 0.004), voxel_m=0.0011, fillet_m=0.003,
                      params=dict(handle_length_m=lh, head_radius_m=rh, jaw_m=2 * jaw))
 
 
@@ -336,7 +336,7 @@ def fork(rng: np.random.Generator) -> Blueprint:
              for y in np.linspace(-(wf - tw), wf - tw, n)]
     e = max(wf, w_end) + 0.004
     return Blueprint(("handle", "tines"), [handle, S.union(base, *tines)], (-0.004, -e, -tb - 0.004),
-                     (lh + lbase + lt + 0.004, e, max(lift, bend) + tb + 0.004), voxel_m=0.00065,
+                     (lh + lbase + lt + 0.004, e, max(lift, bend) + tb + 0.004), voxel_m=0.0008,
                      fillet_m=0.001, params=dict(handle_length_m=lh, n_tines=float(n), tine_length_m=lt))
 
 
@@ -354,7 +354,7 @@ def ladle(rng: np.random.Generator) -> Blueprint:
     handle = S.placed(bar, (-rb + tb, 0, rb - ht), _X_TO_MINUS_X)
     e = rb + tb + 0.005
     return Blueprint(("handle", "bowl"), [handle, bowl], (-rb - length - 0.006, -e, -0.004),
-                     (e, e, rb + rise + ht + 0.006), voxel_m=0.0009, fillet_m=0.002,
+                     (e, e, rb + rise + ht + 0.006), voxel_m=0.0012, fillet_m=0.002,
                      params=dict(bowl_radius_m=rb, handle_length_m=length, rise_m=rise))
 
 
@@ -371,7 +371,7 @@ def toothbrush(rng: np.random.Generator) -> Blueprint:
     bristles = S.placed(S.box((0.45 * lhd, 0.85 * whd, bh), rounding_m=0.001), (lh + 0.5 * lhd, 0, 0.0055 + bh))
     e = max(hw, whd) + 0.004
     return Blueprint(("handle", "head"), [handle, S.union(head, bristles)], (-0.004, -e, -ht - 0.004),
-                     (lh + lhd + 0.004, e, 0.0055 + 2 * bh + 0.004), voxel_m=0.0007, fillet_m=0.0015,
+                     (lh + lhd + 0.004, e, 0.0055 + 2 * bh + 0.004), voxel_m=0.00095, fillet_m=0.0015,
                      params=dict(handle_length_m=lh, head_length_m=lhd, bristle_height_m=2 * bh))
 
 

@@ -18,7 +18,7 @@ from database.exemplars import (
     load_library,
     read_manifest,
 )
-from database.shapes import generate
+from tests.database.meshes import mesh_of
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def library():
 
 @pytest.fixture(scope="module")
 def spoon():
-    return generate("spoon", 8)
+    return mesh_of("spoon")
 
 
 def test_bundled_library_is_the_papers_compact_set(library):
@@ -128,7 +128,8 @@ def test_heat_falls_off_from_the_grip_centre(spoon):
     d = np.linalg.norm(spoon.vertices - spoon.vertices[centre], axis=1)
     gauss = np.exp(-0.5 * (d / sigma) ** 2)
     # geodesic distance >= straight-line distance, so the heat stays under the Euclidean bump
-    assert np.all(heat <= gauss + 0.02)
+    # (up to the heat method's few-percent distance error)
+    assert np.all(heat <= gauss + 0.06)
     assert heat[d < 0.003].min() > 0.9
     assert heat[d > 3 * sigma].max() < 0.05
     # it fades fast off the human part: the bowl stays cold

@@ -7,15 +7,15 @@ import pytest
 from scipy.spatial import cKDTree
 
 from database.render import Camera, SensorNoise, Table, look_at, place_on_table, render, sample_camera_pose
-from database.shapes import generate
 from shared.scene import check_rigid, transform_points
+from tests.database.meshes import mesh_of
 
 o3d = pytest.importorskip("open3d")
 
 
 @pytest.fixture(scope="module")
 def objects():
-    meshes = [generate("spoon", 3), generate("screwdriver", 4)]
+    meshes = [mesh_of("spoon"), mesh_of("screwdriver")]
     return place_on_table(meshes, np.random.default_rng(1))
 
 

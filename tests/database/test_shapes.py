@@ -18,6 +18,7 @@ from database.shapes import (
 )
 from database.shapes import sdf as S
 from database.shapes.mesh import volume_centroid
+from tests.database.meshes import SEEDS, mesh_of
 
 #: Part names per class: those of ../shared/data/README.md where the class exists there.
 EXPECTED_PARTS = {
@@ -31,7 +32,7 @@ EXPECTED_PARTS = {
 
 @pytest.fixture(scope="module")
 def meshes() -> dict[str, LabelledMesh]:
-    return {c: generate(c, seed=11 + i) for i, c in enumerate(CLASSES)}
+    return {c: mesh_of(c) for c in CLASSES}
 
 
 def test_class_lists():
@@ -92,14 +93,14 @@ def test_working_end_at_plus_x(meshes):
 
 
 def test_deterministic_from_seed():
-    a, b = generate("spoon", 5), generate("spoon", 5)
+    a, b = mesh_of("toothbrush"), generate("toothbrush", SEEDS["toothbrush"])
     np.testing.assert_array_equal(a.vertices, b.vertices)
     np.testing.assert_array_equal(a.faces, b.faces)
     np.testing.assert_array_equal(a.part_labels, b.part_labels)
 
 
 def test_seeds_vary_the_shape():
-    a, b = generate("fork", 1), generate("fork", 2)
+    a, b = mesh_of("wrench"), generate("wrench", SEEDS["wrench"] + 1)
     assert a.params != b.params
     assert not np.allclose(a.extents_m, b.extents_m, atol=1e-3)
 
