@@ -47,7 +47,9 @@ class MotionController:
         if verdict.ok:
             verdict = check_trajectory(traj, self.arm.state().q, self.config.gate)
         if not verdict.ok:
-            self._report_refusal(traj, verdict, key=key, source=source)
+            self.events.emit("safety", f"ignored: {verdict.reason}", node=traj.label or traj.plan_id,
+                             status=verdict.code,
+                             details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})
             return verdict
         self.arm.execute(traj, self.arm.now_s() + self.config.keepalive_s)
         self.watchdog.arm(commander)
@@ -55,11 +57,6 @@ class MotionController:
         self.events.emit("motion", f"executing {traj.label or 'trajectory'} ({float(traj.t_s[-1]):.2f} s)",
                          node=traj.label, status="started", details={"plan_id": traj.plan_id, "source": source})
         return verdict
-
-    def _report_refusal(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str) -> None:
-        """Report an ignored motion command as a ``safety`` event."""
-        self.events.emit("safety", f"ignored: {verdict.reason}", node=traj.label or traj.plan_id, status=verdict.code,
-                         details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})
 
     def feed(self, commander: str) -> bool:
         return self.watchdog.feed(commander)
