@@ -131,7 +131,7 @@ async def _with_stack(name: str, fault: Callable[[Stack, Any, Outcome], Awaitabl
     await asyncio.sleep(0.3)
     stack.start(SERVICE)
     try:
-        async with await open_client(stack.endpoint) as bus:
+        async with await open_client(stack.endpoint, wait_s=60.0) as bus:
             if not await _wait_serving(bus):
                 outcome.notes.append("service never became healthy")
                 outcome.lost = -1

@@ -64,14 +64,10 @@ class LocalStack:
         """Poll every service's health until all answer ``ok``; returns ``{service: status}``."""
         deadline = time.monotonic() + timeout_s
         status: dict[str, str] = {}
-        bus = None
-        while bus is None:  # the router process may still be starting
-            try:
-                bus = await open_client(self.endpoint, self.robot)
-            except Exception:
-                if time.monotonic() > deadline or self.processes["router"].poll() is not None:
-                    raise RuntimeError(f"the stack's router at {self.endpoint} did not come up") from None
-                await asyncio.sleep(0.2)
+        try:
+            bus = await open_client(self.endpoint, self.robot, wait_s=min(60.0, timeout_s))
+        except Exception as exc:
+            raise RuntimeError(f"the stack's router at {self.endpoint} did not come up: {exc}") from None
         async with bus:
             while time.monotonic() < deadline:
                 status = await health_of(bus, tuple(dict.fromkeys(self.services)))
@@ -102,12 +98,20 @@ class LocalStack:
                 proc.wait(5)
 
 
-async def open_client(endpoint: str, robot: str = "r1"):
-    """A short-lived client session on the router at ``endpoint``."""
+async def open_client(endpoint: str, robot: str = "r1", *, wait_s: float = 0.0):
+    """A client session on the router at ``endpoint``, retrying for ``wait_s`` (a router process
+    that was just started may not listen yet)."""
     from shared.bus import Bus
 
     settings = load_settings(BusSettings, mode="client", connect=[endpoint], robot=robot, connect_timeout_s=3.0)
-    return await Bus.open(settings, name="cli")
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return await Bus.open(settings, name="cli")
+        except Exception:
+            if time.monotonic() >= deadline:
+                raise
+            await asyncio.sleep(0.2)
 
 
 async def health_of(bus, services: tuple[str, ...]) -> dict[str, str]:
