@@ -53,13 +53,14 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     """The object's mask (H, W) bool: its ``rows`` plus the pixels of its silhouette that depth
     alone cannot give it.
 
-    Two kinds of pixel touching the object in the image (grown ring by ring, at most
-    :data:`MAX_GROW_PX`) join it when their colour's nearest neighbour among samples of the
-    object and of the table around it is an object sample (in :func:`colour_features`, so a
-    shadow on the table stays table): the object's base, valid pixels of ``band`` (N,) bool
-    (less than the noise band above the table) within ``reach_m`` of an object point in 3-D;
-    and pixels without depth at most :data:`MAX_EDGE_PX` from it (sensors drop depth edges).
-    Where the object has the table's colour little is added.
+    Three kinds of pixel touching the object in the image join it when their colour's nearest
+    neighbour among samples of the object and of the table around it is an object sample (in
+    :func:`colour_features`, so a shadow on the table stays table): the object's base, valid
+    pixels of ``band`` (N,) bool (less than the noise band above the table) at most
+    :data:`MAX_GROW_PX` from it and within ``reach_m`` of an object point in 3-D; pixels without
+    depth at most :data:`MAX_EDGE_PX` from it (sensors drop depth edges); and the pixels it
+    encloses (a mug's inside bottom, not the table seen through its handle). Where the object has
+    the table's colour little is added.
     """
     h, w = view.shape
     mask = np.zeros(view.shape, dtype=bool)
@@ -81,7 +82,8 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     anchor = view.points_camera[rows[:: max(1, len(rows) // 4000)]]
     distance, _ = cKDTree(anchor).query(view.points_camera[base_rows], distance_upper_bound=reach_m)
     base[base] = np.isfinite(distance)
-    reachable = base | (~valid & (rings <= MAX_EDGE_PX))
+    enclosed = ndimage.binary_fill_holes(window_mask) & ~window_mask
+    reachable = base | (~valid & (rings <= MAX_EDGE_PX)) | enclosed
     if not reachable.any() or not table_far.any():
         return mask
     features = colour_features(view.rgb[box])
