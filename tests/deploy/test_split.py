@@ -287,7 +287,7 @@ async def _ended(bus: Bus, handover_id: str) -> BridgeStatusReply | None:
     return status if status.state in ("succeeded", "aborted") else None
 
 
-async def test_router_outage_stops_motion_reports_it_and_the_next_handover_succeeds(split):
+async def test_router_outage_stops_motion_reports_it_and_the_handover_resumes(split):
     async with await open_client(split.configs, "onboard", split.endpoint, "operator") as probe:
         first = await _command_handover(probe)
         await eventually(lambda: _moving(probe), 30.0, 0.05)
@@ -301,16 +301,18 @@ async def test_router_outage_stops_motion_reports_it_and_the_next_handover_succe
 
         await eventually(lambda: all_ok(probe), 60.0, 0.3)
         back_after_s = time.monotonic() - t_kill
-        # the interrupted handover resumes or ends in the safe abort; either way it ends, arm at rest
+        # the interrupted handover resumes from where the arm stopped and completes
         interrupted = await eventually(lambda: _ended(probe, first), 60.0, 0.2)
-        assert interrupted.motion != "moving" and not interrupted.outage
+        assert interrupted.state == "succeeded", interrupted.reason
+        assert not interrupted.outage
 
         log = split.log("robot-bridge")
         for service in (s for s in SERVICES if s != "robot-bridge"):  # the router took them all away
             assert f"event outage {service} gone" in log
             assert f"event outage {service} back" in log
         assert " stopped offboard services gone: " in log  # the safety stop of the arm
-        assert " paused stopped: offboard services gone" in log  # the tree waits for the services
+        assert " paused stopped: offboard services gone" in log  # the tree waited for the services
+        assert " resuming planning the rest of " in log  # and re-planned from where the arm stood
 
         second = await _command_handover(probe)
         after = await eventually(lambda: _ended(probe, second), 60.0, 0.2)
