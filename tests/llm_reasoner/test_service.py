@@ -65,6 +65,20 @@ async def test_provider_failures_travel_as_coded_errors(router_endpoint, fake_ll
         assert err.value.code == ErrorCode.DEADLINE_EXCEEDED and "no valid answer" in err.value.message
 
 
+async def test_fallback_answers_travel_flagged(router_endpoint, fake_llm):
+    settings = ReasonerSettings(provider="openai", base_url=fake_llm.base_url("openai"), max_retries=0,
+                                fallback="offline", audit_log="off")
+    fake_llm.push(Scripted(503, "overloaded"))
+    async with (running(ReasonerService, peer_settings(router_endpoint), settings),
+                await Bus.open(client_settings(router_endpoint), "test") as bus):
+        await wait_healthy(bus, "llm-reasoner")
+        reply = await bus.call(TASK, TaskRequest(object_name="knife", task_text="cut the bread"))
+        assert reply.fallback_used and reply.fallback_reason == ErrorCode.UNAVAILABLE
+        assert (reply.provider, reply.human_parts) == ("offline", ["handle"])
+        status = await bus.call(health("llm-reasoner"), HealthRequest())
+        assert status.details["provider"] == "openai" and status.details["fallback"] == "offline"
+
+
 async def test_service_runs_as_its_own_process(router_endpoint):
     proc = spawn("services.llm_reasoner", peer_settings(router_endpoint),
                  env={"AFT_LLM_AUDIT_LOG": "off", "AFT_LLM_PROVIDER": "offline"})
