@@ -25,33 +25,42 @@ class ReasonerService(Service):
 
     name = "llm-reasoner"
     settings_model = ReasonerSettings
+    reasoner: Reasoner | None = None
 
     async def setup(self) -> None:
         assert isinstance(self.settings, ReasonerSettings)
         self.reasoner = Reasoner.from_settings(self.settings)
 
     async def teardown(self) -> None:
-        await self.reasoner.aclose()
+        if self.reasoner is not None:
+            await self.reasoner.aclose()
 
     def health_details(self) -> dict[str, str]:
         r = self.reasoner
+        if r is None:  # health is served while setup still runs
+            return {}
         return {"provider": r.primary.name, "model": r.primary.model, "prompt_version": r.primary.prompt_version,
                 "fallback": r.fallback.name if r.fallback else "none", "cached_answers": str(len(r.cache))}
+
+    @property
+    def _reasoner(self) -> Reasoner:
+        assert self.reasoner is not None, "handlers are declared after setup"
+        return self.reasoner
 
     @handles("task")
     async def task(self, request: TaskRequest, ctx: RequestContext) -> TaskReply:
         with _coded_errors():
-            return await self.reasoner.task(request, ctx.meta.remaining_s())
+            return await self._reasoner.task(request, ctx.meta.remaining_s())
 
     @handles("localise")
     async def localise(self, request: LocaliseRequest, ctx: RequestContext) -> LocaliseReply:
         with _coded_errors():
-            return await self.reasoner.localise(request, ctx.meta.remaining_s())
+            return await self._reasoner.localise(request, ctx.meta.remaining_s())
 
     @handles("match")
     async def match(self, request: MatchRequest, ctx: RequestContext) -> MatchReply:
         with _coded_errors():
-            return await self.reasoner.match(request, ctx.meta.remaining_s())
+            return await self._reasoner.match(request, ctx.meta.remaining_s())
 
 
 @contextlib.contextmanager
