@@ -14,23 +14,32 @@ log = logging.getLogger(__name__)
 
 
 class AuditLog:
-    """Appends records to ``path`` (created with its folder); writes run in a worker thread."""
+    """Appends records to ``path`` (created with its folder); writes run in a worker thread.
+
+    The audit never takes the service down: a path that cannot be written is reported once and
+    the records are dropped (``failed`` says so)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.failed = False
         self._lock = threading.Lock()
-        path.parent.mkdir(parents=True, exist_ok=True)
 
     def _append(self, line: str) -> None:
-        with self._lock, self.path.open("a", encoding="utf-8") as f:
-            f.write(line + "\n")
+        with self._lock:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with self.path.open("a", encoding="utf-8") as f:
+                f.write(line + "\n")
 
     async def write(self, record: dict[str, Any]) -> None:
         line = json.dumps({"ts": time.time(), **record}, default=str, ensure_ascii=False)
         try:
             await asyncio.to_thread(self._append, line)
-        except OSError as exc:  # the audit must never take the service down
-            log.warning("cannot append to the audit log %s: %s", self.path, exc)
+        except OSError as exc:
+            if not self.failed:
+                log.warning("cannot append to the audit log %s (%s); audit records are dropped", self.path, exc)
+            self.failed = True
+        else:
+            self.failed = False
 
 
 def read_audit(path: Path) -> list[dict[str, Any]]:

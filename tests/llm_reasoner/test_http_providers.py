@@ -312,3 +312,12 @@ async def test_a_stale_cache_entry_is_a_miss(fake_llm, make_reasoner, tmp_path):
     entry.write_text(json.dumps({"object_class": "screwdriver"}))  # an older, incomplete answer
     reply = await make_reasoner("openai", cache_dir=str(cache_dir)).task(TASK)
     assert not reply.cached and len(fake_llm.received) == 2
+
+
+async def test_an_unwritable_audit_log_never_fails_a_call(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    reasoner = Reasoner.from_settings(ReasonerSettings(audit_log=str(blocker / "sub" / "audit.jsonl")))
+    reply = await reasoner.task(TaskRequest(object_name="mug", task_text="drink"))
+    assert reply.human_parts == ["handle"] and reasoner.audit.failed
+    await reasoner.aclose()
