@@ -158,7 +158,7 @@ def knife(rng: np.random.Generator) -> Blueprint:
     bot = np.array([-0.25 * wb, -0.5 * wb, -0.46 * wb, -0.25 * wb, tip])
     shift = -0.5 * wb + min(hw, 0.4 * wb)  # spine roughly in line with the top of the grip
     blade = S.plate(k, (top - bot) / 2, [tb, tb, tb, tb * 0.9, tb * 0.7],
-                    width_offset_m=(top + bot) / 2 + shift)
+                    width_offset_m=(top + bot) / 2 + shift, rounding_m=tb * 0.6)
     ymax = max(hw, 0.5 * wb + shift) + 0.004
     return Blueprint(("handle", "blade"), [handle, blade], (-0.004, min(-hw, -0.5 * wb + shift) - 0.004,
                      -ht - 0.004), (lh + lb + 0.004, ymax, ht + 0.004), voxel_m=0.00095, fillet_m=0.0015,
@@ -202,7 +202,7 @@ def scissors(rng: np.random.Generator) -> Blueprint:
         rot = S.rotation("z", side * half_open)
         blade = S.plate([-0.015, 0.0, 0.6 * lb, lb], [0.6 * wb, wb, 0.6 * wb, 0.0015], [tb] * 4,
                         width_offset_m=[-side * 0.2 * wb, side * 0.2 * wb, side * 0.4 * wb, side * 0.5 * wb],
-                        thickness_offset_m=[side * tb] * 4)
+                        thickness_offset_m=[side * tb] * 4, rounding_m=tb * 0.8)
         blades.append(S.placed(blade, rot=rot))
         centre = np.array([-reach - loop[0], side * (loop[1] + rt + 0.002), 0.0])
         arm = np.array([[-0.012, side * 0.002, 0.0], [centre[0] + loop[0] * 0.7, centre[1] * 0.7, 0.0]])
@@ -285,7 +285,7 @@ def spatula(rng: np.random.Generator) -> Blueprint:
     drop = np.tan(np.radians(_u(rng, 5.0, 20.0)))
     k = np.array([lh - 0.01, lh + 0.15 * lbl, lh + 0.4 * lbl, lh + lbl - 0.003, lh + lbl])
     blade = S.plate(k, [0.006, 0.5 * wb, wb, wb, wb - 0.003], [tb] * 5,
-                    thickness_offset_m=-drop * np.maximum(k - lh, 0), rounding_m=0.001)
+                    thickness_offset_m=-drop * np.maximum(k - lh, 0), rounding_m=tb * 0.8)
     slots = rng.random() < 0.5
     if slots:
         cutters = [S.placed(S.box((0.3 * lbl, 0.002, 0.02)), (lh + 0.62 * lbl, y, -drop * 0.62 * lbl))
@@ -330,9 +330,11 @@ def fork(rng: np.random.Generator) -> Blueprint:
     tw = _u(rng, 0.0013, 0.0017)
     lt = _u(rng, 0.03, 0.045)
     bend = _u(rng, 0.0, 0.006)
-    base = S.plate([lh, lh + lbase], [0.004, wf], [tb, tb], thickness_offset_m=[0.0, bend * 0.3])
+    base = S.plate([lh, lh + lbase], [0.004, wf], [tb, tb], thickness_offset_m=[0.0, bend * 0.3],
+                   rounding_m=tb * 0.8)
     tines = [S.plate([lh + lbase - 0.002, lh + lbase + lt - 0.002, lh + lbase + lt], [tw, tw * 0.8, tw * 0.4],
-                     [tb, tb, tb * 0.8], width_offset_m=[y] * 3, thickness_offset_m=[bend * 0.3, bend, bend])
+                     [tb, tb, tb * 0.8], width_offset_m=[y] * 3, thickness_offset_m=[bend * 0.3, bend, bend],
+                     rounding_m=tb * 0.7)
              for y in np.linspace(-(wf - tw), wf - tw, n)]
     e = max(wf, w_end) + 0.004
     return Blueprint(("handle", "tines"), [handle, S.union(base, *tines)], (-0.004, -e, -tb - 0.004),
