@@ -206,10 +206,9 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     n_cand = len(y_c)
     z0, z1, b = hand.finger_base_z_m, hand.tip_z_m, config.beyond_m
     offset = np.einsum("ek,ekj->ej", centre, rot)  # the centre in each frame
-    x = rot[:, :, 0] @ points.T - offset[:, :1]  # (E, N): the only dense coordinate
+    x, y, z = (rot[:, :, k] @ points.T - offset[:, k:k + 1] for k in range(3))  # (E, N) each, BLAS
     e_all, p_all = np.nonzero(np.abs(x) < hand.finger_breadth_m / 2)
-    y_all = np.einsum("ij,ij->i", points[p_all], rot[e_all, :, 1]) - offset[e_all, 1]
-    z_all = np.einsum("ij,ij->i", points[p_all], rot[e_all, :, 2]) - offset[e_all, 2]
+    y_all, z_all = y[e_all, p_all], z[e_all, p_all]
     slab = ((z_all >= z0 - b) & (z_all <= z1 + b) & (y_all <= y_c[e_all] + hand.width_margin_m)
             & (y_all >= y_c[e_all] - hand.max_width_m - config.far_band_m - b))
     e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
