@@ -31,14 +31,14 @@ def render_configs(certs: Path, out: Path) -> Path:
     return out
 
 
-def client_settings(configs: Path, role: str, endpoint: str, **kw: object) -> BusSettings:
+def role_settings(configs: Path, role: str, endpoint: str) -> BusSettings:
     """A client of the router at ``endpoint`` with ``<role>-tls.json5`` (its certificate)."""
     return BusSettings(mode="client", connect=[endpoint], zenoh_config=configs / f"{role}-tls.json5",
-                       connect_timeout_s=kw.pop("connect_timeout_s", 5.0), **kw)  # type: ignore[arg-type]
+                       connect_timeout_s=5.0)
 
 
 async def open_client(configs: Path, role: str, endpoint: str, name: str = "client") -> Bus:
-    return await Bus.open(client_settings(configs, role, endpoint), name)
+    return await Bus.open(role_settings(configs, role, endpoint), name)
 
 
 class RouterProcess:
