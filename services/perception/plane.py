@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 #: A plane whose world normal is farther than this from vertical is not a table.
 MAX_TILT_DEG = 35.0
@@ -79,7 +80,24 @@ def fit_support_plane(points_camera: np.ndarray, *, up_camera: np.ndarray | None
         if inliers.sum() < min_inliers:
             return None
         if up_camera is None or _tilt_deg(plane[:3], up_camera) <= MAX_TILT_DEG:
-            noise_m = float(1.4826 * np.median(np.abs(r - np.median(r))))
-            return SupportPlane(plane=plane, inliers=inliers, noise_m=noise_m)
+            return SupportPlane(plane=plane, inliers=inliers, noise_m=robust_sigma(r))
         remaining = remaining[~inliers[remaining]]
     return None
+
+
+def robust_sigma(values: np.ndarray) -> float:
+    """Standard deviation estimated from the median absolute deviation (outliers ignored)."""
+    return float(1.4826 * np.median(np.abs(values - np.median(values)))) if len(values) else 0.0
+
+
+def smooth_over_pixels(values: np.ndarray, pixel_index: np.ndarray, shape: tuple[int, int], size: int = 3,
+                       ) -> np.ndarray:
+    """Mean of ``values`` (N,) over each pixel's ``size`` x ``size`` neighbourhood in the image
+    ``shape`` (H, W), counting only the pixels ``pixel_index`` (N,) that carry a value."""
+    image = np.zeros(shape, np.float32)
+    weight = np.zeros(shape, np.float32)
+    image.flat[pixel_index] = values
+    weight.flat[pixel_index] = 1.0
+    total = ndimage.uniform_filter(image, size, mode="constant")
+    count = ndimage.uniform_filter(weight, size, mode="constant")
+    return (total.reshape(-1)[pixel_index] / np.maximum(count.reshape(-1)[pixel_index], 1e-6)).astype(np.float32)

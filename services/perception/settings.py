@@ -24,7 +24,7 @@ class PerceptionSettings(EnvSettings):
     max_frame_age_s: float = Field(default=5.0, gt=0)
     min_object_points: int = Field(default=100, ge=10)
     plane_distance_m: float = Field(default=0.01, gt=0)
-    min_height_m: float = Field(default=0.006, ge=0)
+    min_height_m: float = Field(default=0.003, ge=0)
     cluster_voxel_m: float = Field(default=0.01, gt=0)
     max_object_size_m: float = Field(default=0.8, gt=0)
     langsam_sam_type: str = "sam2.1_hiera_small"

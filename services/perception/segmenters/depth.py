@@ -10,17 +10,17 @@ from services.perception.candidates import choose, summarise
 from services.perception.clusters import label_clusters
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
-from services.perception.plane import SupportPlane, fit_support_plane
+from services.perception.plane import SupportPlane, fit_support_plane, robust_sigma, smooth_over_pixels
 from services.perception.segmenters.base import Query, Segmentation, register
 from services.perception.settings import PerceptionSettings
 from shared.wire.perception import PerceptionErrorCode
 
 #: Depth noise multiples above the table below which a point counts as table.
 NOISE_SIGMAS = 4.0
-#: A resting object's lowest point is at most this far above the table.
-MAX_BASE_GAP_M = 0.04
-#: Colour samples of the object and of the table that vote on the pixels of the object's base.
+#: Colour samples of the object and of the table; the nearest ``COLOUR_VOTES`` vote on a pixel
+#: (a few stray table pixels among the object's samples do not decide).
 COLOUR_SAMPLES = 96
+COLOUR_VOTES = 7
 #: Pixel rings the object's base may grow by into the band near the table.
 MAX_GROW_PX = 12
 #: Pixel rings it may grow by into pixels without depth (dropped depth edges).
@@ -53,9 +53,9 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     """The object's mask (H, W) bool: its ``rows`` plus the pixels of its silhouette that depth
     alone cannot give it.
 
-    Three kinds of pixel touching the object in the image join it when their colour's nearest
-    neighbour among samples of the object and of the table around it is an object sample (in
-    :func:`colour_features`, so a shadow on the table stays table): the object's base, valid
+    Three kinds of pixel touching the object in the image join it when most of their colour's
+    nearest neighbours among samples of the object and of the table around it are object samples
+    (in :func:`colour_features`, so a shadow on the table stays table): the object's base, valid
     pixels of ``band`` (N,) bool (less than the noise band above the table) at most
     :data:`MAX_GROW_PX` from it and within ``reach_m`` of an object point in 3-D; pixels without
     depth at most :data:`MAX_EDGE_PX` from it (sensors drop depth edges); and the pixels it
@@ -94,9 +94,10 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
                                               replace=False)]
     samples = np.concatenate([object_samples, table_samples])
     test = features[reachable]
-    nearest = np.argmin((samples**2).sum(axis=1) - 2.0 * test @ samples.T, axis=1)  # + |test|^2: same argmin
+    distance2 = (samples**2).sum(axis=1) - 2.0 * test @ samples.T  # + |test|^2: the same order
+    nearest = np.argpartition(distance2, COLOUR_VOTES, axis=1)[:, :COLOUR_VOTES]
     objectish = np.zeros(window_rows.shape, dtype=bool)
-    objectish[reachable] = nearest < len(object_samples)
+    objectish[reachable] = 2 * (nearest < len(object_samples)).sum(axis=1) > COLOUR_VOTES
     pieces, _ = ndimage.label(window_mask | objectish, structure=np.ones((3, 3), dtype=bool))
     mask[box] = np.isin(pieces, np.unique(pieces[window_mask]))  # the pieces touching the object
     return mask
@@ -117,9 +118,14 @@ class DepthSegmenter:
             raise PerceptionError(PerceptionErrorCode.NO_SUPPORT_PLANE,
                                   "no horizontal support plane found in the depth")
         heights = plane.heights(view.points_camera)
-        band_m = max(s.min_height_m, NOISE_SIGMAS * plane.noise_m)
-        above = np.flatnonzero((heights > band_m) & (heights < s.max_object_size_m))
-        in_band = np.abs(heights) <= band_m
+        # a point stands on the table when its 3x3-smoothed height clears the smoothed noise (a
+        # flat handle 4 mm up is told from sensor noise) and its own height clears 1.5 sigma
+        # (a table pixel beside an object's edge, raised only by the smoothing, is not)
+        smoothed = smooth_over_pixels(heights, view.pixel_index, view.shape)
+        band_m = max(s.min_height_m, NOISE_SIGMAS * robust_sigma(smoothed[plane.inliers]))
+        is_above = (smoothed > band_m) & (heights > 1.5 * plane.noise_m) & (heights < s.max_object_size_m)
+        above = np.flatnonzero(is_above)
+        in_band = ~is_above & (np.abs(heights) <= max(s.min_height_m, NOISE_SIGMAS * plane.noise_m))
         # clusters down to a quarter of a usable cloud are reported (a too small object is told
         # apart from no object); smaller ones are noise
         labels = label_clusters(view.points_camera[above], s.cluster_voxel_m,
@@ -129,11 +135,9 @@ class DepthSegmenter:
         for label in range(n_clusters):
             rows = above[labels == label]
             c = summarise(view, rows, plane, len(candidates))
-            base_gap_m = float(np.percentile(heights[rows], 1))
+            # no test of resting on the table: seen from above, a bottle shows only its top
             if max(c.length_m, c.height_m) > s.max_object_size_m:
-                rejected.append(f"{c.length_m:.2f} m long, larger than an object")
-            elif base_gap_m > MAX_BASE_GAP_M:
-                rejected.append(f"floating {base_gap_m:.2f} m above the table")
+                rejected.append(f"{max(c.length_m, c.height_m):.2f} m, larger than an object")
             else:
                 candidates.append((c, rows))
         if not candidates:
