@@ -346,13 +346,18 @@ class Evaluator:
         self.exemplars = exemplars
 
     def _score(self, rt: RenderedTrial, grasp: Any, info: dict[str, Any]) -> Outcome:
+        """The chosen (first) grasp against the ground truth; ``good_in_top_k`` counts the planner's
+        other ranked grasps that would have passed (0: no grasp on offer left the part free)."""
         if grasp is None or len(grasp.width_m) == 0:
-            return Outcome(False, failure="grasp_planning: NO_GRASP", info=info)
-        T, width = np.asarray(grasp.T_world_grasp[0]), float(grasp.width_m[0])
-        n_object, n_human = closing_region_counts(T, width, rt.gt_points, rt.gt_human)
+            return Outcome(False, failure="grasp_planning: NO_GRASP", info={**info, "good_in_top_k": 0})
+        counts = [closing_region_counts(np.asarray(T), float(w), rt.gt_points, rt.gt_human)
+                  for T, w in zip(grasp.T_world_grasp, grasp.width_m, strict=True)]
+        n_object, n_human = counts[0]
         ok = is_success(n_object, n_human)
         failure = "" if ok else ("holds the person's part" if n_human else "holds too little of the object")
-        info = {**info, "grasp_centre_m": np.round(T[:3, 3], 4).tolist(), "width_m": round(width, 4)}
+        T, width = np.asarray(grasp.T_world_grasp[0]), float(grasp.width_m[0])
+        info = {**info, "grasp_centre_m": np.round(T[:3, 3], 4).tolist(), "width_m": round(width, 4),
+                "candidates": grasp.counts.n_ranked, "good_in_top_k": sum(is_success(*c) for c in counts)}
         return Outcome(ok, n_object, n_human, failure, info)
 
     async def _plan(self, rt: RenderedTrial, segment: Any, heat: np.ndarray, area: np.ndarray,
@@ -439,14 +444,16 @@ class Evaluator:
 
 
 def failure_cause(ours: Outcome, part_reasoning: Outcome) -> str:
-    """Why the full pipeline failed a trial: a stage's error; the reasoning (held part or its regions
-    wrong); the transfer (reasoning right, transferred area misses the part); or the grasp (the area
-    was right and the chosen grasp still closes on the part, or no grasp)."""
+    """Why the full pipeline failed a trial, first cause first: a stage's error; grasp sampling (no
+    grasp, or none of the planner's ranked grasps leaves the part free, so no affordance could have
+    helped); the reasoning (held part or its regions wrong); the transfer (reasoning right, the
+    transferred area misses the part); else grasp selection (a good grasp was on offer, Eq. 1 chose
+    another)."""
     if ours.success:
         return ""
-    if ours.failure and ":" in ours.failure and "NO_GRASP" not in ours.failure:
+    if ours.failure and "grasp_planning" not in ours.failure and ":" in ours.failure:
         return ours.failure.split(":")[0]
-    if "NO_GRASP" in ours.failure:
+    if ours.info.get("good_in_top_k", 0) == 0:
         return "grasp sampling"
     reasoning = part_reasoning.info.get("area", {})
     if reasoning.get("recall", 0.0) < 0.5 or reasoning.get("precision", 0.0) < 0.5:
@@ -609,6 +616,26 @@ def causes(report: dict[str, Any], method: str = "ours_offline") -> dict[str, in
     return out
 
 
+def diagnostics(report: dict[str, Any]) -> dict[str, dict[str, float | None]]:
+    """Per method, over all trials: the share with no grasp, the share where some ranked grasp of the
+    planner would have passed (the ceiling grasp sampling leaves), and the mean precision / recall of
+    the predicted human area on the perceived cloud (methods that predict one)."""
+    out: dict[str, dict[str, float | None]] = {}
+    results = [t["results"] for e in report["pairs"] for t in e["trials"]]
+    for method in METHODS:
+        rs = [r[method] for r in results if method in r]
+        if not rs:
+            continue
+        areas = [r["area"] for r in rs if "area" in r]
+        out[method] = {
+            "no_grasp": _rate(["NO_GRASP" in r["failure"] for r in rs]),
+            "good_grasp_on_offer": _rate([r.get("good_in_top_k", 0) > 0 for r in rs]),
+            "area_precision": round(float(np.mean([a["precision"] for a in areas])), 3) if areas else None,
+            "area_recall": round(float(np.mean([a["recall"] for a in areas])), 3) if areas else None,
+        }
+    return out
+
+
 def markdown(report: dict[str, Any]) -> str:
     """The table (success rate %), the per-pair table and the notes."""
     head = ["method", "conv. simple", "conv. complex", "unconventional", "average"]
@@ -623,6 +650,13 @@ def markdown(report: dict[str, Any]) -> str:
     for e in report["pairs"]:
         lines.append(f"| {e['object']} / {e['task']} | {e['group']} | {e['human_part']} | {e['n_trials']} | "
                      + " | ".join(_pct(e["rates"][m]) for m in methods) + " |")
+    diag = diagnostics(report)
+    lines += ["", "Diagnostics over all trials (%): no grasp at all; some ranked grasp of the planner would "
+              "have passed; precision / recall of the predicted human area on the perceived cloud:", "",
+              "| method | no grasp | good grasp on offer | area precision | area recall |", "|---|---|---|---|---|"]
+    for method, d in diag.items():
+        lines.append(f"| {method} | {_pct(d['no_grasp'])} | {_pct(d['good_grasp_on_offer'])} | "
+                     f"{_pct(d['area_precision'])} | {_pct(d['area_recall'])} |")
     meta = report.get("meta", {})
     lines += ["", "Failures of ours (offline) by cause: "
               + (", ".join(f"{k} {v}" for k, v in sorted(causes(report).items())) or "none") + "."]
