@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 
 import numpy as np
 import pytest
@@ -28,9 +30,11 @@ from cli.evaluation.toh import (
     trials,
 )
 from services.grasp_planner.gripper import FRANKA_HAND
+from shared.settings import free_port
 from shared.wire.common import Region
 from shared.wire.reasoner import LocaliseAnswer, PartLabel
-from tests.cli.test_stack import run_cli
+from tests.cli.test_stack import CLI, run_cli
+from tests.helpers import REPO
 
 
 def _pose(R: np.ndarray, t: tuple[float, float, float]) -> np.ndarray:
@@ -162,3 +166,16 @@ def test_eval_toh_quick_json_reports_every_method_and_trial():
             for result in trial["results"].values():
                 assert result["success"] == is_success(result["n_object"], result["n_human"])
     assert "eval toh" in out.stderr  # the progress bar
+
+
+def test_openai_row_runs_when_configured_and_records_the_providers_coded_error():
+    env = {**os.environ, "AFT_LLM_PROVIDER": "openai", "AFT_LLM_BASE_URL": f"http://127.0.0.1:{free_port()}/v1",
+           "AFT_LLM_MODEL": "none", "AFT_LLM_MAX_RETRIES": "0", "AFT_LLM_TIMEOUT_S": "3", "AFT_LLM_AUDIT_LOG": "off"}
+    out = subprocess.run([*CLI, "eval", "toh", "--pairs", "mug/drink", "--shapes", "1", "--views", "1", "--no-real",
+                          "--json"], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout)
+    row = next(r for r in report["rows"] if r["method"].startswith(METHODS["ours_openai"]))
+    assert "not configured" not in row["method"] and row["average"] == 0.0  # nothing answers on that port
+    result = report["pairs"][0]["trials"][0]["results"]["ours_openai"]
+    assert not result["success"] and result["failure"].startswith("task_reasoning: ")
