@@ -546,14 +546,14 @@ async def evaluate(settings: TohSettings, data_dir: Path | None, *, with_openai:
     todo = list(trials(settings, data_dir))
     real_present = data_dir is not None and (data_dir / "manifest.json").is_file()
     records: list[tuple[Trial, dict[str, Outcome]]] = []
+    if progress is not None:
+        progress(0, len(todo))
     async with in_process_stack(with_openai) as (buses, notes):
         evaluator = Evaluator(buses, load_library())
-        for i, trial in enumerate(todo):
-            if progress is not None:
-                progress(i, len(todo))
+        for trial in todo:
             records.append((trial, await evaluator.run(render_trial(trial))))
-        if progress is not None:
-            progress(len(todo), len(todo))
+            if progress is not None:
+                progress(len(records), len(todo))
     report = summarise(records, "openai" in buses)
     report["meta"] = {
         "trials": len(todo), "settings": {"shapes_per_pair": settings.shapes_per_pair, "views": settings.views,
