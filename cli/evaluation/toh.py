@@ -195,13 +195,13 @@ def _real_meshes(data_dir: Path | None) -> dict[str, list[tuple[str, LabelledMes
     """Real scans by class (empty when the data folder is absent)."""
     if data_dir is None or not (data_dir / "manifest.json").is_file():
         return {}
-    from services.transfer.evaluation import real_shapes
+    from database.real import load_object, object_ids
 
     out: dict[str, list[tuple[str, LabelledMesh]]] = {}
-    for shape, _human in real_shapes(data_dir):
-        mesh = LabelledMesh(shape.vertices, shape.faces, shape.part_labels, tuple(shape.part_names),
-                            shape.object_class)
-        out.setdefault(shape.object_class, []).append((shape.name, mesh))
+    for object_id in object_ids(data_dir):
+        o = load_object(object_id, data_dir)
+        mesh = LabelledMesh(o.vertices, o.faces, o.part_labels, o.part_names, o.object_class)
+        out.setdefault(o.object_class, []).append((o.id, mesh))
     return out
 
 
