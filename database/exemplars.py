@@ -334,12 +334,13 @@ DEFAULT_ENTRIES: tuple[tuple[str, str, str, tuple[str, ...], int, HeatSpec], ...
 
 def build_default_library(root: Path | str | None = None) -> list[Exemplar]:
     """(Re)write the four default entries from the procedural generator (fixed seeds)."""
-    from database.shapes import generate
+    from database.shapes import GENERATOR_VERSION, generate
 
     out = []
     for entry_id, cls, task, human, seed, spec in DEFAULT_ENTRIES:
         m = generate(cls, seed)
         out.append(add_exemplar(entry_id, cls, task, m.vertices, m.faces, m.part_labels, m.part_names,
                                 list(human), root=root, heat=spec, overwrite=True,
-                                source={"generator": "database.shapes", "object_class": cls, "seed": seed}))
+                                source={"generator": "database.shapes", "generator_version": GENERATOR_VERSION,
+                                        "object_class": cls, "seed": seed}))
     return out

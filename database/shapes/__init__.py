@@ -37,6 +37,9 @@ from database.shapes.mesh import MeshCheck, check_mesh
 
 log = logging.getLogger(__name__)
 
+#: Bumped whenever a (class, seed) pair would give a different mesh: key caches on it.
+GENERATOR_VERSION = 1
+
 #: The paper's eight training classes.
 TRAIN_CLASSES: tuple[str, ...] = ("mug", "hammer", "pan", "knife", "screwdriver", "scissors", "spoon", "flashlight")
 #: Classes kept out of training, to test generalisation.
@@ -119,6 +122,6 @@ def resting_pose(mesh: LabelledMesh) -> np.ndarray:
 
 
 __all__ = [
-    "CLASSES", "HELDOUT_CLASSES", "SIZE_RANGE_M", "TRAIN_CLASSES", "LabelledMesh", "MeshCheck",
+    "CLASSES", "GENERATOR_VERSION", "HELDOUT_CLASSES", "SIZE_RANGE_M", "TRAIN_CLASSES", "LabelledMesh", "MeshCheck",
     "check_mesh", "generate", "resting_pose",
 ]
