@@ -170,8 +170,8 @@ def area_scores(predicted: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     """Precision and recall of a predicted human area (N,) against the person's part (N,)."""
     p, t = np.asarray(predicted, bool), np.asarray(truth, bool)
     tp = float(np.sum(p & t))
-    return {"precision": round(tp / p.sum(), 3) if p.any() else 0.0,
-            "recall": round(tp / t.sum(), 3) if t.any() else 0.0}
+    return {"precision": round(tp / float(p.sum()), 3) if p.any() else 0.0,
+            "recall": round(tp / float(t.sum()), 3) if t.any() else 0.0}
 
 
 # --------------------------------------------------------------------------------------------------
