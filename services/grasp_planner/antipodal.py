@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, voxel_downsample
+from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, segment_reduce, voxel_downsample
 from services.grasp_planner.gripper import (
     FRANKA_HAND,
     ParallelJawHand,
@@ -44,13 +44,17 @@ from services.grasp_planner.gripper import (
     box_grid,
     points_in_boxes,
 )
+from services.grasp_planner.topdown import top_down_candidates
 
 REJECT_REASONS = ("approach", "width", "friction", "collision", "table", "occlusion")
 
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    """Defaults of notes §3.2 for the Franka hand; metres."""
+    """Defaults of notes §3.2 for the Franka hand; metres. ``top_down_radius_m``, ``tip_clearance_m``
+    and ``min_grip_m`` are those of the top-down candidates (:mod:`.topdown`): a vertical descent
+    meets the table with the fingertips' flat faces, so they may come closer to it than the corners
+    of a tilted hand (``table_clearance_m``)."""
 
     voxel_m: float = 0.004
     n_approach: int = 48
@@ -78,6 +82,9 @@ class SamplerConfig:
     max_table_lift_m: float = 0.009
     occlusion_tol_m: float = 0.01
     chunk: int = 256
+    top_down_radius_m: float = 0.02
+    tip_clearance_m: float = 0.001
+    min_grip_m: float = 0.001
 
 
 @dataclass(frozen=True)
@@ -115,6 +122,14 @@ class GraspCandidates:
     def empty(cls) -> GraspCandidates:
         return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3)))
 
+    @classmethod
+    def concatenate(cls, parts: list[GraspCandidates]) -> GraspCandidates:
+        """All candidates of ``parts`` in order."""
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(c, f) for c in parts]) for f in
+                     ("T_world_grasp", "width_m", "full_antipodal", "approach_normal", "contact")))
+
 
 @dataclass
 class SampleResult:
@@ -123,13 +138,11 @@ class SampleResult:
     n_rejected: dict[str, int]
 
 
-def _edges(points: np.ndarray, normals: np.ndarray, config: SamplerConfig, max_candidates: int,
-           rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(approach index, contact index) pairs: FPS approach points x ball neighbours whose normal is
-    roughly perpendicular to the approach point's (|n_c · n_a| <= ``max_normal_dot``: otherwise the
-    palm cannot face p_a), capped at random."""
-    start = int(rng.integers(len(points)))
-    approach = farthest_point_sampling(points, config.n_approach, start)
+def _edges(points: np.ndarray, normals: np.ndarray, approach: np.ndarray, config: SamplerConfig,
+           max_candidates: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(approach index, contact index) pairs: the approach points ``approach`` x ball neighbours whose
+    normal is roughly perpendicular to the approach point's (|n_c · n_a| <= ``max_normal_dot``:
+    otherwise the palm cannot face p_a), capped at random."""
     balls = cKDTree(points).query_ball_point(points[approach], config.ball_radius_m)
     a_idx = np.concatenate([np.full(len(b), a) for a, b in zip(approach, balls, strict=True)])
     c_idx = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
@@ -172,15 +185,6 @@ def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, t
     return np.where(lift <= config.max_table_lift_m, lift, 0.0)
 
 
-def _segment_extreme(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: int, fill: float) -> np.ndarray:
-    """Per-segment ``ufunc.reduce`` of ``values`` grouped by the sorted ``segment`` ids; ``fill`` where empty."""
-    out = np.full(n, fill)
-    if len(values):
-        starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
-        out[segment[starts]] = ufunc.reduceat(values, starts)
-    return out
-
-
 def _contact_piece(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
     """Keep, per candidate ``e``, the closing-region points from the contact side (largest y) down to
     the first gap wider than ``gap_m`` along y: the piece of surface the fingers close on, not the
@@ -214,8 +218,8 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
     region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
     e, p, yr = _contact_piece(e_all[region], p_all[region], y_all[region], config.gap_m)
-    hi = _segment_extreme(np.maximum, yr, e, n_cand, -np.inf)
-    lo_seen = _segment_extreme(np.minimum, yr, e, n_cand, np.inf)
+    hi = segment_reduce(np.maximum, yr, e, n_cand, -np.inf)
+    lo_seen = segment_reduce(np.minimum, yr, e, n_cand, np.inf)
     n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
     n_z = np.einsum("ij,ij->i", normals[p], rot[e, :, 2])
 
@@ -268,10 +272,11 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
 
 
 def _check_hand(rot: np.ndarray, centre: np.ndarray, width_m: np.ndarray, clouds: tuple[np.ndarray, ...],
-                scene: ObservedScene, zbuf: ZBuffer, hand: ParallelJawHand,
-                config: SamplerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                scene: ObservedScene, zbuf: ZBuffer, hand: ParallelJawHand, config: SamplerConfig, *,
+                clearance_m: float, seen_boxes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per candidate (E,): observed points inside a finger or the palm; a hand corner below the table
-    + clearance; the contact-side finger or the palm behind an observed surface."""
+    + ``clearance_m``; one of the ``seen_boxes`` (0 the +y finger, 1 the -y finger, 2 the palm)
+    behind an observed surface."""
     boxes = hand.boxes(width_m)  # (E, 3, 2, 3): +y finger, -y finger, palm
     hit = np.zeros(len(rot), dtype=bool)
     for cloud in clouds:
@@ -282,15 +287,38 @@ def _check_hand(rot: np.ndarray, centre: np.ndarray, width_m: np.ndarray, clouds
     below = np.zeros(len(rot), dtype=bool)
     if scene.table_normal is not None:
         corners = box_corners(boxes).reshape(len(rot), -1, 3) @ rot_t + centre[:, None]
-        below = np.any(corners @ scene.table_normal - scene.table_offset_m < config.table_clearance_m, axis=1)
-    samples = box_grid(boxes[:, [0, 2]]).reshape(len(rot), -1, 3) @ rot_t + centre[:, None]
+        below = np.any(corners @ scene.table_normal - scene.table_offset_m < clearance_m - 1e-9, axis=1)
+    samples = box_grid(boxes[:, list(seen_boxes)]).reshape(len(rot), -1, 3) @ rot_t + centre[:, None]
     hidden = np.any(zbuf.occluded(samples, config.occlusion_tol_m), axis=1)
     return hit, below, hidden
 
 
+def _pass_hand_checks(rot: np.ndarray, centre: np.ndarray, width_m: np.ndarray, clouds: tuple[np.ndarray, ...],
+                      scene: ObservedScene, zbuf: ZBuffer, hand: ParallelJawHand, config: SamplerConfig,
+                      rejected: dict[str, int], *, clearance_m: float, seen_boxes: tuple[int, ...]) -> np.ndarray:
+    """(E,) bool: the candidates that pass :func:`_check_hand`; the others are counted in ``rejected``."""
+    if len(rot) == 0:
+        return np.zeros(0, dtype=bool)
+    hit, below, hidden = _check_hand(rot, centre, width_m, clouds, scene, zbuf, hand, config,
+                                     clearance_m=clearance_m, seen_boxes=seen_boxes)
+    rejected["collision"] += int(hit.sum())
+    rejected["table"] += int((~hit & below).sum())
+    rejected["occlusion"] += int((~hit & ~below & hidden).sum())
+    return ~hit & ~below & ~hidden
+
+
+def _poses(rot: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(E, 4, 4) from rotations (E, 3, 3) and origins (E, 3)."""
+    T = np.tile(np.eye(4), (len(rot), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = rot, centre
+    return T
+
+
 def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: ParallelJawHand = FRANKA_HAND,
                   config: SamplerConfig | None = None, seed: int = 0) -> SampleResult:
-    """Antipodal candidates that pass every test of the module docstring, with the rejection counts."""
+    """Edge candidates (at most ``max_candidates``) and top-down candidates (:mod:`.topdown`, two yaws
+    per approach point) that pass every test of the module docstring, with the rejection counts of
+    both."""
     config = config or SamplerConfig()
     rng = np.random.default_rng(seed)
     points, normals = voxel_downsample(scene.points, config.voxel_m, scene.normals)
@@ -300,7 +328,8 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
     if len(points) < 2:
         return SampleResult(GraspCandidates.empty(), 0, rejected)
 
-    a_idx, c_idx = _edges(points, normals, config, max_candidates, rng)
+    approach = farthest_point_sampling(points, config.n_approach, int(rng.integers(len(points))))
+    a_idx, c_idx = _edges(points, normals, approach, config, max_candidates, rng)
     n_sampled = len(a_idx)
     p_a, p_c, n_c = points[a_idx], points[c_idx], normals[c_idx]
     rot, centre, depth = _frames(p_a, p_c, n_c)
@@ -319,7 +348,8 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
     zbuf = ZBuffer.build(np.vstack([points, obstacles]), scene.camera_position, splat_m=config.voxel_m)
     rays = points - scene.camera_position
     grazing = np.abs(np.sum(normals * rays, axis=1)) / np.maximum(np.linalg.norm(rays, axis=1), 1e-12)
-    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    clouds = (points, obstacles)
+    out: list[GraspCandidates] = []
     for s in range(0, len(keep), config.chunk):
         sl = slice(s, s + config.chunk)
         r, c = rot[sl], centre[sl]
@@ -336,16 +366,20 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
         width = res["hi"][idx] - res["lo"][idx] + 2 * hand.width_margin_m
         r = r[idx]
         c = c[idx] + mid[:, None] * r[:, :, 1]
-        hit, below, hidden = _check_hand(r, c, width, (points, obstacles), scene, zbuf, hand, config)
-        rejected["collision"] += int(hit.sum())
-        rejected["table"] += int((~hit & below).sum())
-        rejected["occlusion"] += int((~hit & ~below & hidden).sum())
-        good = ~hit & ~below & ~hidden
-        T = np.tile(np.eye(4), (int(good.sum()), 1, 1))
-        T[:, :3, :3], T[:, :3, 3] = r[good], c[good]
+        good = _pass_hand_checks(r, c, width, clouds, scene, zbuf, hand, config, rejected,
+                                 clearance_m=config.table_clearance_m, seen_boxes=(0, 2))
         g = sl.start + idx[good]
-        out.append((T, width[good], res["full"][idx][good], g))
-    if not out:
-        return SampleResult(GraspCandidates.empty(), n_sampled, rejected)
-    T, width, full, g = (np.concatenate(a) for a in zip(*out, strict=True))
-    return SampleResult(GraspCandidates(T, width, full, n_a[g], p_c[g]), n_sampled, rejected)
+        out.append(GraspCandidates(_poses(r[good], c[good]), width[good], res["full"][idx][good], n_a[g], p_c[g]))
+
+    td = top_down_candidates(points, normals, approach, up,
+                             None if scene.table_normal is None else scene.table_offset_m, scene.camera_position,
+                             hand, config)
+    n_sampled += td.n_sampled
+    rejected["width"] += td.n_width
+    rejected["friction"] += td.n_grip
+    # the width covers the part's possible unseen extent (its shadow), so only the palm is checked here
+    good = _pass_hand_checks(td.rot, td.centre, td.width_m, clouds, scene, zbuf, hand, config, rejected,
+                             clearance_m=config.tip_clearance_m, seen_boxes=(2,))
+    out.append(GraspCandidates(_poses(td.rot[good], td.centre[good]), td.width_m[good],
+                               np.zeros(int(good.sum()), bool), td.approach_normal[good], td.contact[good]))
+    return SampleResult(GraspCandidates.concatenate(out), n_sampled, rejected)

@@ -1,4 +1,5 @@
-"""Point-cloud helpers of the sampler: voxel downsampling, farthest-point sampling, a camera z-buffer."""
+"""Point-cloud helpers of the sampler: voxel downsampling, farthest-point sampling, per-segment
+reductions, a camera z-buffer."""
 
 from __future__ import annotations
 
@@ -42,6 +43,15 @@ def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.nd
         dist = np.minimum(dist, np.sum((points - points[idx]) ** 2, axis=1))
         idx = int(np.argmax(dist))
     return chosen
+
+
+def segment_reduce(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: int, fill: float) -> np.ndarray:
+    """(n,) per-segment ``ufunc.reduce`` of ``values`` grouped by the sorted ``segment`` ids; ``fill`` where empty."""
+    out = np.full(n, fill)
+    if len(values):
+        starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+        out[segment[starts]] = ufunc.reduceat(values, starts)
+    return out
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.grasp_planner.antipodal import ObservedScene, sample_grasps
+from services.grasp_planner.antipodal import ObservedScene, SamplerConfig, sample_grasps
 from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, voxel_downsample
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners, points_in_boxes
 from services.grasp_planner.planning import plan_grasps
@@ -66,7 +66,7 @@ def test_counts_add_up_and_candidates_respect_table_and_approach():
     cloud = box_cloud((0.06, 0.04, 0.10), table_z_m=table_z)
     result = sample_grasps(scene_of(cloud, table=(np.array([0.0, 0.0, 1.0]), table_z)), max_candidates=1500)
     c = result.candidates
-    assert result.n_sampled == 1500
+    assert result.n_sampled == 1500 + 2 * SamplerConfig().n_approach  # edges + two top-down yaws per point
     assert sum(result.n_rejected.values()) + len(c) == result.n_sampled
     assert result.n_rejected["table"] > 0
     boxes = FRANKA_HAND.boxes(c.width_m)

@@ -1,0 +1,180 @@
+"""Top-down candidates across the local cross-section: thin parts lying flat on the table.
+
+A spoon handle, a knife blade or a screwdriver shaft lying on the table is seen almost only from
+above: its normals point up and its side faces are barely observed, so the edge candidates of
+:mod:`.antipodal` (closing along an observed side normal) find nothing on it. A Franka hand picks
+such a part by coming straight down and closing across its narrow width with the fingertips near
+the table. Per approach point p (the sampler's farthest-point samples):
+
+- **yaw**: the principal direction of the object points within ``radius_m`` of p in the table plane
+  (2-D PCA) is the part's local axis; the hand closes across it (y perpendicular to the axis) and,
+  as a second candidate, along it (short stubs, ends); z points down the table normal;
+- **width**: the piece of points in the finger slab (``|x| < breadth / 2``, any height) that holds
+  p's projection, cut at the first gap wider than ``gap_m`` along y, spans ``[lo, hi]``; the hand
+  is centred on it and opens ``hi - lo + 2 x margin``. This is the extent of the seen top surface,
+  so unseen side faces do not matter; where the far side of a tall object is hidden, the hand
+  checks of the sampler reject the far finger lying behind an observed surface;
+- **depth**: the fingertips go ``max_depth_m`` below the piece's top, but no lower than
+  ``tip_clearance_m`` above the table;
+- **grip** (counted under ``friction``): the piece rises at least ``min_grip_m`` above the
+  fingertips; its seen surface covers ``cross_coverage`` of ``[lo, hi]`` in ``cross_bin_m`` bins
+  (one part between the pads, not two with air between); and its outline under each pad runs along
+  the pad within the friction cone (mu): a pad closing on the flank of a round outline (a 7 cm
+  cylinder's off-centre chord) would squeeze it out.
+
+The side contacts are not observed, so these are half-antipodal candidates (``full_antipodal`` is
+false); the approach normal is the mean normal of the piece's top, which the palm faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from services.grasp_planner.cloud import segment_reduce
+from services.grasp_planner.gripper import ParallelJawHand
+
+if TYPE_CHECKING:
+    from services.grasp_planner.antipodal import SamplerConfig
+
+
+@dataclass(frozen=True)
+class TopDownCandidates:
+    """E candidates that passed width and grip: rotations ``rot`` (E, 3, 3) [x y z], ``centre`` (E, 3)
+    (``panda_hand_tcp``), ``width_m`` (E,), ``approach_normal`` (E, 3), ``contact`` (E, 3) the seen
+    +y extreme; ``n_sampled`` tried, ``n_width`` and ``n_grip`` rejected."""
+
+    rot: np.ndarray
+    centre: np.ndarray
+    width_m: np.ndarray
+    approach_normal: np.ndarray
+    contact: np.ndarray
+    n_sampled: int
+    n_width: int
+    n_grip: int
+
+
+def plane_basis(up: np.ndarray) -> np.ndarray:
+    """(2, 3) two orthonormal directions spanning the plane normal to the unit vector ``up``."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(up, helper)
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(up, e1)])
+
+
+def local_axis_angles(plane_xy: np.ndarray, centres: np.ndarray, radius_m: float) -> np.ndarray:
+    """(C,) angle in the plane of the principal direction of the points ``plane_xy`` (N, 2) within
+    ``radius_m`` of each of ``centres`` (C, 2)."""
+    balls = cKDTree(plane_xy).query_ball_point(centres, radius_m)
+    c_idx = np.concatenate([np.full(len(b), k) for k, b in enumerate(balls)])
+    p_idx = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
+    d = plane_xy[p_idx] - centres[c_idx]
+    n = np.maximum(np.bincount(c_idx, minlength=len(centres)), 1)
+    mean = np.stack([np.bincount(c_idx, d[:, k], len(centres)) for k in range(2)], axis=1) / n[:, None]
+    d = d - mean[c_idx]
+    sxx, syy, sxy = (np.bincount(c_idx, w, len(centres)) for w in (d[:, 0] ** 2, d[:, 1] ** 2, d[:, 0] * d[:, 1]))
+    return 0.5 * np.arctan2(2 * sxy, sxx - syy)
+
+
+def _piece_around_centre(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
+    """Keep, per candidate ``e``, the points of the run along y (no gap wider than ``gap_m``) that holds
+    the point nearest y = 0. Returns (e, p, y) sorted by candidate then y."""
+    order = np.lexsort((y, e))
+    e, p, y = e[order], p[order], y[order]
+    run = np.cumsum(np.r_[True, (y[1:] - y[:-1] > gap_m) | (e[1:] != e[:-1])])
+    nearest = np.lexsort((np.abs(y), e))
+    first = np.r_[True, e[nearest][1:] != e[nearest][:-1]]
+    run_of = np.zeros(e.max() + 1 if len(e) else 0, dtype=np.int64)
+    run_of[e[nearest][first]] = run[nearest][first]
+    keep = run == run_of[e]
+    return e[keep], p[keep], y[keep]
+
+
+def _outline_in_friction_cones(e: np.ndarray, x: np.ndarray, y: np.ndarray, n: int, half_breadth_m: float,
+                               mu: float) -> np.ndarray:
+    """(n,) bool: on both sides the piece's outline under a pad (its extreme y over each half of the
+    pad's breadth, ``x`` < 0 and > 0) turns by at most ``mu * half_breadth_m``: the outline's normal
+    lies within the friction cone about the closing axis. A half the part does not reach (its end)
+    sets no bound."""
+    ok = np.ones(n, dtype=bool)
+    for ufunc, fill in ((np.maximum, -np.inf), (np.minimum, np.inf)):
+        a = segment_reduce(ufunc, y[x < 0], e[x < 0], n, fill)
+        b = segment_reduce(ufunc, y[x >= 0], e[x >= 0], n, fill)
+        turn = np.where(np.isfinite(a) & np.isfinite(b), np.abs(a - b), 0.0)
+        ok &= turn <= mu * half_breadth_m
+    return ok
+
+
+def _shadow_m(edge: np.ndarray, outward: np.ndarray, camera: np.ndarray, up: np.ndarray, top: np.ndarray,
+              tip: np.ndarray) -> np.ndarray:
+    """(E,) how far beyond the seen ``edge`` points (E, 3) along ``outward`` (E, 3) the part may run
+    unseen between the fingertips' height ``tip`` and its ``top`` (E,): the length of the shadow that
+    the edge, raised to the top, casts from the ``camera`` on the plane at the fingertips' height.
+    Anything farther out and below the top would be in view; ``inf`` where the camera is not above."""
+    raised = edge + (top - edge @ up)[:, None] * up
+    ray = raised - camera
+    cam_above = camera @ up - top
+    t = np.where(cam_above > 1e-6, (top - tip) / np.maximum(cam_above, 1e-6), np.inf)
+    along = np.sum(ray * outward, axis=1)
+    return np.where(along > 0, t * along, 0.0)
+
+
+def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.ndarray, up: np.ndarray,
+                        table_offset_m: float | None, camera_position: np.ndarray, hand: ParallelJawHand,
+                        config: SamplerConfig) -> TopDownCandidates:
+    """Top-down candidates (module docstring) at the approach points ``approach`` (A,) of the object
+    ``points`` (N, 3) with ``normals`` (N, 3); ``up`` (3,) the table normal (or world z) and
+    ``table_offset_m`` its plane offset (``None``: no table); ``camera_position`` (3,)."""
+    basis = plane_basis(up)
+    plane_xy = points @ basis.T  # (N, 2)
+    height = points @ up  # (N,)
+    theta = local_axis_angles(plane_xy, plane_xy[approach], config.top_down_radius_m)
+    # closing across the local axis, then along it
+    phi = np.concatenate([theta + np.pi / 2, theta])
+    origin = np.tile(approach, 2)
+    y_dir = np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1]  # (E, 3)
+    z_dir = np.broadcast_to(-up, y_dir.shape)
+    rot = np.stack([np.cross(y_dir, z_dir), y_dir, z_dir], axis=2)
+    n_cand = len(phi)
+
+    rel = points[None] - points[origin][:, None]  # (E, N, 3)
+    x_l = np.einsum("enk,ek->en", rel, rot[:, :, 0])
+    y_l = np.einsum("enk,ek->en", rel, y_dir)
+    e, p = np.nonzero((np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m))
+    e, p, y = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
+    lo_seen = segment_reduce(np.minimum, y, e, n_cand, np.inf)
+    hi_seen = segment_reduce(np.maximum, y, e, n_cand, -np.inf)
+    top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
+    tip = top - config.max_depth_m
+    if table_offset_m is not None:
+        tip = np.maximum(tip, table_offset_m + config.tip_clearance_m)
+
+    edge_lo, edge_hi = np.zeros((n_cand, 3)), np.zeros((n_cand, 3))
+    at_lo, at_hi = y <= lo_seen[e], y >= hi_seen[e]
+    edge_lo[e[at_lo]], edge_hi[e[at_hi]] = points[p[at_lo]], points[p[at_hi]]
+    lo = lo_seen - _shadow_m(edge_lo, -y_dir, camera_position, up, top, tip)
+    hi = hi_seen + _shadow_m(edge_hi, y_dir, camera_position, up, top, tip)
+    span = hi - lo
+    width = span + 2 * hand.width_margin_m
+    width_ok = np.isfinite(span) & (span >= hand.min_width_m) & (width <= hand.max_width_m)
+
+    n_bins = int(np.ceil(hand.max_width_m / config.cross_bin_m)) + 1
+    occupied = np.zeros((n_cand, n_bins), dtype=bool)
+    occupied[e, np.clip(((y - lo_seen[e]) / config.cross_bin_m).astype(int), 0, n_bins - 1)] = True
+    bins_needed = np.clip(np.ceil(np.where(width_ok, hi_seen - lo_seen, 0.0) / config.cross_bin_m), 1, n_bins)
+    grip_ok = ((top - tip >= config.min_grip_m) & (occupied.sum(axis=1) / bins_needed >= config.cross_coverage)
+               & _outline_in_friction_cones(e, x_l[e, p], y, n_cand, hand.finger_breadth_m / 2, config.mu))
+    ok = width_ok & grip_ok
+
+    on_top = height[p] >= top[e] - config.contact_band_m
+    mean_n = np.stack([np.bincount(e[on_top], normals[p[on_top], k], n_cand) for k in range(3)], axis=1)
+    mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
+    base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
+    mid = np.where(ok, (lo + hi) / 2, 0.0)
+    centre = base + np.where(ok, tip + hand.tip_z_m, 0.0)[:, None] * up + mid[:, None] * y_dir
+    idx = np.nonzero(ok)[0]
+    return TopDownCandidates(rot[idx], centre[idx], width[idx], mean_n[idx], edge_hi[idx], n_cand,
+                             int((~width_ok).sum()), int((width_ok & ~grip_ok).sum()))
