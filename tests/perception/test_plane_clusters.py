@@ -6,6 +6,7 @@ import numpy as np
 
 from services.perception.clusters import label_clusters
 from services.perception.plane import fit_support_plane, robust_sigma, smooth_over_pixels
+from services.perception.segmenters.depth import merge_stacked
 
 
 def _grid(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -54,3 +55,22 @@ def test_clusters_split_at_gaps_merge_when_touching_and_drop_noise():
     assert len(set(labels[:500])) == 1 and set(labels[:500]) == set(labels[800:1000])  # a + c
     assert labels[0] == 0 and set(labels[500:800]) == {1}  # the largest first
     assert labels[-1] == -1
+
+
+def test_a_cluster_on_top_of_another_joins_it_but_neighbours_stay_apart():
+    rng = np.random.default_rng(3)
+    angle = rng.uniform(0, 2 * np.pi, 1500)
+    radius = rng.uniform(0.02, 0.035, 1500)
+    shoulders = np.c_[radius * np.cos(angle), radius * np.sin(angle), np.full(1500, 0.17)]  # a ring
+    cap = np.c_[rng.uniform(-0.012, 0.012, (400, 2)), np.full(400, 0.22)]  # above its hole
+    neighbour = np.c_[rng.uniform(0.08, 0.12, (300, 2)), np.full(300, 0.25)]  # taller, beside it
+    points = np.concatenate([shoulders, cap, neighbour])
+    labels = label_clusters(points, voxel_m=0.01, min_points=5)
+    assert len(set(labels)) == 3  # apart in 3-D
+    merged = merge_stacked(points, points[:, 2], labels, np.array([0.0, 0.0, 1.0]))
+    assert len(set(merged[:1900])) == 1 and merged[0] == labels[0]
+    assert set(merged[1900:]).isdisjoint(merged[:1900])
+    # the same cap *below* the ring's height is another object, not a part of it
+    low = points.copy()
+    low[1500:1900, 2] = 0.05
+    assert len(set(merge_stacked(low, low[:, 2], labels, np.array([0.0, 0.0, 1.0])))) == 3

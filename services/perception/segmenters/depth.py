@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from services.perception.candidates import choose, summarise
 from services.perception.clusters import label_clusters
@@ -103,6 +105,42 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     return mask
 
 
+def merge_stacked(points: np.ndarray, heights: np.ndarray, labels: np.ndarray, normal: np.ndarray,
+                  margin_m: float = 0.005) -> np.ndarray:
+    """Join each cluster standing on top of a larger one to it.
+
+    Seen from above, a bottle's cap and its shoulders are apart in 3-D (the cap's side is hidden),
+    yet two objects cannot share a footprint on the table: a cluster whose footprint centre lies
+    inside a larger cluster's footprint (its convex hull, grown by ``margin_m``) and whose median
+    height is above that one's belongs to it. ``points`` (N, 3), ``heights`` (N,) above the plane
+    of unit ``normal`` (3,), ``labels`` (N,) from :func:`label_clusters` (0 the largest, -1 noise).
+    Returns the new labels (a merged cluster takes the larger one's label).
+    """
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n < 2:
+        return labels
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    footprint = np.c_[points @ u, points @ np.cross(normal, u)]
+    hulls: dict[int, ConvexHull] = {}
+    for label in range(n - 1):
+        member = footprint[labels == label]
+        with contextlib.suppress(QhullError, ValueError):  # flat or tiny: no hull, no merge
+            hulls[label] = ConvexHull(member[:: max(1, len(member) // 2000)])
+    merged = labels.copy()
+    for small in range(n - 1, 0, -1):  # smallest first, so merges chain up to the largest
+        member = labels == small
+        centre = np.append(footprint[member].mean(axis=0), 1.0)
+        height = np.median(heights[member])
+        for big in range(small):
+            hull = hulls.get(big)
+            if hull is not None and np.all(hull.equations @ centre <= margin_m) \
+                    and height > np.median(heights[labels == big]):
+                merged[merged == small] = big
+                break
+    return merged
+
+
 class DepthSegmenter:
     """Table plane by RANSAC, points above it clustered on a voxel grid, the query's cluster chosen."""
 
@@ -130,9 +168,9 @@ class DepthSegmenter:
         # apart from no object); smaller ones are noise
         labels = label_clusters(view.points_camera[above], s.cluster_voxel_m,
                                 min_points=max(10, s.min_object_points // 4))
-        n_clusters = int(labels.max()) + 1 if len(labels) else 0
+        labels = merge_stacked(view.points_camera[above], heights[above], labels, plane.plane[:3])
         candidates, rejected = [], []
-        for label in range(n_clusters):
+        for label in np.unique(labels[labels >= 0]):
             rows = above[labels == label]
             c = summarise(view, rows, plane, len(candidates))
             # no test of resting on the table: seen from above, a bottle shows only its top
