@@ -67,7 +67,7 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     h, w = view.shape
     mask = np.zeros(view.shape, dtype=bool)
     mask.flat[view.pixel_index[rows]] = True
-    ys, xs = np.nonzero(mask)
+    ys, xs = np.divmod(view.pixel_index[rows], w)
     pad = 2 * MAX_GROW_PX
     box = np.s_[max(0, ys.min() - pad):min(h, ys.max() + pad + 1), max(0, xs.min() - pad):min(w, xs.max() + pad + 1)]
     row_image = np.full(h * w, -1, dtype=np.int64)
@@ -160,7 +160,7 @@ class DepthSegmenter:
         # flat handle 4 mm up is told from sensor noise) and its own height clears 1.5 sigma
         # (a table pixel beside an object's edge, raised only by the smoothing, is not)
         smoothed = smooth_over_pixels(heights, view.pixel_index, view.shape)
-        band_m = max(s.min_height_m, NOISE_SIGMAS * robust_sigma(smoothed[plane.inliers]))
+        band_m = max(s.min_height_m, NOISE_SIGMAS * robust_sigma(smoothed[plane.inliers][::7]))
         is_above = (smoothed > band_m) & (heights > 1.5 * plane.noise_m) & (heights < s.max_object_size_m)
         above = np.flatnonzero(is_above)
         in_band = ~is_above & (np.abs(heights) <= max(s.min_height_m, NOISE_SIGMAS * plane.noise_m))
