@@ -292,6 +292,27 @@ class Outcome:
                 "failure": self.failure, **self.info}
 
 
+class CodedErrors:
+    """An in-process bus whose handler crashes come back as the real bus sends them: a coded
+    ``INTERNAL`` remote error (so one crashing trial is a recorded failure, not the end of the run)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.robot = inner.robot
+
+    async def call(self, channel: Any, request: Any, **kw: Any) -> Any:
+        from shared.bus import BusError, RemoteError
+        from shared.messages import ErrorCode
+
+        try:
+            return await self.inner.call(channel, request, **kw)
+        except BusError:
+            raise
+        except Exception as exc:
+            log.exception("%s/%s crashed", channel.service, channel.method)
+            raise RemoteError(f"{type(exc).__name__}: {exc}", code=ErrorCode.INTERNAL) from exc
+
+
 class CaseBus:
     """The pipeline's bus for one trial: perception answers with the trial's segment reply (computed
     once for every method), ``match`` sees only ``exemplars`` when given, and every reply is kept by
@@ -520,7 +541,7 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
             await svc.setup()
             started.append(svc)
         shared = {k: services[k] for k in ("perception", "transfer", "grasp-planner")}
-        buses = {name: InProcessBus({**shared, "llm-reasoner": services[name]})
+        buses = {name: CodedErrors(InProcessBus({**shared, "llm-reasoner": services[name]}))
                  for name in ("offline", "openai") if name in services}
         notes = {"transfer": transfer_note,
                  "openai": (f"{openai.resolved_model()} at {openai.resolved_base_url()}" if openai is not None

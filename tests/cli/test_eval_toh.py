@@ -179,3 +179,19 @@ def test_openai_row_runs_when_configured_and_records_the_providers_coded_error()
     assert "not configured" not in row["method"] and row["average"] == 0.0  # nothing answers on that port
     result = report["pairs"][0]["trials"][0]["results"]["ours_openai"]
     assert not result["success"] and result["failure"].startswith("task_reasoning: ")
+
+
+async def test_a_crashing_handler_becomes_a_coded_internal_error():
+    from cli.evaluation.toh import CodedErrors
+    from shared.bus import RemoteError
+    from shared.channels import rpc
+
+    class Crashing:
+        robot = "r1"
+
+        async def call(self, channel, request, **kw):
+            raise ValueError("cannot reshape array of size 0")
+
+    with pytest.raises(RemoteError) as err:
+        await CodedErrors(Crashing()).call(rpc("grasp-planner", "plan_grasp"), None)
+    assert err.value.code == "INTERNAL" and "ValueError: cannot reshape" in err.value.message
