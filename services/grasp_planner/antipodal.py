@@ -82,7 +82,7 @@ class SamplerConfig:
     max_table_lift_m: float = 0.009
     occlusion_tol_m: float = 0.01
     chunk: int = 256
-    top_down_radius_m: float = 0.02
+    top_down_radius_m: float = 0.03
     tip_clearance_m: float = 0.001
     min_grip_m: float = 0.001
 

@@ -51,6 +51,13 @@ class ParallelJawHand:
         z1 = self.finger_base_z_m
         return np.array([[-sx / 2, -sy / 2, z1 - sz], [sx / 2, sy / 2, z1]])
 
+    def closing_region(self, points: np.ndarray, T_world_grasp: np.ndarray, width_m: float) -> np.ndarray:
+        """(N,) bool: which of ``points`` (N, 3) world lie between the pads of the grasp ``T_world_grasp``
+        (4, 4) opened to ``width_m``."""
+        local = (np.asarray(points, dtype=float) - T_world_grasp[:3, 3]) @ T_world_grasp[:3, :3]
+        return ((np.abs(local[:, 0]) < self.finger_breadth_m / 2) & (np.abs(local[:, 1]) < width_m / 2)
+                & (local[:, 2] >= self.finger_base_z_m) & (local[:, 2] <= self.tip_z_m))
+
     def boxes(self, width_m: np.ndarray) -> np.ndarray:
         """(E, 3, 2, 3): the +y finger, the -y finger and the palm of each candidate."""
         plus, minus = self.finger_boxes(width_m)

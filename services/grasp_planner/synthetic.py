@@ -1,8 +1,9 @@
 """Single-view partial clouds of primitive objects standing on a table, with known geometry.
 
 Used by the benchmark and the tests: points are sampled uniformly by area on the object's surface
-(the face on the table excluded), and only those facing the camera are kept (exact self-occlusion
-for convex shapes); normals are the true outward normals, which face the camera.
+(the face on the table excluded; all of a rod lying on it), and only those facing the camera are
+kept (exact self-occlusion for convex shapes); normals are the true outward normals, which face
+the camera.
 """
 
 from __future__ import annotations
@@ -79,3 +80,19 @@ def cylinder_cloud(radius_m: float, height_m: float, centre_xy: tuple[float, flo
     offset = np.array([centre_xy[0], centre_xy[1], table_z_m])
     return _visible(np.vstack([side_p, cap_p]) + offset, np.vstack([side_n, cap_n]), camera, n_points,
                     noise_m, rng)
+
+
+def rod_cloud(radius_m: float, length_m: float, centre_xy: tuple[float, float] = (0.5, 0.0), yaw_rad: float = 0.0,
+              table_z_m: float = 0.0, camera: np.ndarray = DEFAULT_CAMERA, n_points: int = 3000,
+              noise_m: float = 0.0, seed: int = 0) -> PartialCloud:
+    """A rod (a cylinder with its axis along x turned by ``yaw_rad``) lying on the table at ``centre_xy``."""
+    rng = np.random.default_rng(seed)
+    n_total = 4 * n_points
+    phi = rng.uniform(0, 2 * np.pi, n_total)
+    radial = np.stack([np.zeros(n_total), np.cos(phi), np.sin(phi)], axis=1)
+    points = radius_m * radial + np.stack([rng.uniform(-length_m / 2, length_m / 2, n_total),
+                                           np.zeros(n_total), np.zeros(n_total)], axis=1)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    offset = np.array([centre_xy[0], centre_xy[1], table_z_m + radius_m])
+    return _visible(points @ rot.T + offset, radial @ rot.T, camera, n_points, noise_m, rng)

@@ -19,8 +19,9 @@ the table. Per approach point p (the sampler's farthest-point samples):
 - **grip** (counted under ``friction``): the piece rises at least ``min_grip_m`` above the
   fingertips; its seen surface covers ``cross_coverage`` of ``[lo, hi]`` in ``cross_bin_m`` bins
   (one part between the pads, not two with air between); and its outline under each pad runs along
-  the pad within the friction cone (mu): a pad closing on the flank of a round outline (a 7 cm
-  cylinder's off-centre chord) would squeeze it out.
+  the pad within the friction cone (slope <= mu) over at least half its breadth: a pad closing on
+  the flank of a round outline (a 7 cm cylinder's off-centre chord) or on a corner would squeeze
+  the part out.
 
 The side contacts are not observed, so these are half-antipodal candidates (``full_antipodal`` is
 false); the approach normal is the mean normal of the piece's top, which the palm faces.
@@ -93,22 +94,28 @@ def _piece_around_centre(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: flo
     return e[keep], p[keep], y[keep]
 
 
-def _outline_in_friction_cones(e: np.ndarray, x: np.ndarray, y: np.ndarray, n: int, half_breadth_m: float,
-                               mu: float) -> np.ndarray:
-    """(n,) bool: on both sides the piece's outline under a pad (its extreme y over each half of the
-    pad's breadth, ``x`` < 0 and > 0) turns by at most ``mu * half_breadth_m``: the outline's normal
-    lies within the friction cone about the closing axis. A half the part does not reach (its end)
-    sets no bound."""
+def outline_in_friction_cones(e: np.ndarray, x: np.ndarray, y: np.ndarray, n: int, breadth_m: float,
+                               mu: float, n_bins: int = 4) -> np.ndarray:
+    """(n,) bool: on both sides the piece's outline under the pad runs along it within the friction
+    cone: the least-squares slope of its extreme y over ``n_bins`` bins of the pad's breadth (along
+    x) is at most ``mu``, and it covers at least two bins (a pad is not closed on a part's tip)."""
+    k = np.clip(((x / breadth_m + 0.5) * n_bins).astype(int), 0, n_bins - 1)
+    x_bin = ((np.arange(n_bins) + 0.5) / n_bins - 0.5) * breadth_m
     ok = np.ones(n, dtype=bool)
-    for ufunc, fill in ((np.maximum, -np.inf), (np.minimum, np.inf)):
-        a = segment_reduce(ufunc, y[x < 0], e[x < 0], n, fill)
-        b = segment_reduce(ufunc, y[x >= 0], e[x >= 0], n, fill)
-        turn = np.where(np.isfinite(a) & np.isfinite(b), np.abs(a - b), 0.0)
-        ok &= turn <= mu * half_breadth_m
+    for sign in (1.0, -1.0):
+        extreme = np.full((n, n_bins), -np.inf)
+        np.maximum.at(extreme, (e, k), sign * y)
+        seen = np.isfinite(extreme)
+        m = np.where(seen, extreme, 0.0)
+        count = seen.sum(axis=1)
+        x_mean = (seen * x_bin).sum(axis=1) / np.maximum(count, 1)
+        dx = np.where(seen, x_bin - x_mean[:, None], 0.0)
+        slope = (dx * m).sum(axis=1) / np.maximum((dx**2).sum(axis=1), 1e-12)
+        ok &= (count >= 2) & (np.abs(slope) <= mu)
     return ok
 
 
-def _shadow_m(edge: np.ndarray, outward: np.ndarray, camera: np.ndarray, up: np.ndarray, top: np.ndarray,
+def unseen_extent_m(edge: np.ndarray, outward: np.ndarray, camera: np.ndarray, up: np.ndarray, top: np.ndarray,
               tip: np.ndarray) -> np.ndarray:
     """(E,) how far beyond the seen ``edge`` points (E, 3) along ``outward`` (E, 3) the part may run
     unseen between the fingertips' height ``tip`` and its ``top`` (E,): the length of the shadow that
@@ -155,8 +162,8 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     edge_lo, edge_hi = np.zeros((n_cand, 3)), np.zeros((n_cand, 3))
     at_lo, at_hi = y <= lo_seen[e], y >= hi_seen[e]
     edge_lo[e[at_lo]], edge_hi[e[at_hi]] = points[p[at_lo]], points[p[at_hi]]
-    lo = lo_seen - _shadow_m(edge_lo, -y_dir, camera_position, up, top, tip)
-    hi = hi_seen + _shadow_m(edge_hi, y_dir, camera_position, up, top, tip)
+    lo = lo_seen - unseen_extent_m(edge_lo, -y_dir, camera_position, up, top, tip)
+    hi = hi_seen + unseen_extent_m(edge_hi, y_dir, camera_position, up, top, tip)
     span = hi - lo
     width = span + 2 * hand.width_margin_m
     width_ok = np.isfinite(span) & (span >= hand.min_width_m) & (width <= hand.max_width_m)
@@ -166,7 +173,7 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     occupied[e, np.clip(((y - lo_seen[e]) / config.cross_bin_m).astype(int), 0, n_bins - 1)] = True
     bins_needed = np.clip(np.ceil(np.where(width_ok, hi_seen - lo_seen, 0.0) / config.cross_bin_m), 1, n_bins)
     grip_ok = ((top - tip >= config.min_grip_m) & (occupied.sum(axis=1) / bins_needed >= config.cross_coverage)
-               & _outline_in_friction_cones(e, x_l[e, p], y, n_cand, hand.finger_breadth_m / 2, config.mu))
+               & outline_in_friction_cones(e, x_l[e, p], y, n_cand, hand.finger_breadth_m, config.mu))
     ok = width_ok & grip_ok
 
     on_top = height[p] >= top[e] - config.contact_band_m

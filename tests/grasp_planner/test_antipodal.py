@@ -4,24 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.grasp_planner.antipodal import ObservedScene, SamplerConfig, sample_grasps
+from services.grasp_planner.antipodal import SamplerConfig, sample_grasps
 from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, voxel_downsample
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners, points_in_boxes
-from services.grasp_planner.planning import plan_grasps
 from services.grasp_planner.synthetic import box_cloud, cylinder_cloud
-from tests.grasp_planner.conftest import TABLE
-
-
-def scene_of(cloud, obstacles=None, table=TABLE) -> ObservedScene:
-    return ObservedScene(cloud.points.astype(float), cloud.normals.astype(float), cloud.camera_position,
-                         np.zeros((0, 3)) if obstacles is None else obstacles,
-                         None if table is None else table[0], 0.0 if table is None else table[1])
-
-
-def plan_without_human(cloud, scorer, kin, **kw):
-    n = len(cloud.points)
-    return plan_grasps(cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool),
-                       cloud.camera_position, scorer=scorer, table=TABLE, kin=kin, **kw)
+from tests.grasp_planner.conftest import plan_without_human, scene_of
 
 
 def test_box_is_grasped_across_its_narrow_side(scorer, kin):
