@@ -45,7 +45,7 @@ TEST_SEED, EXEMPLAR_SEED = 50_000, 90_000
 @dataclass(frozen=True)
 class EvalSettings:
     shapes_per_class: int = 2
-    views_per_shape: int = 4
+    views_per_shape: int = 3
     n_points: int = 2000
     classes: tuple[str, ...] | None = None  # None: every generator class
     real: bool = True
@@ -247,7 +247,9 @@ def run_case(case: Case, transferers: dict[str, Transferer], settings: EvalSetti
     records = []
     truth_part = case.query.part_names.index(case.query_human)
     extent = float(np.linalg.norm(case.query.vertices.max(0) - case.query.vertices.min(0)))
-    conditions = ["aligned", "rotated"] + (["canonical"] if case.canonical and case.dataset == "procedural" else [])
+    # canonical frames are shared within a class (elongated tools also share one across classes, mugs
+    # and bottles stand upright), so the canonical condition is only meaningful class-matched
+    conditions = ["aligned", "rotated"] + (["canonical"] if case.canonical and case.kind == "matched" else [])
     for view in range(settings.views_per_shape):
         points, nearest, eye = render_partial(case.query, rng, settings.n_points)
         labels = case.query.part_labels[nearest]
@@ -380,12 +382,14 @@ def available_models(models_dir: Path) -> dict[str, Path]:
 
 
 def evaluate(settings: EvalSettings, models: dict[str, Path], data_dir: Path | None,
-             cache_dir: Path | None = None, progress=None) -> tuple[dict, list[dict]]:
-    """Run every case; returns ``(summary with meta, records)``."""
+             cache_root: Path | None = None, progress=None) -> tuple[dict, list[dict]]:
+    """Run every case; returns ``(summary with meta, records)``. ``cache_root`` keeps generated
+    shapes (``shapes/``) and operators (``operators/``)."""
     started = time.monotonic()
-    transferers = {f: Transferer(p, cache_dir=cache_dir) for f, p in models.items()}
-    transferers["-"] = Transferer(None, cache_dir=cache_dir)
-    cases = list(procedural_cases(settings))
+    ops_cache = None if cache_root is None else cache_root / "operators"
+    transferers = {f: Transferer(p, cache_dir=ops_cache) for f, p in models.items()}
+    transferers["-"] = Transferer(None, cache_dir=ops_cache)
+    cases = list(procedural_cases(settings, cache_root))
     if settings.real and data_dir is not None and (data_dir / "manifest.json").exists():
         cases += list(real_cases(data_dir, settings))
     rng = np.random.default_rng(settings.seed)

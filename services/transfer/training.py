@@ -79,7 +79,7 @@ class TrainConfig:
 CONFIGS: dict[str, TrainConfig] = {
     # finishes on 2 contended CPU cores in well under an hour
     "small": TrainConfig(name="small", meshes_per_class=10, n_vertices=800, k_eig=64, k_fm=40,
-                         iterations=2000, batch_pairs=2, lr=5e-4, dropout=0.1, views_per_shape=3),
+                         iterations=1000, batch_pairs=1, lr=5e-4, dropout=0.1, views_per_shape=3, val_every=200),
     # the paper's scale (225 meshes, 200 eigenpairs, batch 32); for a GPU
     "paper": TrainConfig(name="paper", meshes_per_class=28, n_vertices=1500, k_eig=200, k_fm=80,
                          iterations=20000, batch_pairs=32, lr=1e-4, views_per_shape=6, val_every=1000),
@@ -301,16 +301,17 @@ class Trainer:
             xyz.append(float((x.shape.part_labels[nn_xyz.numpy()] == truth).mean()))
         return {"val_accuracy": float(np.mean(net)), "val_accuracy_xyz": float(np.mean(xyz))}
 
-    def state(self, iteration: int, best: dict) -> dict:
+    def state(self, iteration: int, best: dict, history: list[dict]) -> dict:
         return {"iteration": iteration, "model": self.model.state_dict(), "optimiser": self.optimiser.state_dict(),
-                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "best": best}
+                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "best": best,
+                "history": history}
 
-    def load_state(self, blob: dict) -> tuple[int, dict]:
+    def load_state(self, blob: dict) -> tuple[int, dict, list[dict]]:
         self.model.load_state_dict(blob["model"])
         self.optimiser.load_state_dict(blob["optimiser"])
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
-        return int(blob["iteration"]), blob["best"]
+        return int(blob["iteration"]), blob["best"], list(blob.get("history", []))
 
 
 def arch_of(config: TrainConfig) -> dict:
@@ -354,15 +355,14 @@ def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = F
         raise ValueError("every class needs at least two training meshes")
 
     trainer = Trainer(config, seed)
-    start, best = 0, {"val_accuracy": -1.0}
+    start, best, history = 0, {"val_accuracy": -1.0}, []
     checkpoint_dir = checkpoint_dir or out_dir
     checkpoint_dir.mkdir(parents=True, exist_ok=True)
     ckpt = checkpoint_dir / "checkpoint.pt"
     if resume and ckpt.exists():
-        start, best = trainer.load_state(torch.load(ckpt, weights_only=False))
+        start, best, history = trainer.load_state(torch.load(ckpt, weights_only=False))
         log.info("resumed at iteration %d", start)
     weights = out_dir / f"transfer_{config.input_type}.pt"
-    history: list[dict[str, float]] = []
     for it in range(start, config.iterations):
         pairs = []
         for _ in range(config.batch_pairs):
@@ -376,7 +376,7 @@ def train(config: TrainConfig, out_dir: Path, *, seed: int = 0, resume: bool = F
             if losses["val_accuracy"] > best["val_accuracy"]:
                 best = {"iteration": it + 1, **losses}
                 save_weights(weights, trainer.model, arch_of(config))
-            torch.save(trainer.state(it + 1, best), ckpt)
+            torch.save(trainer.state(it + 1, best, history), ckpt)
         if progress is not None:
             progress(it + 1, config.iterations, losses)
     meta = {
