@@ -361,7 +361,7 @@ def ladle(rng: np.random.Generator) -> Blueprint:
 
 
 def toothbrush(rng: np.random.Generator) -> Blueprint:
-    lh = _u(rng, 0.12, 0.15)
+    lh = _u(rng, 0.13, 0.155)
     hw, ht = _u(rng, 0.005, 0.007), _u(rng, 0.003, 0.0045)
     handle = S.plate([0.0, 0.5 * lh, 0.85 * lh, lh + 0.003], [hw * 0.9, hw, 0.0032, 0.0038], [ht, ht, 0.0022, 0.0022],
                      thickness_offset_m=[0.0, 0.0, 0.0015, 0.003], rounding_m=0.0015)
