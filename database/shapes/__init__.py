@@ -38,7 +38,7 @@ from database.shapes.mesh import MeshCheck, check_mesh
 log = logging.getLogger(__name__)
 
 #: Bumped whenever a (class, seed) pair would give a different mesh: key caches on it.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 #: The paper's eight training classes.
 TRAIN_CLASSES: tuple[str, ...] = ("mug", "hammer", "pan", "knife", "screwdriver", "scissors", "spoon", "flashlight")

@@ -108,10 +108,16 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """Quadric edge-collapse decimation (open3d) to about ``target_faces``, then cleanup of
-    degenerate faces and unreferenced vertices."""
+    degenerate faces and unreferenced vertices.
+
+    The vertices are first jittered by a deterministic 1e-4 of the mean edge length: exactly
+    coplanar grid-aligned patches (flat pan bottoms, blades) make ties that slow open3d's collapse
+    queue by 10x."""
     import open3d as o3d
 
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces))
+    edge = np.linalg.norm(vertices[faces[:, 0]] - vertices[faces[:, 1]], axis=1).mean()
+    jittered = vertices + np.random.default_rng(0).normal(0.0, 1e-4 * edge, vertices.shape)
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(jittered), o3d.utility.Vector3iVector(faces))
     mesh = mesh.simplify_quadric_decimation(int(target_faces))
     mesh.remove_degenerate_triangles()
     mesh.remove_duplicated_triangles()
