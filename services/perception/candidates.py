@@ -116,11 +116,14 @@ def summarise(view: FrameView, rows: np.ndarray, plane: SupportPlane | None, ind
                      bbox_xyxy=[int(cc.min()), int(rr.min()), int(cc.max()) + 1, int(rr.max()) + 1])
 
 
-def _outside_penalty(value: float, bounds: tuple[float, float]) -> float:
-    """0 inside ``bounds``, else the number of factors of two ``value`` lies outside them."""
+def range_penalty(value: float, bounds: tuple[float, float]) -> float:
+    """How far ``value`` is from the typical ``bounds`` (lo, hi): 0 at their geometric middle,
+    rising to 0.5 at either bound, then one more per factor of two beyond it."""
     lo, hi = bounds
-    value = max(value, 1e-6)
-    return float(np.log2(lo / value)) if value < lo else float(np.log2(value / hi)) if value > hi else 0.0
+    middle = np.sqrt(lo * hi)
+    half_width = np.log2(hi / middle)
+    distance = abs(float(np.log2(max(value, 1e-6) / middle)))
+    return 0.5 * distance / half_width if distance <= half_width else 0.5 + distance - half_width
 
 
 @dataclass(frozen=True)
@@ -136,10 +139,11 @@ class Choice:
 def choose(candidates: list[Candidate], object_name: str, task_text: str = "") -> Choice:
     """Pick the candidate that best fits the query's size, shape and colour cues.
 
-    Each cue the query allows (a known class for its extents, a colour word in the name or
-    task) adds to a candidate's score (minus two per factor of two a length or width lies outside
-    the class's range, minus one for the thickness); ties go to the larger cluster. When no cue applies
-    or the best two are within :data:`AMBIGUITY_MARGIN`, the choice is marked ambiguous.
+    Each cue the query allows adds to a candidate's score: a known class, minus
+    :func:`range_penalty` of its length and width (twice) and thickness against the class's
+    typical extents; a colour word in the name or task, plus or minus two. Ties go to the larger
+    cluster. When no cue applies or the best two are within :data:`AMBIGUITY_MARGIN`, the choice
+    is marked ambiguous.
     """
     if not candidates:
         raise ValueError("no candidates to choose from")
@@ -152,9 +156,9 @@ def choose(candidates: list[Candidate], object_name: str, task_text: str = "") -
         score = 0.0
         if prior is not None:
             length, width, thickness = sorted((c.length_m, c.width_m, c.height_m), reverse=True)
-            score -= 2.0 * _outside_penalty(length, prior[1].length_m)
-            score -= 2.0 * _outside_penalty(width, prior[1].width_m)
-            score -= 1.0 * _outside_penalty(thickness, prior[1].thickness_m)
+            score -= 2.0 * range_penalty(length, prior[1].length_m)
+            score -= 2.0 * range_penalty(width, prior[1].width_m)
+            score -= 1.0 * range_penalty(thickness, prior[1].thickness_m)
         if colours:
             score += 2.0 if c.colour_name in colours else -2.0
         scores.append(score)
