@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.candidates import choose, colour_name, shape_prior
+from services.perception.candidates import choose, colour_name, range_penalty, shape_prior
 from shared.wire.perception import Candidate
 
 
@@ -55,3 +55,11 @@ def test_no_cue_picks_the_largest_and_says_so():
 def test_single_candidate_is_not_ambiguous():
     choice = choose([MUG], "gizmo")
     assert choice.chosen == 0 and not choice.ambiguous and "only" in choice.reason
+
+
+def test_range_penalty_known_values():
+    assert range_penalty(0.1, (0.05, 0.2)) == pytest.approx(0.0)  # the geometric middle
+    assert range_penalty(0.2, (0.05, 0.2)) == pytest.approx(0.5)
+    assert range_penalty(0.05, (0.05, 0.2)) == pytest.approx(0.5)
+    assert range_penalty(0.4, (0.05, 0.2)) == pytest.approx(1.5)  # a factor of two beyond
+    assert range_penalty(0.0, (0.05, 0.2)) > 10
