@@ -73,10 +73,7 @@ async def _reason(args: argparse.Namespace) -> int:
     from shared.settings import load_settings
     from shared.wire.reasoner import MatchRequest, TaskRequest
 
-    overrides = {"provider": args.provider, "model": args.model, "base_url": args.base_url}
-    settings = load_settings(ReasonerSettings)  # (its ``model`` parameter would swallow ours)
-    settings = ReasonerSettings.model_validate({**settings.model_dump(),
-                                                **{k: v for k, v in overrides.items() if v is not None}})
+    settings = load_settings(ReasonerSettings, provider=args.provider, model=args.model, base_url=args.base_url)
     reasoner = Reasoner.from_settings(settings)
     replies = []
     try:

@@ -98,12 +98,13 @@ class LocalStack:
                 proc.wait(5)
 
 
-async def open_client(endpoint: str, robot: str = "r1", *, wait_s: float = 0.0):
-    """A client session on the router at ``endpoint``, retrying for ``wait_s`` (a router process
-    that was just started may not listen yet)."""
+async def open_client(endpoint: str | None, robot: str = "r1", *, wait_s: float = 0.0, config: str | None = None):
+    """A client session on the router at ``endpoint`` (or the one ``config`` names: TLS sites),
+    retrying for ``wait_s`` (a router process that was just started may not listen yet)."""
     from shared.bus import Bus
 
-    settings = load_settings(BusSettings, mode="client", connect=[endpoint], robot=robot, connect_timeout_s=3.0)
+    settings = load_settings(BusSettings, mode="client", connect=[endpoint] if endpoint else None, robot=robot,
+                             zenoh_config=config, connect_timeout_s=3.0)
     deadline = time.monotonic() + wait_s
     while True:
         try:
@@ -143,6 +144,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     stack.start()
+    detached = False
     try:
         status = asyncio.run(stack.wait_healthy(args.timeout))
         print(f"local stack up on {args.endpoint}: " + ", ".join(f"{k} {v}" for k, v in status.items()))
@@ -151,6 +153,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             state_file().write_text(json.dumps({"endpoint": args.endpoint, "robot": args.robot,
                                                 "pids": {n: p.pid for n, p in stack.processes.items()}}))
             print(f"detached; stop with `aft-handover down` (state in {state_file()})")
+            detached = True
             return 0
         print("Ctrl-C stops it")
         while not stop["now"]:
@@ -164,7 +167,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     finally:
-        if not args.detach or stop["now"]:
+        if not detached:  # also when start failed in --detach mode: leave nothing behind
             stack.stop()
 
 
@@ -184,10 +187,11 @@ def cmd_down(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     async def run() -> tuple[list[tuple[str, str]], dict[str, str]]:
+        endpoint = args.endpoint or (None if args.config else LOCAL_ENDPOINT)
         try:
-            bus = await open_client(args.endpoint, args.robot)
+            bus = await open_client(endpoint, args.robot, config=args.config)
         except Exception as exc:
-            raise SystemExit(f"cannot reach the bus at {args.endpoint}: {exc}") from None
+            raise SystemExit(f"cannot reach the bus at {endpoint or args.config}: {exc}") from None
         async with bus:
             alive = await bus.alive(timeout_s=args.timeout)
             status = await health_of(bus, SERVICES)
@@ -208,7 +212,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     from shared.bus import Bus
 
-    settings = load_settings(BusSettings, mode="router", listen=args.listen or [LOCAL_ENDPOINT],
+    default_listen = None if args.config else [LOCAL_ENDPOINT]  # a config file names its own endpoints
+    settings = load_settings(BusSettings, mode="router", listen=args.listen or default_listen,
                              connect=args.connect, zenoh_config=args.config)
 
     async def run() -> None:
@@ -218,7 +223,8 @@ def cmd_router(args: argparse.Namespace) -> int:
             loop.add_signal_handler(sig, stop.set)
         async with await Bus.open(settings, name="router"):
             log.info("zenoh router listening on %s", settings.listen)
-            print(f"router listening on {', '.join(settings.listen or [])}", flush=True)
+            listen = settings.listen or json.loads(settings.to_zenoh().get_json("listen/endpoints") or "[]")
+            print(f"router listening on {', '.join(map(str, listen))}", flush=True)
             await stop.wait()
 
     asyncio.run(run())
@@ -248,7 +254,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_down)
 
     p = sub.add_parser("status", help="which services are alive (liveliness) and healthy")
-    bus_flags(p)
+    p.add_argument("--endpoint", default=os.environ.get("AFT_ENDPOINT"),
+                   help=f"router endpoint (AFT_ENDPOINT; default {LOCAL_ENDPOINT}, or the --config file's)")
+    p.add_argument("--config", "-c", default=os.environ.get("AFT_ZENOH_CONFIG"),
+                   help="zenoh JSON5 client config, e.g. deploy/onboard-tls.json5 (AFT_ZENOH_CONFIG)")
+    p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
     p.add_argument("--timeout", type=float, default=1.0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_status)

@@ -39,8 +39,11 @@ def _parse_env(raw: str, annotation: Any) -> Any:
     return raw
 
 
-def load_settings(model: type[S], env: dict[str, str] | None = None, **overrides: Any) -> S:
-    """Build ``model`` from its defaults, the environment and ``overrides`` (``None`` = not given)."""
+def load_settings(model: type[S], env: dict[str, str] | None = None, /, **overrides: Any) -> S:
+    """Build ``model`` from its defaults, the environment and ``overrides`` (``None`` = not given).
+
+    ``model`` and ``env`` are positional-only so that settings fields of those names can be overridden.
+    """
     env = os.environ if env is None else env
     values: dict[str, Any] = {}
     for name, info in model.model_fields.items():
@@ -56,7 +59,8 @@ class BusSettings(EnvSettings):
     ``AFT_LISTEN``, ``AFT_ZENOH_CONFIG``, ``AFT_INSTANCE``, ``AFT_MULTICAST``."""
 
     robot: str = Field(default="r1", pattern=r"^[A-Za-z0-9_\-]+$")
-    mode: Literal["peer", "client", "router"] = "peer"
+    #: zenoh mode; ``None`` keeps the config file's (``peer`` without a file).
+    mode: Literal["peer", "client", "router"] | None = None
     #: Endpoints to dial; ``None`` keeps the config file's (or the local default).
     connect: list[str] | None = None
     #: Endpoints to listen on; ``None`` keeps the config file's (or the mode's local default).
@@ -69,22 +73,37 @@ class BusSettings(EnvSettings):
 
     def zenoh_config_json(self) -> dict[str, Any]:
         """The config keys this process sets on top of the file, as path -> JSON value."""
-        keys: dict[str, Any] = {"mode": self.mode, "scouting/multicast/enabled": self.multicast}
+        keys: dict[str, Any] = {"scouting/multicast/enabled": self.multicast}
+        mode = self.effective_mode()
+        if self.mode is not None or self.zenoh_config is None:
+            keys["mode"] = mode
         connect = self.connect
         listen = self.listen
         if self.zenoh_config is None:
-            connect = ["tcp/127.0.0.1:7447"] if connect is None and self.mode != "router" else connect
+            connect = ["tcp/127.0.0.1:7447"] if connect is None and mode != "router" else connect
             if listen is None:
-                listen = {"router": ["tcp/127.0.0.1:7447"], "peer": ["tcp/127.0.0.1:0"], "client": []}[self.mode]
+                listen = {"router": ["tcp/127.0.0.1:7447"], "peer": ["tcp/127.0.0.1:0"], "client": []}[mode]
         if connect is not None:
             keys["connect/endpoints"] = connect
         if listen is not None:
             keys["listen/endpoints"] = listen
-        if self.mode == "client":
+        if mode == "client" and (self.zenoh_config is None or self.mode is not None):
             # keep retrying the router instead of failing at open; the service decides when to give up
             keys["connect/timeout_ms"] = {"client": int(self.connect_timeout_s * 1000)}
             keys["connect/exit_on_failure"] = {"client": False}
         return keys
+
+    def effective_mode(self) -> str:
+        """The mode this process runs in: the explicit one, else the config file's, else ``peer``."""
+        if self.mode is not None:
+            return self.mode
+        if self.zenoh_config is not None:
+            import zenoh
+
+            mode = json.loads(zenoh.Config.from_file(str(self.zenoh_config)).get_json("mode") or "null")
+            if mode in ("peer", "client", "router"):
+                return mode
+        return "peer"
 
     def to_zenoh(self) -> Any:
         """A ``zenoh.Config`` (imported lazily so settings stay importable without zenoh)."""

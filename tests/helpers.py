@@ -81,7 +81,8 @@ async def running(service_cls: type[Service], bus_settings: BusSettings,
 
 def spawn(module: str, bus: BusSettings, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
     """Start ``python -m <module>`` as its own process on the given bus settings."""
-    cmd = [sys.executable, "-m", module, "--mode", bus.mode, "--robot", bus.robot, "--instance", bus.instance]
+    cmd = [sys.executable, "-m", module, "--mode", bus.effective_mode(), "--robot", bus.robot,
+           "--instance", bus.instance]
     for ep in bus.connect or []:
         cmd += ["--connect", ep]
     for ep in bus.listen or []:
@@ -99,3 +100,14 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 15.0) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
     return proc.wait(timeout_s)
+
+
+async def wait_alive(bus: Bus, ok, service: str = "*", timeout_s: float = 10.0) -> bool:
+    """Ask liveliness until ``ok(alive)`` holds: a token declared just now may reach the router
+    after the service's queryables do, later still on a loaded machine."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if ok(await bus.alive(service, timeout_s=2.0)):
+            return True
+        await asyncio.sleep(0.1)
+    return False

@@ -20,7 +20,7 @@ from shared.channels import BENCH_ECHO
 from shared.messages import ErrorCode, array_to_wire
 from shared.settings import BusSettings, free_port
 from shared.wire.common import Echo
-from tests.helpers import REPO, endpoint, router
+from tests.helpers import REPO, endpoint, router, wait_alive
 from tests.procs.echo_server import FAIL, SLOW, SMALL, Sleep
 
 TOPOLOGIES = ["peer-to-peer", "router"]
@@ -156,7 +156,7 @@ async def test_liveliness_appears_and_disappears_on_sigkill(kind):
                 break
             await asyncio.sleep(0.05)
         assert (True, "bench", "echo1") in events
-        assert await poll_alive(bus, lambda alive: ("bench", "echo1") in alive)
+        assert await wait_alive(bus, lambda alive: ("bench", "echo1") in alive, "bench")
         server.send_signal(signal.SIGKILL)
         server.wait(5)
         for _ in range(200):
@@ -164,17 +164,9 @@ async def test_liveliness_appears_and_disappears_on_sigkill(kind):
                 break
             await asyncio.sleep(0.05)
         assert (False, "bench", "echo1") in events
-        assert await poll_alive(bus, lambda alive: alive == [])
+        assert await wait_alive(bus, lambda alive: alive == [], "bench")
 
 
-async def poll_alive(bus: Bus, ok, timeout_s: float = 10.0) -> bool:
-    """Ask liveliness until ``ok(alive)`` holds (a loaded machine may answer a query late)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if ok(await bus.alive("bench", timeout_s=2.0)):
-            return True
-        await asyncio.sleep(0.1)
-    return False
 
 
 async def test_server_process_stops_cleanly_on_sigterm():
@@ -194,7 +186,7 @@ async def test_calls_spread_over_replicas_and_survive_one_dying():
                 assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
             async with await Bus.open(BusSettings(mode="client", connect=[ep]), "t") as bus:
                 await wait_for_key(bus)
-                assert await poll_alive(bus, lambda alive: len(alive) == 2)
+                assert await wait_alive(bus, lambda alive: len(alive) == 2, "bench")
                 answered_by: list[str] = []
                 original = bus.request_raw
 
