@@ -63,11 +63,13 @@ class PipelineError(Exception):
 @dataclass
 class HandoverSpot:
     """Where the person is. Fixed base: ``position`` (3,) of the handover and the base -> person
-    ``axis``; legged: the detected ``palm`` position (3,)."""
+    ``axis``; legged: the detected ``palm`` position (3,) and the current end-effector pose
+    ``ee_pose`` (4, 4), which is also the legged platform's grasp feasibility reference."""
 
     position: np.ndarray | None = None
     axis: np.ndarray | None = None
     palm: np.ndarray | None = None
+    ee_pose: np.ndarray | None = None
     platform: str = "fixed"
 
 
@@ -181,14 +183,14 @@ class Pipeline:
         grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp", PlanGraspRequest(
             points=segment.points_world, normals=segment.normals_world, human_heat=transfer.human_heat,
             human_area=transfer.human_area, camera_position=segment.camera_position_world, table=table,
-            platform=spot.platform), timings)
+            platform=spot.platform, current_ee_pose=spot.ee_pose), timings)
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
         handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=transfer.human_area, platform=spot.platform, handover_position=spot.position,
-            person_axis=spot.axis, palm_position=spot.palm,
+            person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
             q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings)
