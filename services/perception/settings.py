@@ -14,8 +14,7 @@ class PerceptionSettings(EnvSettings):
 
     ``min_object_points``: an object cloud with fewer valid pixels is ``CLOUD_TOO_SMALL``.
     ``cluster_voxel_m``: voxel edge of the depth segmenter's clustering (gaps wider than this split
-    objects). ``langsam_checkpoint``: a local SAM 2 checkpoint for the ``langsam`` segmenter
-    (``None``: the ``lang_sam`` package's own cache, offline only).
+    objects). ``langsam_checkpoint``: the local SAM 2 checkpoint the ``langsam`` segmenter needs.
     """
 
     ENV_PREFIX = "AFT_PERCEPTION_"

@@ -1,9 +1,10 @@
 """The ``langsam`` segmenter: an adapter for LangSAM (GroundingDINO boxes + SAM 2 masks from text).
 
-It loads only where the ``lang_sam`` package and its weights are present locally (it never
-downloads: the Hugging Face hub is put offline); otherwise creating it raises
-``SEGMENTER_UNAVAILABLE`` with what is missing. Each detected mask is cleaned of table pixels
-(by the support plane) and of stray pixels (largest 3-D cluster); the most confident one wins.
+It loads only where the ``lang_sam`` package and its weights are present locally: a SAM 2
+checkpoint file named by ``AFT_PERCEPTION_LANGSAM_CHECKPOINT`` and GroundingDINO in the Hugging
+Face cache (the hub is put offline, so nothing is downloaded); otherwise creating it raises
+``SEGMENTER_UNAVAILABLE`` saying what is missing. Each detected mask is cleaned by
+:func:`clean_mask_rows` (table and bleed removed in 3-D); the most confident one wins.
 """
 
 from __future__ import annotations
@@ -45,15 +46,15 @@ class LangSamSegmenter:
             raise _unavailable("the langsam segmenter needs the lang_sam package "
                                "(pip install lang-sam) and its weights in the local cache")
         checkpoint = settings.langsam_checkpoint
-        if checkpoint is not None and not checkpoint.is_file():
-            raise _unavailable(f"LangSAM checkpoint {checkpoint} (AFT_PERCEPTION_LANGSAM_CHECKPOINT) not found")
+        if checkpoint is None or not checkpoint.is_file():
+            raise _unavailable(f"the langsam segmenter needs a local SAM 2 checkpoint: "
+                               f"AFT_PERCEPTION_LANGSAM_CHECKPOINT is {checkpoint or 'not set'}")
         os.environ["HF_HUB_OFFLINE"] = "1"
         os.environ["TRANSFORMERS_OFFLINE"] = "1"
         try:
             from lang_sam import LangSAM
 
-            self.model: Any = LangSAM(sam_type=settings.langsam_sam_type,
-                                      ckpt_path=None if checkpoint is None else str(checkpoint))
+            self.model: Any = LangSAM(sam_type=settings.langsam_sam_type, ckpt_path=str(checkpoint))
         except Exception as exc:  # missing weights surface as many exception types
             raise _unavailable(f"LangSAM could not load its weights offline: {type(exc).__name__}: {exc}") from exc
         log.info("LangSAM %s loaded", settings.langsam_sam_type)
