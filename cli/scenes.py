@@ -28,6 +28,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ls.set_defaults(func=cmd_list)
     b = sub.add_parser("build", help="re-render the bundled demo scenes into database/scenes/")
     b.set_defaults(func=cmd_build)
+    bench = sub.add_parser("bench", help="time mesh generation per class and scene rendering")
+    bench.add_argument("--classes", nargs="+", default=None, help="default: every class")
+    bench.add_argument("--repeats", type=int, default=3)
+    bench.add_argument("--json", action="store_true")
+    bench.set_defaults(func=cmd_bench)
 
 
 def _describe(scene, label: str) -> None:
@@ -94,6 +99,47 @@ def cmd_list(args: argparse.Namespace) -> int:
 
     for s in bundled_scenes():
         print(f"{s.name:<20} target {s.target:<12} task {s.task!r:<20} objects {', '.join(s.objects)}")
+    return 0
+
+
+def _timed(fn) -> tuple[float, float]:
+    """(wall ms, CPU ms of this process) of one call; CPU says more on a shared machine."""
+    import time
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return 1000 * (time.perf_counter() - wall), 1000 * (time.process_time() - cpu)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from database.render import place_on_table, render, sample_camera_pose
+    from database.shapes import CLASSES, generate
+
+    classes = args.classes or list(CLASSES)
+    unknown = [c for c in classes if c not in CLASSES]
+    if unknown or args.repeats < 1:
+        print(f"error: unknown class {', '.join(unknown)}" if unknown else "error: --repeats >= 1", file=sys.stderr)
+        return 2
+    report: dict = {"generate_ms": {}, "repeats": args.repeats}
+    for c in classes:
+        times = np.array([_timed(lambda c=c, i=i: generate(c, i)) for i in range(args.repeats)])
+        report["generate_ms"][c] = {"wall_p50": float(np.median(times[:, 0])), "cpu_p50": float(np.median(times[:, 1]))}
+    objects = place_on_table([generate(classes[0], 0)], np.random.default_rng(0))
+    pose = sample_camera_pose(np.random.default_rng(0), objects[0].T_world_object[:3, 3])
+    times = np.array([_timed(lambda i=i: render(objects, pose, seed=i)) for i in range(args.repeats)])
+    report["render_640x480_ms"] = {"wall_p50": float(np.median(times[:, 0])), "cpu_p50": float(np.median(times[:, 1]))}
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{'generate':<14} {'wall ms':>9} {'cpu ms':>9}   (median of {args.repeats} seeds)")
+    for c, t in report["generate_ms"].items():
+        print(f"{c:<14} {t['wall_p50']:>9.0f} {t['cpu_p50']:>9.0f}")
+    r = report["render_640x480_ms"]
+    print(f"{'render 640x480':<14} {r['wall_p50']:>9.0f} {r['cpu_p50']:>9.0f}   (one {classes[0]}, sensor effects on)")
     return 0
 
 

@@ -64,3 +64,10 @@ def test_scenes_show_refuses_a_bad_file(tmp_path, capsys):
     assert main(["scenes", "show", str(bad)]) == 2
     assert "no valid pixel" in capsys.readouterr().err
     assert main(["scenes", "show", "spoon_table"]) == 0
+
+
+def test_scenes_bench_reports_times(capsys):
+    assert main(["scenes", "bench", "--classes", "toothbrush", "--repeats", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["generate_ms"]["toothbrush"]["cpu_p50"] > 0
+    assert report["render_640x480_ms"]["wall_p50"] > 0
