@@ -16,7 +16,8 @@ Conventions, used by every module here and by ``shared.wire.planner``:
   acceleration limits from the Franka datasheet (:mod:`.kinematics`).
 
 Modules: :mod:`.gripper` (Franka hand boxes), :mod:`.cloud` (voxels, FPS, z-buffer),
-:mod:`.antipodal` (candidates), :mod:`.scorers` (quality: analytic default, plug-in slot),
+:mod:`.antipodal` (edge candidates and the hand tests), :mod:`.topdown` (top-down candidates on
+thin parts lying flat), :mod:`.scorers` (quality: analytic default, plug-in slot),
 :mod:`.selection` (Eq. 1, NMS), :mod:`.kinematics` (pinocchio FK/IK), :mod:`.planning`
 (``plan_grasps``), :mod:`.handover`, :mod:`.trajectory` (toppra), :mod:`.checks` (coded input
 errors), :mod:`.synthetic` (primitive clouds), :mod:`.bench`, :mod:`.service`.

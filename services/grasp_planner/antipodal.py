@@ -27,6 +27,12 @@ order (the first failure is what it is counted under):
 - ``table``: a corner of a finger or the palm below the table plane + clearance;
 - ``occlusion``: the contact-side finger or the palm lies behind an observed surface as seen from the
   camera (unknown space). The far finger is exempt: it is normally hidden behind the object.
+
+:func:`sample_grasps` adds, at the same approach points, the top-down candidates of :mod:`.topdown`
+(thin parts lying flat, whose side faces are barely seen): their width and grip tests are counted
+under ``width`` and ``friction``, then the same collision and table tests apply (the table with
+``tip_clearance_m``), and the occlusion test to the palm (their width already covers what the part
+may hide).
 """
 
 from __future__ import annotations

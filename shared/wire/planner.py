@@ -97,8 +97,9 @@ class PlanGraspRequest(WireModel):
 
 
 class GraspCounts(WireModel):
-    """What happened to the sampled candidates. ``n_rejected`` keys: width, friction, collision,
-    table, occlusion (a candidate counts under the first test it fails). ``n_ranked``: candidates
+    """What happened to the sampled candidates (the edges and two top-down candidates per approach
+    point). ``n_rejected`` keys: approach, width, friction, collision, table, occlusion (a candidate
+    counts under the first test it fails). ``n_ranked``: candidates
     that passed every geometric test; ``n_ik_checked`` of them were checked for reachability (in
     order of J, until ``top_k`` were found) and ``n_unreachable`` of those were dropped."""
 
