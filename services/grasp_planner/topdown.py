@@ -6,14 +6,16 @@ above: its normals point up and its side faces are barely observed, so the edge 
 such a part by coming straight down and closing across its narrow width with the fingertips near
 the table. Per approach point p (the sampler's farthest-point samples):
 
-- **yaw**: the principal direction of the object points within ``radius_m`` of p in the table plane
+- **yaw**: the principal direction of the object points within ``top_down_radius_m`` of p in the table plane
   (2-D PCA) is the part's local axis; the hand closes across it (y perpendicular to the axis) and,
   as a second candidate, along it (short stubs, ends); z points down the table normal;
 - **width**: the piece of points in the finger slab (``|x| < breadth / 2``, any height) that holds
-  p's projection, cut at the first gap wider than ``gap_m`` along y, spans ``[lo, hi]``; the hand
-  is centred on it and opens ``hi - lo + 2 x margin``. This is the extent of the seen top surface,
-  so unseen side faces do not matter; where the far side of a tall object is hidden, the hand
-  checks of the sampler reject the far finger lying behind an observed surface;
+  p's projection, cut at the first gap wider than ``gap_m`` along y, spans ``[lo, hi]`` as seen
+  from above, so unseen side faces do not matter. Beyond a far edge the part may run on unseen,
+  but only within the shadow that edge casts from the camera down to the fingertips' height
+  (anything farther out would be in view): ``[lo, hi]`` is widened by it, and the hand is centred
+  on the result and opens it + 2 x margin. A tall object's hidden back casts a long shadow and gets
+  no top-down grasp;
 - **depth**: the fingertips go ``max_depth_m`` below the piece's top, but no lower than
   ``tip_clearance_m`` above the table;
 - **grip** (counted under ``friction``): the piece rises at least ``min_grip_m`` above the
@@ -126,7 +128,10 @@ def unseen_extent_m(edge: np.ndarray, outward: np.ndarray, camera: np.ndarray, u
     cam_above = camera @ up - top
     t = np.where(cam_above > 1e-6, (top - tip) / np.maximum(cam_above, 1e-6), np.inf)
     along = np.sum(ray * outward, axis=1)
-    return np.where(along > 0, t * along, 0.0)
+    extent = np.zeros(len(edge))
+    away = along > 0
+    extent[away] = t[away] * along[away]
+    return extent
 
 
 def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.ndarray, up: np.ndarray,
@@ -147,9 +152,8 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     rot = np.stack([np.cross(y_dir, z_dir), y_dir, z_dir], axis=2)
     n_cand = len(phi)
 
-    rel = points[None] - points[origin][:, None]  # (E, N, 3)
-    x_l = np.einsum("enk,ek->en", rel, rot[:, :, 0])
-    y_l = np.einsum("enk,ek->en", rel, y_dir)
+    x_l, y_l = (rot[:, :, k] @ points.T - np.sum(rot[:, :, k] * points[origin], axis=1)[:, None]
+                for k in range(2))  # (E, N) each, BLAS
     e, p = np.nonzero((np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m))
     e, p, y = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
     lo_seen = segment_reduce(np.minimum, y, e, n_cand, np.inf)
@@ -180,8 +184,8 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     mean_n = np.stack([np.bincount(e[on_top], normals[p[on_top], k], n_cand) for k in range(3)], axis=1)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
     base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
-    mid = np.where(ok, (lo + hi) / 2, 0.0)
-    centre = base + np.where(ok, tip + hand.tip_z_m, 0.0)[:, None] * up + mid[:, None] * y_dir
     idx = np.nonzero(ok)[0]
-    return TopDownCandidates(rot[idx], centre[idx], width[idx], mean_n[idx], edge_hi[idx], n_cand,
+    centre = (base[idx] + (tip[idx] + hand.tip_z_m)[:, None] * up
+              + ((lo[idx] + hi[idx]) / 2)[:, None] * y_dir[idx])
+    return TopDownCandidates(rot[idx], centre, width[idx], mean_n[idx], edge_hi[idx], n_cand,
                              int((~width_ok).sum()), int((width_ok & ~grip_ok).sum()))
