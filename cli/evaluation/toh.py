@@ -366,9 +366,13 @@ class Evaluator:
         self.buses = buses
         self.exemplars = exemplars
 
-    def _score(self, rt: RenderedTrial, grasp: Any, info: dict[str, Any]) -> Outcome:
-        """The chosen (first) grasp against the ground truth; ``good_in_top_k`` counts the planner's
-        other ranked grasps that would have passed (0: no grasp on offer left the part free)."""
+    def _score(self, rt: RenderedTrial, grasp: Any, info: dict[str, Any], segment: Any = None,
+               area: np.ndarray | None = None) -> Outcome:
+        """The chosen (first) grasp against the ground truth. ``good_in_top_k`` counts the planner's
+        ranked grasps that would have passed (0: none on offer left the part free); with the
+        predicted ``area`` (N,) on the ``segment``'s cloud, ``flagged_in_grasp`` / ``missed_in_grasp``
+        count the perceived points of the person's part inside the chosen closing region that the
+        area marked / missed."""
         if grasp is None or len(grasp.width_m) == 0:
             return Outcome(False, failure="grasp_planning: NO_GRASP", info={**info, "good_in_top_k": 0})
         counts = [closing_region_counts(np.asarray(T), float(w), rt.gt_points, rt.gt_human)
@@ -379,6 +383,11 @@ class Evaluator:
         T, width = np.asarray(grasp.T_world_grasp[0]), float(grasp.width_m[0])
         info = {**info, "grasp_centre_m": np.round(T[:3, 3], 4).tolist(), "width_m": round(width, 4),
                 "candidates": grasp.counts.n_ranked, "good_in_top_k": sum(is_success(*c) for c in counts)}
+        if segment is not None and area is not None:
+            human = rt.cloud_human(segment.pixel_index)
+            inside, flagged = closing_region_counts(T, width, np.asarray(segment.points_world)[human],
+                                                    np.asarray(area, bool)[human])
+            info.update(flagged_in_grasp=flagged, missed_in_grasp=inside - flagged)
         return Outcome(ok, n_object, n_human, failure, info)
 
     async def _plan(self, rt: RenderedTrial, segment: Any, heat: np.ndarray, area: np.ndarray,
@@ -391,7 +400,7 @@ class Evaluator:
                                                      grasp_request(segment, heat, area))
         except BusError as exc:
             return Outcome(False, failure=f"grasp_planning: {exc.code}", info=info)
-        return self._score(rt, grasp, info)
+        return self._score(rt, grasp, info, segment, area)
 
     async def _pipeline(self, rt: RenderedTrial, segment: Any, cloud_human: np.ndarray, bus: Any, task: str,
                         exemplars: list[Any] | None = None) -> tuple[Outcome, CaseBus]:
@@ -416,7 +425,8 @@ class Evaluator:
         grasp = r.get("plan_grasp")
         if grasp is None:
             return Outcome(False, failure=failure, info=info), case_bus
-        return self._score(rt, grasp, info), case_bus
+        area = r["transfer"].human_area if "transfer" in r else None
+        return self._score(rt, grasp, info, segment, area), case_bus
 
     async def run(self, rt: RenderedTrial) -> dict[str, Outcome]:
         """Every method on one rendered trial."""
@@ -467,22 +477,22 @@ class Evaluator:
 def failure_cause(ours: Outcome, part_reasoning: Outcome) -> str:
     """Why the full pipeline failed a trial, first cause first: a stage's error; grasp sampling (no
     grasp, or none of the planner's ranked grasps leaves the part free, so no affordance could have
-    helped); the reasoning (held part or its regions wrong); the transfer (reasoning right, the
-    transferred area misses the part); else grasp selection (a good grasp was on offer, Eq. 1 chose
-    another)."""
+    helped); the affordance missed where the grasp closed on the person's part (``reasoning`` when
+    the reasoner's own region labels miss the part too, else ``transfer``); grasp selection (the
+    area marked those points and Eq. 1 closed on them anyway); else the unseen side (the grasp
+    closed on a part of the person's part the camera did not see)."""
     if ours.success:
         return ""
     if ours.failure and "grasp_planning" not in ours.failure and ":" in ours.failure:
         return ours.failure.split(":")[0]
     if ours.info.get("good_in_top_k", 0) == 0:
         return "grasp sampling"
-    reasoning = part_reasoning.info.get("area", {})
-    if reasoning.get("recall", 0.0) < 0.5 or reasoning.get("precision", 0.0) < 0.5:
-        return "reasoning"
-    transfer = ours.info.get("area", {})
-    if transfer.get("recall", 0.0) < 0.5 or transfer.get("precision", 0.0) < 0.5:
-        return "transfer"
-    return "grasp selection"
+    if ours.info.get("missed_in_grasp", 0) > 0:
+        reasoning = part_reasoning.info.get("area", {})
+        return "reasoning" if reasoning.get("recall", 0.0) < 0.5 else "transfer"
+    if ours.info.get("flagged_in_grasp", 0) > 0:
+        return "grasp selection"
+    return "unseen side"
 
 
 # --------------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from cli.evaluation.toh import (
     area_scores,
     closing_region_box,
     closing_region_counts,
+    failure_cause,
     is_success,
     region_area,
     render_trial,
@@ -195,3 +196,20 @@ async def test_a_crashing_handler_becomes_a_coded_internal_error():
     with pytest.raises(RemoteError) as err:
         await CodedErrors(Crashing()).call(rpc("grasp-planner", "plan_grasp"), None)
     assert err.value.code == "INTERNAL" and "ValueError: cannot reshape" in err.value.message
+
+
+def test_failure_cause_names_the_first_stage_at_fault():
+    good_labels = Outcome(True, info={"area": {"precision": 0.9, "recall": 0.9}})
+    bad_labels = Outcome(True, info={"area": {"precision": 0.9, "recall": 0.1}})
+    touching = dict(good_in_top_k=2, missed_in_grasp=0, flagged_in_grasp=0)
+    assert failure_cause(Outcome(True), good_labels) == ""
+    assert failure_cause(Outcome(False, failure="task_reasoning: UNKNOWN_OBJECT_OR_TASK"), good_labels) \
+        == "task_reasoning"
+    assert failure_cause(Outcome(False, failure="grasp_planning: NO_GRASP"), good_labels) == "grasp sampling"
+    assert failure_cause(Outcome(False, 50, 5, info={**touching, "good_in_top_k": 0}), good_labels) == "grasp sampling"
+    missed = Outcome(False, 50, 5, info={**touching, "missed_in_grasp": 3})
+    assert failure_cause(missed, good_labels) == "transfer"
+    assert failure_cause(missed, bad_labels) == "reasoning"
+    assert failure_cause(Outcome(False, 50, 5, info={**touching, "flagged_in_grasp": 4}), good_labels) \
+        == "grasp selection"
+    assert failure_cause(Outcome(False, 50, 5, info=touching), good_labels) == "unseen side"
