@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from shared.scene import Scene
 
 #: Classes of the procedural generator (``database.shapes.CLASSES``) evaluated by default.
 SINGLE_CLASSES = ("mug", "hammer", "pan", "knife", "screwdriver", "scissors", "spoon", "flashlight", "bottle",
@@ -27,11 +31,12 @@ def _precision_recall(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, 
     return tp / max(float(predicted.sum()), 1.0), tp / max(float(truth.sum()), 1.0)
 
 
-def evaluate(seeds: range = range(10, 13), several_scenes: int = 14,
-             classes: tuple[str, ...] = SINGLE_CLASSES) -> dict[str, Any]:
+def evaluate(seeds: range = range(10, 13), several_scenes: int = 14, classes: tuple[str, ...] = SINGLE_CLASSES,
+             single_scene: Callable[[str, int], Scene] | None = None) -> dict[str, Any]:
     """Single-object mask precision/recall per class of ``classes`` over ``seeds``, and the pick
     rate over ``several_scenes`` three-object scenes (three of the first nine classes, drawn with
-    a fixed seed)."""
+    a fixed seed). ``single_scene(class, seed)`` renders a single-object scene (default
+    ``database.render.random_scene``)."""
     from scipy.spatial import cKDTree
 
     from database.render import place_on_table, random_scene, render, sample_camera_pose
@@ -53,7 +58,7 @@ def evaluate(seeds: range = range(10, 13), several_scenes: int = 14,
     single = []
     for object_class in classes:
         for seed in seeds:
-            scene = random_scene([object_class], seed)
+            scene = single_scene(object_class, seed) if single_scene else random_scene([object_class], seed)
             try:
                 p, r = _precision_recall(segment(scene, object_class).mask, scene.instance_ids == 1)
             except PerceptionError as exc:
