@@ -247,9 +247,8 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
 
 def bench_stages(repeats: int) -> dict:
     """Each heavy stage alone, in this process, on its standard input size."""
-    from services.perception.bench import bench_segment
-
     from services.grasp_planner.bench import bench_plan_grasp
+    from services.perception.bench import bench_segment
     from services.transfer.bench import bench_transfer
 
     return {"perception_640x480": bench_segment(repeats=repeats),
