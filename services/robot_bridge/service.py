@@ -14,9 +14,10 @@ import logging
 import uuid
 from dataclasses import fields
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 import numpy as np
+from pydantic import create_model
 
 from services.robot_bridge.drivers import make_drivers
 from services.robot_bridge.drivers.base import Drivers
@@ -45,8 +46,14 @@ log = logging.getLogger(__name__)
 KEEP_RUNS = 32
 
 
-class BridgeSettings(EnvSettings):
-    """Robot-bridge settings, env ``AFT_BRIDGE_<FIELD>`` (timeouts in s)."""
+#: The tree's retries and timeouts as settings fields, with TreeConfig's defaults (one source).
+_TreeSettings = create_model("_TreeSettings", **{  # type: ignore[call-overload]
+    f.name: (hint, f.default) for f in fields(TreeConfig) for hint in [get_type_hints(TreeConfig)[f.name]]})
+
+
+class BridgeSettings(EnvSettings, _TreeSettings):
+    """Robot-bridge settings, env ``AFT_BRIDGE_<FIELD>`` (timeouts in s), plus every
+    :class:`TreeConfig` field (``AFT_BRIDGE_PLAN_TIMEOUT_S`` ...)."""
 
     ENV_PREFIX = "AFT_BRIDGE_"
 
@@ -57,20 +64,6 @@ class BridgeSettings(EnvSettings):
     command_timeout_s: float = 0.5
     keepalive_s: float = 0.25
     max_start_error_rad: float = 0.05
-    # tree (see TreeConfig)
-    tick_period_s: float = 0.02
-    plan_timeout_s: float = 60.0
-    plan_attempts: int = 3
-    plan_backoff_s: float = 0.5
-    grasp_attempts: int = 2
-    gripper_timeout_s: float = 5.0
-    pregrasp_margin_m: float = 0.02
-    hand_timeout_s: float = 10.0
-    hand_attempts: int = 2
-    release_timeout_s: float = 30.0
-    outage_timeout_s: float = 60.0
-    resume_attempts: int = 3
-    handover_timeout_s: float = 300.0
     # sim driver
     sim_scene: str | None = None
     sim_hand_world: list[float] | None = [0.5, 0.45, 0.45]
