@@ -67,6 +67,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         settings = dataclasses.replace(settings, views_per_shape=args.views)
     if args.no_real:
         settings = dataclasses.replace(settings, real=False)
+    if args.classes:
+        settings = dataclasses.replace(settings, classes=tuple(args.classes))
     models = available_models(args.models)
     if args.features:
         models = {f: p for f, p in models.items() if f in args.features}
@@ -114,6 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="three classes, one view, no real scans (seconds)")
     p.add_argument("--views", type=int, help="partial views per shape")
     p.add_argument("--no-real", action="store_true", help="skip the real scans")
+    p.add_argument("--classes", nargs="+", help="procedural query classes (default: every generator class)")
     p.add_argument("--models", type=Path, default=MODELS_DIR, help="folder of transfer_<feature>.pt")
     p.add_argument("--features", nargs="+", choices=["xyz", "hks", "wks"], help="only these trained models")
     p.set_defaults(func=cmd_eval)

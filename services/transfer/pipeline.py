@@ -44,7 +44,7 @@ class Exemplar:
 
     ``vertices`` (V, 3), ``faces`` (F, 3), ``part_labels`` (V,) int, ``heat`` (V,) float32 in [0, 1],
     ``area`` (V,) bool. ``centre``/``scale`` normalise to unit area; ``ops`` and ``descriptors``
-    (V, C) belong to the normalised mesh.
+    (V, C, unit length) belong to the normalised mesh.
     """
 
     id: str
@@ -116,7 +116,9 @@ class Transferer:
     def _describe(self, vertices_normalised: np.ndarray, ops: Operators) -> torch.Tensor:
         assert self.model is not None
         feats = torch.from_numpy(input_features(self.input_type, vertices_normalised, ops)).to(self.device)
-        return self.model(feats, ShapeTensors.from_operators([ops], device=self.device))
+        out = self.model(feats, ShapeTensors.from_operators([ops], device=self.device))
+        # unit length: the contrastive loss trains cosine similarity, so the nearest neighbour is cosine
+        return torch.nn.functional.normalize(out, dim=-1)
 
     # ---- query ----------------------------------------------------------------------------------
 
@@ -161,7 +163,7 @@ class Transferer:
     def _network_lookup(self, aligned: np.ndarray, unique: np.ndarray, inverse: np.ndarray, T: Similarity,
                         normals: np.ndarray | None, camera_position: np.ndarray | None, ex: Exemplar,
                         timings: dict[str, float]) -> np.ndarray:
-        """Exemplar vertex index (U,) for each unique aligned point, through the descriptors."""
+        """Exemplar vertex index (U,) for each unique aligned point: nearest exemplar descriptor."""
         t0 = time.perf_counter()
         n_u = aligned.shape[0]
         subset = np.arange(n_u)
