@@ -62,6 +62,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from services.transfer.evaluation import QUICK, EvalSettings, available_models, evaluate, markdown
     from shared.settings import default_data_dir
 
+    import torch
+
+    torch.set_num_threads(args.threads)
     settings = QUICK if args.quick else EvalSettings()
     if args.views is not None:
         settings = dataclasses.replace(settings, views_per_shape=args.views)
@@ -119,4 +122,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--classes", nargs="+", help="procedural query classes (default: every generator class)")
     p.add_argument("--models", type=Path, default=MODELS_DIR, help="folder of transfer_<feature>.pt")
     p.add_argument("--features", nargs="+", choices=["xyz", "hks", "wks"], help="only these trained models")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: see the training note)")
     p.set_defaults(func=cmd_eval)

@@ -54,8 +54,9 @@ class EvalSettings:
     seed: int = 0
 
 
-QUICK = EvalSettings(shapes_per_class=1, views_per_shape=1, n_points=800,
-                     classes=("mug", "hammer", "screwdriver"), real=False, cross=True)
+#: Seconds, for tests: two classes, one view each, one cross-class pair, no real scans.
+QUICK = EvalSettings(shapes_per_class=1, views_per_shape=1, n_points=600, classes=("hammer", "screwdriver"),
+                     real=False, cross=True)
 
 
 @dataclass

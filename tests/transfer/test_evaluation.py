@@ -57,3 +57,21 @@ def test_canonical_condition_undoes_the_random_pose() -> None:
     base = centre_scale_only(world, pts)
     np.testing.assert_allclose(base.rotation, np.eye(3))
     assert base.scale == pytest.approx(1.0)
+
+
+def test_quick_evaluation_with_the_committed_weights(tmp_path) -> None:
+    from services.transfer.evaluation import QUICK, available_models, evaluate, markdown
+    from services.transfer.service import MODELS_DIR
+
+    models = available_models(MODELS_DIR)
+    assert "xyz" in models
+    report, records = evaluate(QUICK, {"xyz": models["xyz"]}, None, cache_root=tmp_path)
+    s = report["summary"]["procedural"]
+    rows = {(r["method"], r["condition"]): r for r in s["table1"]}
+    assert set(rows) == {(m, c) for m in ("network (xyz)", "xyz NN (no network)")
+                         for c in ("aligned", "rotated", "canonical")}
+    assert all(0 <= r["accuracy"] <= 100 for r in s["table1"])
+    assert rows[("network (xyz)", "aligned")]["accuracy"] > 60
+    assert [(r["source"], r["target"]) for r in s["table3"]][:1] == [("hammer", "screwdriver")]
+    assert "### Table 3" in markdown(report["summary"], report["meta"])
+    assert {r["kind"] for r in records} == {"matched", "cross"}
