@@ -57,12 +57,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     import dataclasses
 
+    import torch
     from tqdm import tqdm
 
     from services.transfer.evaluation import QUICK, EvalSettings, available_models, evaluate, markdown
     from shared.settings import default_data_dir
-
-    import torch
 
     torch.set_num_threads(args.threads)
     settings = QUICK if args.quick else EvalSettings()
