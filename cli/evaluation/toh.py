@@ -82,6 +82,10 @@ PAIRS: tuple[TohPair, ...] = (
             "the person holds the bowl and pries the lid with the narrow handle end"),
     TohPair("toothbrush", "push a pin", "unconventional", "head",
             "the person holds the head and pushes the pin with the blunt handle end"),
+    TohPair("wrench", "hammer a nail", "unconventional", "handle",
+            "the person holds the handle and strikes with the heavy head"),
+    TohPair("knife", "open a jar", "unconventional", "handle",
+            "the person holds the handle and pries the lid with the tip of the blade"),
 )
 
 #: A few pairs for a quick run (tests, smoke checks): one per group.
@@ -591,12 +595,24 @@ async def evaluate(settings: TohSettings, data_dir: Path | None, *, with_openai:
                                           "real": settings.real, "seed": settings.seed},
         "real_scans": ("used" if settings.real and real_present else
                        "skipped (--no-real)" if not settings.real else f"absent: no manifest.json in {data_dir}"),
+        "code": _code_version(),
         "success_test": f"closing region of {FRANKA_HAND.finger_breadth_m * 1000:.0f} mm fingers at the "
                         f"commanded opening holds >= {MIN_HELD_POINTS} object surface samples and no sample of "
                         "the person's part",
         **notes,
     }
     return report
+
+
+def _code_version() -> str:
+    """``git describe`` of the checkout the run used (``-dirty`` with uncommitted changes)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parents[2],
+                              capture_output=True, text=True, timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
 def _rate(values: list[bool]) -> float:
@@ -691,7 +707,7 @@ def markdown(report: dict[str, Any]) -> str:
     meta = report.get("meta", {})
     lines += ["", "Failures of ours (offline) by cause: "
               + (", ".join(f"{k} {v}" for k, v in sorted(causes(report).items())) or "none") + "."]
-    for key in ("trials", "real_scans", "transfer", "openai", "success_test"):
+    for key in ("trials", "real_scans", "transfer", "openai", "code", "success_test"):
         if key in meta:
             lines.append(f"- {key.replace('_', ' ')}: {meta[key]}")
     return "\n".join(lines) + "\n"
