@@ -180,10 +180,10 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
                & outline_in_friction_cones(e, x_l[e, p], y, n_cand, hand.finger_breadth_m, config.mu))
     ok = width_ok & grip_ok
 
+    base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
     on_top = height[p] >= top[e] - config.contact_band_m
     mean_n = np.stack([np.bincount(e[on_top], normals[p[on_top], k], n_cand) for k in range(3)], axis=1)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
-    base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
     idx = np.nonzero(ok)[0]
     centre = (base[idx] + (tip[idx] + hand.tip_z_m)[:, None] * up
               + ((lo[idx] + hi[idx]) / 2)[:, None] * y_dir[idx])
