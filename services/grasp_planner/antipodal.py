@@ -109,8 +109,8 @@ class ObservedScene:
 @dataclass(frozen=True)
 class GraspCandidates:
     """E candidates: ``T_world_grasp`` (E, 4, 4), ``width_m`` (E,), ``full_antipodal`` (E,),
-    ``approach_normal`` (E, 3) the surface normal at p_a, ``contact`` (E, 3) p_c (top-down
-    candidates: the seen +y extreme)."""
+    ``approach_normal`` (E, 3) the surface normal the palm faces (at p_a; for a top-down candidate
+    the mean over the part's top), ``contact`` (E, 3) p_c (top-down: the seen +y extreme)."""
 
     T_world_grasp: np.ndarray
     width_m: np.ndarray
