@@ -41,7 +41,7 @@ from shared.wire.reasoner import (
     TaskReply,
     TaskRequest,
 )
-from shared.wire.transfer import PartPair, TransferReply, TransferRequest
+from shared.wire.transfer import TransferReply, TransferRequest
 
 T = TypeVar("T", bound=WireModel)
 
@@ -171,11 +171,8 @@ class Pipeline:
         transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
             points=segment.points_world, normals=segment.normals_world,
             camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
-            part_mapping=[PartPair(query_part=p.query_part, exemplar_part=p.exemplar_part)
-                          for p in match.part_mapping],
-            query_part_centres=dict(localise.part_centres),
-            alignment_parts=[PartPair(query_part=p.query_part, exemplar_part=p.exemplar_part)
-                             for p in match.alignment_parts]), timings)
+            part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
+            alignment_parts=match.alignment_parts), timings)
         table = None
         if segment.table_plane_world is not None:
             plane = np.asarray(segment.table_plane_world, dtype=np.float64)

@@ -20,7 +20,8 @@ from shared.bus import RequestContext, ServiceError
 from shared.messages import ErrorCode
 from shared.service import Service, handles
 from shared.settings import EnvSettings
-from shared.wire.transfer import Alignment, PartPair, TransferReply, TransferRequest
+from shared.wire.common import PartPair
+from shared.wire.transfer import Alignment, TransferReply, TransferRequest
 
 log = logging.getLogger(__name__)
 

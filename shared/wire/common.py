@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from shared.messages import Array, WireModel
 
@@ -98,3 +98,21 @@ class Region(WireModel):
     mean_rgb: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
     crop_png: bytes = b""
     description: str = ""
+
+
+def clean_part_name(name: str) -> str:
+    """Part names are compared lower-case with single spaces: ``" Handle  End"`` -> ``"handle end"``."""
+    return " ".join(name.strip().lower().split())
+
+
+class PartPair(WireModel):
+    """A query part and the exemplar part that plays the same role (screwdriver shaft <-> hammer
+    handle): the reasoner's part matching and the transfer's alignment speak it alike."""
+
+    query_part: str = Field(min_length=1, max_length=64)
+    exemplar_part: str = Field(min_length=1, max_length=64)
+
+    @field_validator("query_part", "exemplar_part")
+    @classmethod
+    def _clean(cls, v: str) -> str:
+        return clean_part_name(v)

@@ -19,15 +19,14 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from shared.messages import Array, WireModel
-from shared.wire.common import Region
+from shared.wire.common import PartPair, Region, clean_part_name
 
 #: A part name: lower-case, stripped, 1-64 characters.
 PartName = Annotated[str, Field(min_length=1, max_length=64)]
 Confidence = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
-def _clean_part(name: str) -> str:
-    return " ".join(name.strip().lower().split())
+_clean_part = clean_part_name
 
 
 def _clean_parts(names: list[str]) -> list[str]:
@@ -162,18 +161,6 @@ class MatchRequest(WireModel):
     exemplars: list[ExemplarSummary] = Field(default_factory=list, max_length=500)
 
     _clean = field_validator("query_parts")(_clean_parts)
-
-
-class PartPair(WireModel):
-    """A query part and the exemplar part that plays the same role."""
-
-    query_part: PartName
-    exemplar_part: PartName
-
-    @field_validator("query_part", "exemplar_part")
-    @classmethod
-    def _clean(cls, v: str) -> str:
-        return _clean_part(v)
 
 
 class MatchAnswer(WireModel):

@@ -8,17 +8,10 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
-from shared.wire.common import Transform
+from shared.wire.common import PartPair, Transform
 
 #: A 3-D point in metres, world frame.
 Point3 = Annotated[np.ndarray, Array("float64", (3,))]
-
-
-class PartPair(WireModel):
-    """One part correspondence between the query object and the exemplar (e.g. shaft <-> handle)."""
-
-    query_part: str = Field(min_length=1)
-    exemplar_part: str = Field(min_length=1)
 
 
 class TransferRequest(WireModel):

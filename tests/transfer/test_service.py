@@ -15,7 +15,8 @@ from shared.bus import Bus, RemoteError
 from shared.channels import rpc
 from shared.messages import ErrorCode
 from shared.settings import load_settings
-from shared.wire.transfer import PartPair, TransferReply, TransferRequest
+from shared.wire.common import PartPair
+from shared.wire.transfer import TransferReply, TransferRequest
 from tests.helpers import peer_settings, running, wait_healthy
 
 CHANNEL = rpc("transfer", "transfer")

@@ -17,6 +17,7 @@ from database.knowledge import KnowledgeTable, PartInfo, Resolved, jaccard, load
 from services.llm_reasoner.localisation import region_features, segment_regions
 from services.llm_reasoner.providers import Deadline, ProviderResult, register_provider
 from services.llm_reasoner.settings import ReasonerSettings
+from shared.wire.common import PartPair
 from shared.wire.reasoner import (
     ExemplarSummary,
     LocaliseAnswer,
@@ -24,7 +25,6 @@ from shared.wire.reasoner import (
     MatchAnswer,
     MatchRequest,
     PartLabel,
-    PartPair,
     TaskAnswer,
     TaskRequest,
 )
