@@ -28,15 +28,6 @@ DEMO_PAIRS: list[tuple[str, str, str, str]] = [
 ]
 
 
-def closing_region(points_world: np.ndarray, T_world_grasp: np.ndarray, width_m: float) -> np.ndarray:
-    """(N,) bool: the points between the finger pads of the grasp (the Franka hand's geometry)."""
-    from services.grasp_planner.gripper import FRANKA_HAND as hand
-
-    local = (np.asarray(points_world, np.float64) - T_world_grasp[:3, 3]) @ T_world_grasp[:3, :3]
-    return ((np.abs(local[:, 0]) < hand.finger_breadth_m / 2) & (np.abs(local[:, 1]) < width_m / 2)
-            & (local[:, 2] >= hand.finger_base_z_m) & (local[:, 2] <= hand.tip_z_m))
-
-
 def ground_truth_check(scene, result, object_name: str, human_part: str) -> tuple[bool, str]:
     """Does the chosen grasp hold the object and no point of the person's part (scene ground truth)?"""
     seg = result.segment
@@ -49,7 +40,9 @@ def ground_truth_check(scene, result, object_name: str, human_part: str) -> tupl
     pix = np.asarray(seg.pixel_index)
     inst = scene.instance_ids.reshape(-1)[pix]
     part = scene.part_ids.reshape(-1)[pix]
-    inside = closing_region(seg.points_world, result.T_world_grasp, float(result.grasp.width_m[0]))
+    from services.grasp_planner.gripper import FRANKA_HAND
+
+    inside = FRANKA_HAND.closing_region(seg.points_world, result.T_world_grasp, float(result.grasp.width_m[0]))
     on_object = inside & (inst == index + 1)
     on_human = on_object & (part == part_names.index(human_part))
     if not on_object.any():
