@@ -14,8 +14,6 @@ import asyncio
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from collections import Counter
 from collections.abc import Awaitable, Callable
@@ -72,39 +70,6 @@ async def _load(bus, outcome: Outcome, stop: asyncio.Event, make: Callable[[int]
         outcome.lost += sum(1 for t in tasks if t.done() and not t.cancelled() and t.exception() is not None)
 
 
-class Stack:
-    """A router process and one service process, restartable, on a private loopback port."""
-
-    def __init__(self) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-
-    def start(self, name: str) -> None:
-        env = {**os.environ, "AFT_LOG_LEVEL": "ERROR"}
-        if name == "router":
-            cmd = [sys.executable, "-m", "cli.main", "router", "--listen", self.endpoint]
-        else:
-            cmd = [sys.executable, "-m", f"services.{SERVICE.replace('-', '_')}", "--connect", self.endpoint,
-                   "--listen", "tcp/127.0.0.1:0", "--instance", "f1"]
-        self.procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
-
-    def signal(self, name: str, sig: int) -> None:
-        self.procs[name].send_signal(sig)
-        if sig == signal.SIGKILL:
-            self.procs[name].wait(10)
-
-    def stop(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGCONT)
-                proc.terminate()
-        for proc in self.procs.values():
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-
-
 async def _wait_serving(bus, timeout_s: float = 60.0) -> bool:
     from shared.bus import BusError
     from shared.channels import health
@@ -120,16 +85,14 @@ async def _wait_serving(bus, timeout_s: float = 60.0) -> bool:
     return False
 
 
-async def _with_stack(name: str, fault: Callable[[Stack, Any, Outcome], Awaitable[None]], *,
+async def _with_stack(name: str, fault: Callable[[Any, Any, Outcome], Awaitable[None]], *,
                       load_s: float, rate_rps: float) -> Outcome:
-    from cli.stack import open_client
+    from cli.stack import LocalStack, open_client
     from cli.synthetic import reasoner_task
 
     outcome = Outcome(name)
-    stack = Stack()
-    stack.start("router")
-    await asyncio.sleep(0.3)
-    stack.start(SERVICE)
+    stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}", services=(SERVICE,), env={"AFT_LOG_LEVEL": "ERROR"})
+    stack.start()
     try:
         async with await open_client(stack.endpoint, wait_s=60.0) as bus:
             if not await _wait_serving(bus):
@@ -153,25 +116,25 @@ async def _with_stack(name: str, fault: Callable[[Stack, Any, Outcome], Awaitabl
     return outcome
 
 
-async def kill_restart_service(stack: Stack, bus, outcome: Outcome) -> None:
+async def kill_restart_service(stack, bus, outcome: Outcome) -> None:
     stack.signal(SERVICE, signal.SIGKILL)
     await asyncio.sleep(0.5)
-    stack.start(SERVICE)
+    stack.restart(SERVICE)
 
 
-async def pause_service(stack: Stack, bus, outcome: Outcome) -> None:
+async def pause_service(stack, bus, outcome: Outcome) -> None:
     stack.signal(SERVICE, signal.SIGSTOP)
     await asyncio.sleep(2.5)
     stack.signal(SERVICE, signal.SIGCONT)
 
 
-async def kill_restart_router(stack: Stack, bus, outcome: Outcome) -> None:
+async def kill_restart_router(stack, bus, outcome: Outcome) -> None:
     stack.signal("router", signal.SIGKILL)
     await asyncio.sleep(1.0)
-    stack.start("router")
+    stack.restart("router")
 
 
-async def bad_messages(stack: Stack, bus, outcome: Outcome) -> None:
+async def bad_messages(stack, bus, outcome: Outcome) -> None:
     """Malformed and oversize requests in the middle of the load: each gets a coded error."""
     from shared.bus import BusError
     from shared.channels import rpc

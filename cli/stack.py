@@ -44,11 +44,13 @@ class LocalStack:
 
     def __post_init__(self) -> None:
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
+        self.commands: dict[str, list[str]] = {}
 
     def _spawn(self, name: str, cmd: list[str]) -> None:
         env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
         env.setdefault("AFT_LOG_LEVEL", "WARNING")
         quiet = subprocess.DEVNULL if name == "router" else None  # keep our stdout for reports
+        self.commands[name] = cmd
         self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=quiet)
 
     def start(self) -> None:
@@ -59,6 +61,16 @@ class LocalStack:
             name = service if self.services.count(service) == 1 else f"{service}#{k}"
             self._spawn(name, [py, "-m", service_module(service), "--mode", "peer",
                                "--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"])
+
+    def signal(self, name: str, sig: int) -> None:
+        """Send ``sig`` to one process of the stack (``router`` or a service); SIGKILL waits for it."""
+        self.processes[name].send_signal(sig)
+        if sig == signal.SIGKILL:
+            self.processes[name].wait(10)
+
+    def restart(self, name: str) -> None:
+        """Start one process again with the command it had (after a kill)."""
+        self._spawn(name, self.commands[name])
 
     async def wait_healthy(self, timeout_s: float = 120.0) -> dict[str, str]:
         """Poll every service's health until all answer ``ok``; returns ``{service: status}``."""
@@ -85,6 +97,7 @@ class LocalStack:
         for name in order:
             proc = self.processes.get(name)
             if proc and proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)  # a paused process could not act on SIGTERM
                 proc.terminate()
         for name in order:
             proc = self.processes.get(name)

@@ -36,6 +36,48 @@ def planner_grasp() -> Callable[[int], object]:
     return make
 
 
+def _bundled_frame(name: str):
+    from database.scenes import bundled_scene
+    from shared.scene import load_scene, scene_to_frame
+
+    path, target, task = bundled_scene(name)
+    scene = load_scene(path)
+    return scene, scene_to_frame(scene), target, task
+
+
+def perception_segment() -> Callable[[int], object]:
+    from shared.wire.perception import SegmentRequest
+
+    frames = [_bundled_frame(name) for name in ("mug_table", "hammer_table", "screwdriver_table")]
+    return lambda i: SegmentRequest(frame=frames[i % len(frames)][1], object_name=frames[i % len(frames)][2],
+                                    task_text=frames[i % len(frames)][3])
+
+
+def transfer_transfer() -> Callable[[int], object]:
+    """The hammer of a bundled scene as perception sees it, onto the hammer-hammer exemplar, with its
+    part centres from the scene's ground truth (what part localisation would give)."""
+    from services.perception.pipeline import segment_frame
+    from services.perception.segmenters import create
+    from services.perception.settings import PerceptionSettings
+    from shared.wire.common import PartPair
+    from shared.wire.perception import SegmentRequest
+    from shared.wire.transfer import TransferRequest
+
+    scene, frame, target, task = _bundled_frame("hammer_table")
+    settings = PerceptionSettings()
+    seg = segment_frame(frame, SegmentRequest(object_name=target, task_text=task), create("depth", settings),
+                        settings)
+    part_names = scene.objects[0].part_names
+    part = scene.part_ids.reshape(-1)[np.asarray(seg.pixel_index)]
+    points = np.asarray(seg.points_world)
+    centres = {name: points[part == k].mean(0).astype(np.float64) for k, name in enumerate(part_names)
+               if (part == k).any()}
+    mapping = [PartPair(query_part=name, exemplar_part=name) for name in centres]
+    return lambda i: TransferRequest(points=seg.points_world, normals=seg.normals_world,
+                                     camera_position=seg.camera_position_world, exemplar_id="hammer-hammer",
+                                     part_mapping=mapping, query_part_centres=centres)
+
+
 def health_request() -> Callable[[int], object]:
     from shared.wire.common import HealthRequest
 
@@ -43,6 +85,8 @@ def health_request() -> Callable[[int], object]:
 
 
 FACTORIES: dict[tuple[str, str], Callable[[], Callable[[int], object]]] = {
+    ("perception", "segment"): perception_segment,
+    ("transfer", "transfer"): transfer_transfer,
     ("llm-reasoner", "task"): reasoner_task,
     ("grasp-planner", "plan_grasp"): planner_grasp,
     **{(s, "health"): health_request for s in SERVICES},
