@@ -39,7 +39,7 @@ from shared.wire.bridge import (
 from shared.wire.common import HealthReply, HealthRequest
 from shared.wire.reasoner import TaskRequest
 from tests.deploy.split import RouterProcess, eventually, open_client, spawn_service
-from tests.helpers import REPO, stop_process
+from tests.helpers import REPO, stop_process, wait_alive
 from tests.robot_bridge.scripted import min_jerk
 
 #: Stands for the reasoner's provider key: it must never show up on the onboard side.
@@ -111,8 +111,7 @@ async def test_every_service_answers_health_through_the_tls_router_from_both_sid
         async with await open_client(split.configs, role, split.endpoint, "probe") as bus:
             replies = await healthy(bus)
             assert {s: r.status for s, r in replies.items()} == dict.fromkeys(SERVICES, "ok")
-            alive = {service for service, _ in await bus.alive(timeout_s=2.0)}
-            assert alive == set(SERVICES)
+            assert await wait_alive(bus, lambda alive: {service for service, _ in alive} == set(SERVICES))
     assert replies["robot-bridge"].instance == "onboard-robot-bridge"
     assert replies["grasp-planner"].instance == "planner-grasp-planner"
 
