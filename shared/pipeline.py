@@ -10,6 +10,7 @@ robot bridge; imports only wire models, so it stays light on the robot.
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import Awaitable
 from dataclasses import dataclass, field
@@ -44,6 +45,7 @@ from shared.wire.reasoner import (
 from shared.wire.transfer import TransferReply, TransferRequest
 
 T = TypeVar("T", bound=WireModel)
+log = logging.getLogger(__name__)
 
 #: Below this confidence the pipeline does not trust the reasoner's answer.
 MIN_CONFIDENCE = 0.2
@@ -207,6 +209,9 @@ class Pipeline:
         return reply, meta.src, channel.key(self.bus.robot)
 
 
+#: Planner codes after which a straight-line leg is retried as a joint-space one.
+STRAIGHT_LINE_FAILURES = frozenset({"JOINT_LIMITS", "UNREACHABLE", "TRAJECTORY_FAILED"})
+
 #: Gripper poses around the grasp: pre-grasp this far back along the approach, lift this high.
 PREGRASP_BACK_M = 0.10
 LIFT_M = 0.12
@@ -252,7 +257,7 @@ class PipelinePlanSource:
         trajectories = {}
         source = key = ""
         for name, waypoint, gripper in legs:
-            reply, source, key = await self.pipeline.trajectory(q, [waypoint], label=name, gripper_width_m=gripper)
+            reply, source, key = await self._leg(q, waypoint, name, gripper)
             trajectories[name] = reply.trajectory
             q = np.asarray(reply.trajectory.q[-1])
         plan_id = request.handover_id
@@ -277,12 +282,24 @@ class PipelinePlanSource:
         T_present = np.asarray(handover.T_world_grasp_at_handover)
         present, source, key = await self.pipeline.trajectory(
             q_start, [Waypoint(label="present", T_world_grasp=T_present, linear=False)], label="present")
-        retreat, _, _ = await self.pipeline.trajectory(
+        retreat, _, _ = await self._leg(
             np.asarray(present.trajectory.q[-1]),
-            [Waypoint(label="retreat", T_world_grasp=offset_along_approach(T_present, RETREAT_BACK_M), linear=True)],
-            label="retreat", gripper_width_m=0.08)
+            Waypoint(label="retreat", T_world_grasp=offset_along_approach(T_present, RETREAT_BACK_M), linear=True),
+            "retreat", 0.08)
         return HandoverMotion(present=present.trajectory, retreat=retreat.trajectory, T_world_handover=T_present,
                               source=source, key=key)
+
+    async def _leg(self, q_start: np.ndarray, waypoint: Waypoint, label: str,
+                   gripper_width_m: float | None) -> tuple[PlanTrajectoryReply, str, str]:
+        """One leg; a straight-line leg the arm cannot follow within its limits is planned in joint space."""
+        try:
+            return await self.pipeline.trajectory(q_start, [waypoint], label=label, gripper_width_m=gripper_width_m)
+        except PipelineError as exc:
+            if not waypoint.linear or exc.code not in STRAIGHT_LINE_FAILURES:
+                raise
+            log.info("%s: no straight line within the limits (%s); planning it in joint space", label, exc.code)
+            return await self.pipeline.trajectory(q_start, [waypoint.model_copy(update={"linear": False})],
+                                                  label=label, gripper_width_m=gripper_width_m)
 
     async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
         """The rest of an interrupted motion: a joint-space trajectory from ``q_start`` to ``q_goal``."""
