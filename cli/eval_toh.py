@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from cli.transfer import _group
+from cli.main import command_group
 
 
 def cmd_eval_toh(args: argparse.Namespace) -> int:
@@ -52,7 +52,7 @@ def cmd_eval_toh(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = _group(sub, "eval", "evaluate components").add_parser(
+    p = command_group(sub, "eval", "evaluate components").add_parser(
         "toh", help="task-oriented handover grasp success per method: the paper's Table 4 on our data")
     p.add_argument("--json", action="store_true", help='print {"rows": [...], "pairs": [...]} instead of Markdown')
     p.add_argument("--out", type=Path, help="also write toh_eval.md, toh_eval.json and toh_eval.png here")

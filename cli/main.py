@@ -33,6 +33,16 @@ COMMAND_MODULES: list[str] = [
 ]
 
 
+def command_group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:
+    """The sub-command table of the ``name`` group (``eval``, ``train`` ...), created by whichever
+    module asks first, so several modules can add targets to one group."""
+    parser = sub.choices.get(name) or sub.add_parser(name, help=help)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    return parser.add_subparsers(dest=f"{name}_target", required=True, metavar="WHAT")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aft-handover", description=__doc__.splitlines()[0])
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO (default), WARNING ...")

@@ -27,9 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the replies as JSON")
     p.set_defaults(func=run)
 
-    from cli.transfer import _group
+    from cli.main import command_group
 
-    e = _group(subparsers, "eval", "evaluate components").add_parser(
+    e = command_group(subparsers, "eval", "evaluate components").add_parser(
         "localise", help="offline part localisation accuracy on perceived regions of rendered tools")
     e.add_argument("--classes", nargs="+", help="object classes (default: every generated class)")
     e.add_argument("--scenes", type=int, default=4, help="rendered scenes per class (default 4)")

@@ -8,18 +8,11 @@ import sys
 import time
 from pathlib import Path
 
+from cli.main import command_group
+
 REPO = Path(__file__).resolve().parents[1]
 MODELS_DIR = REPO / "database" / "models"
 CACHE_DIR = Path.home() / ".cache" / "aft-handover"
-
-
-def _group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:
-    """The sub-command table of the ``name`` group, shared with other modules that add targets."""
-    parser = sub.choices.get(name) or sub.add_parser(name, help=help)
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    return parser.add_subparsers(dest=f"{name}_target", required=True, metavar="WHAT")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -99,7 +92,7 @@ TRAIN_CONFIGS = ("small", "paper", "tiny")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = _group(sub, "train", "train the learned models").add_parser(
+    p = command_group(sub, "train", "train the learned models").add_parser(
         "transfer", help="self-supervised training of the texture-transfer network")
     p.add_argument("--config", choices=TRAIN_CONFIGS, default="small")
     p.add_argument("--seed", type=int, default=0)
@@ -111,7 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-dir", type=Path, help="default ~/.cache/aft-handover/train/<run>")
     p.set_defaults(func=cmd_train)
 
-    p = _group(sub, "eval", "evaluate components").add_parser(
+    p = command_group(sub, "eval", "evaluate components").add_parser(
         "transfer", help="affordance transfer on partial clouds: the paper's Tables 1-3 on our data")
     p.add_argument("--json", action="store_true", help="print the JSON report instead of Markdown")
     p.add_argument("--out", type=Path, help="also write transfer_eval.{md,json} and the records here")
