@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -19,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from shared.settings import BusSettings, free_port, load_settings
+
+log = logging.getLogger(__name__)
 
 RAW_ECHO_KEY = "aft/{robot}/bench/raw/echo"
 
@@ -160,8 +163,10 @@ class InProcessBus:
         self.robot = robot
 
     async def call_with_meta(self, channel, request, *, timeout_s=None, robot=None, key=None):
+        """The handler's reply; its ``ServiceError`` or crash comes back as the real bus sends them,
+        a :class:`RemoteError` with the service's code or ``INTERNAL``."""
         from shared.bus import RemoteError, RequestContext, ServiceError
-        from shared.messages import Meta
+        from shared.messages import ErrorCode, Meta
 
         service = self.services[channel.service]
         meta = Meta(schema=request.SCHEMA, version=request.VERSION,
@@ -171,6 +176,9 @@ class InProcessBus:
             reply = await handler(request, RequestContext(meta=meta, key=channel.key(self.robot)))
         except ServiceError as exc:
             raise RemoteError(exc.message, code=exc.code, retryable=exc.retryable, details=exc.details) from None
+        except Exception as exc:
+            log.exception("%s/%s failed", channel.service, channel.method)
+            raise RemoteError(f"{type(exc).__name__}: {exc}", code=ErrorCode.INTERNAL) from exc
         return reply, Meta(schema=reply.SCHEMA, version=reply.VERSION, src=f"{service.name}/inproc")
 
     async def call(self, channel, request, **kw):

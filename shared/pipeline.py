@@ -175,14 +175,8 @@ class Pipeline:
             camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
             part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
             alignment_parts=match.alignment_parts), timings)
-        table = None
-        if segment.table_plane_world is not None:
-            plane = np.asarray(segment.table_plane_world, dtype=np.float64)
-            table = TablePlane(normal=plane[:3], offset_m=float(-plane[3]))
-        grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp", PlanGraspRequest(
-            points=segment.points_world, normals=segment.normals_world, human_heat=transfer.human_heat,
-            human_area=transfer.human_area, camera_position=segment.camera_position_world, table=table,
-            platform=spot.platform, current_ee_pose=spot.ee_pose), timings)
+        grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp",
+                                 grasp_request(segment, transfer.human_heat, transfer.human_area, spot), timings)
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
@@ -307,6 +301,21 @@ class PipelinePlanSource:
             np.asarray(q_start, dtype=np.float64), [Waypoint(label=label, q=np.asarray(q_goal, dtype=np.float64))],
             label=label)
         return PlannedMotion(trajectory=reply.trajectory, source=source, key=key)
+
+
+def grasp_request(segment: SegmentReply, human_heat: np.ndarray, human_area: np.ndarray,
+                  spot: HandoverSpot | None = None) -> PlanGraspRequest:
+    """The planner's request for the perceived object with a given affordance: (N,) heat in [0, 1]
+    and (N,) bool area on ``segment``'s points; the table plane as perception fitted it."""
+    spot = spot or HandoverSpot()
+    table = None
+    if segment.table_plane_world is not None:
+        plane = np.asarray(segment.table_plane_world, dtype=np.float64)
+        table = TablePlane(normal=plane[:3], offset_m=float(-plane[3]))
+    return PlanGraspRequest(points=segment.points_world, normals=segment.normals_world,
+                            human_heat=np.asarray(human_heat, np.float32), human_area=np.asarray(human_area, bool),
+                            camera_position=segment.camera_position_world, table=table, platform=spot.platform,
+                            current_ee_pose=spot.ee_pose)
 
 
 async def _both(a: Awaitable[Any], b: Awaitable[Any]) -> tuple[Any, Any]:

@@ -296,27 +296,6 @@ class Outcome:
                 "failure": self.failure, **self.info}
 
 
-class CodedErrors:
-    """An in-process bus whose handler crashes come back as the real bus sends them: a coded
-    ``INTERNAL`` remote error (so one crashing trial is a recorded failure, not the end of the run)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.robot = inner.robot
-
-    async def call(self, channel: Any, request: Any, **kw: Any) -> Any:
-        from shared.bus import BusError, RemoteError
-        from shared.messages import ErrorCode
-
-        try:
-            return await self.inner.call(channel, request, **kw)
-        except BusError:
-            raise
-        except Exception as exc:
-            log.exception("%s/%s crashed", channel.service, channel.method)
-            raise RemoteError(f"{type(exc).__name__}: {exc}", code=ErrorCode.INTERNAL) from exc
-
-
 class CaseBus:
     """The pipeline's bus for one trial: perception answers with the trial's segment reply (computed
     once for every method), ``match`` sees only ``exemplars`` when given, and every reply is kept by
@@ -338,19 +317,6 @@ class CaseBus:
             reply = await self.inner.call(channel, request, **kw)
         self.replies[channel.method] = reply
         return reply
-
-
-def grasp_request(segment: Any, heat: np.ndarray, area: np.ndarray) -> Any:
-    """The planner request the pipeline makes, with the given affordance (N,) heat and (N,) area."""
-    from shared.wire.planner import PlanGraspRequest, TablePlane
-
-    table = None
-    if segment.table_plane_world is not None:
-        plane = np.asarray(segment.table_plane_world, dtype=np.float64)
-        table = TablePlane(normal=plane[:3], offset_m=float(-plane[3]))
-    return PlanGraspRequest(points=segment.points_world, normals=segment.normals_world,
-                            human_heat=np.asarray(heat, np.float32), human_area=np.asarray(area, bool),
-                            camera_position=segment.camera_position_world, table=table)
 
 
 def region_area(segment: Any, localise: Any, human_parts: list[str]) -> np.ndarray:
@@ -398,6 +364,7 @@ class Evaluator:
                     info: dict[str, Any]) -> Outcome:
         from shared.bus import BusError
         from shared.channels import rpc
+        from shared.pipeline import grasp_request
 
         try:
             grasp = await self.buses["offline"].call(rpc("grasp-planner", "plan_grasp"),
@@ -555,7 +522,7 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
             await svc.setup()
             started.append(svc)
         shared = {k: services[k] for k in ("perception", "transfer", "grasp-planner")}
-        buses = {name: CodedErrors(InProcessBus({**shared, "llm-reasoner": services[name]}))
+        buses = {name: InProcessBus({**shared, "llm-reasoner": services[name]})
                  for name in ("offline", "openai") if name in services}
         notes = {"transfer": transfer_note,
                  "openai": (f"{openai.resolved_model()} at {openai.resolved_base_url()}" if openai is not None

@@ -183,18 +183,23 @@ def test_openai_row_runs_when_configured_and_records_the_providers_coded_error()
 
 
 async def test_a_crashing_handler_becomes_a_coded_internal_error():
-    from cli.evaluation.toh import CodedErrors
+    """In process as over the bus: one crashing trial is a recorded failure, not the end of the run."""
+    from cli.bench import InProcessBus
     from shared.bus import RemoteError
     from shared.channels import rpc
+    from shared.wire.common import HealthRequest
 
     class Crashing:
-        robot = "r1"
+        name = "grasp-planner"
 
-        async def call(self, channel, request, **kw):
-            raise ValueError("cannot reshape array of size 0")
+        def handlers(self):
+            async def plan_grasp(request, ctx):
+                raise ValueError("cannot reshape array of size 0")
+
+            return {"plan_grasp": plan_grasp}
 
     with pytest.raises(RemoteError) as err:
-        await CodedErrors(Crashing()).call(rpc("grasp-planner", "plan_grasp"), None)
+        await InProcessBus({"grasp-planner": Crashing()}).call(rpc("grasp-planner", "plan_grasp"), HealthRequest())
     assert err.value.code == "INTERNAL" and "ValueError: cannot reshape" in err.value.message
 
 
