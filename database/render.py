@@ -237,8 +237,8 @@ def render(objects: Sequence[PlacedObject], T_world_camera: np.ndarray, camera: 
         shading_normals[sel] = np.einsum("nk,nkj->nj", bary, vn[tri])
 
     # shading: albedo x (ambient + diffuse x shadow) + a little specular
-    points = t[None] + t_hit[:, None] * dirs
-    points[~has_hit] = 0.0
+    # misses (t_hit = inf) at the origin, without computing inf * 0
+    points = np.where(has_hit[:, None], t[None] + np.where(has_hit, t_hit, 0.0)[:, None] * dirs, 0.0)
     unit_dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     shading_normals /= np.maximum(np.linalg.norm(shading_normals, axis=1, keepdims=True), 1e-12)
     n = np.where(((shading_normals * unit_dirs).sum(1) > 0)[:, None], -shading_normals, shading_normals)
