@@ -168,13 +168,6 @@ class Subscription:
             self.queue.get_nowait()
         self.queue.put_nowait(item)
 
-    def latest(self) -> tuple[WireModel, Meta] | None:
-        """Drain the queue and return the newest message, if any."""
-        item = None
-        while not self.queue.empty():
-            item = self.queue.get_nowait()
-        return item
-
     def __aiter__(self) -> AsyncIterator[tuple[WireModel, Meta]]:
         return self
 

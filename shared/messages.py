@@ -193,12 +193,6 @@ class ErrorReply(WireModel):
     details: dict[str, Any] = {}
 
 
-class Empty(WireModel):
-    """A request or reply that carries nothing."""
-
-    SCHEMA: ClassVar[str] = "aft.Empty"
-
-
 @dataclass
 class Meta:
     """Envelope metadata of a decoded message."""
