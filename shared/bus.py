@@ -5,6 +5,11 @@ the payload out and hands it to the event loop with ``call_soon_threadsafe``; it
 never calls zenoh. Sessions are opened in the running process (never inherited through fork) and
 closed explicitly in :meth:`Bus.close`.
 
+Two process-wide settings keep the per-message cost flat (see ``bench bus``): zenoh's own threads
+keep one Python thread state for their lifetime (:func:`_keep_thread_state`), and glibc recycles
+payload-sized buffers instead of faulting fresh pages in for every message
+(:func:`_recycle_payload_buffers`).
+
 Callers tell apart four failures: :class:`RpcTimeout` (deadline passed), :class:`NoResponder`
 (nobody serves the key), :class:`RemoteError` (the service answered with a coded error) and
 :class:`BadReply` (the answer did not decode).
@@ -14,7 +19,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
+import functools
 import logging
+import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
@@ -45,6 +53,47 @@ _ZENOH_TIMEOUT_MARGIN_S = 0.5
 
 Req = TypeVar("Req", bound=WireModel)
 Rep = TypeVar("Rep", bound=WireModel)
+
+
+# --------------------------------------------------------------------------------------------------
+# process-wide costs of crossing from zenoh into Python
+# --------------------------------------------------------------------------------------------------
+
+_zenoh_thread = threading.local()
+
+
+def _keep_thread_state() -> None:
+    """Keep the calling zenoh thread's Python thread state alive between callbacks.
+
+    pyo3 enters Python with ``PyGILState_Ensure`` and leaves with ``PyGILState_Release``; on a thread
+    Python did not create, that builds and tears down a thread state (and maps its frame stack) on
+    every callback, several times the cost of the callback itself. One outstanding
+    ``PyGILState_Ensure`` per thread keeps the nesting count above zero, the pinning CPython's C-API
+    documentation describes for foreign threads that call in repeatedly. Called with the GIL held,
+    it only increments that count. (``threading.local`` lives in the thread state, so the flag is
+    seen again exactly when the state was kept.)"""
+    if not getattr(_zenoh_thread, "kept", False):
+        _zenoh_thread.kept = True
+        ctypes.pythonapi.PyGILState_Ensure()
+
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+@functools.cache
+def _recycle_payload_buffers() -> None:
+    """Serve buffers below 32 MiB from the heap and keep up to 64 MiB of freed heap (glibc only).
+
+    Every message makes a few payload-sized copies (zenoh -> bytes, msgpack bin -> bytes, packer ->
+    bytes, bytes -> zenoh). With glibc's defaults, freeing them trims the heap back to the OS as soon
+    as its free top exceeds twice the largest buffer seen, so the next message faults all those
+    pages in again (about 200 page faults per 240 KB echo on the server, a third of its time). These
+    are the values glibc's own sliding threshold settles on after one 32 MiB message."""
+    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
+    if mallopt is not None:
+        mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        mallopt(_M_TRIM_THRESHOLD, 64 << 20)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -205,6 +254,7 @@ class Bus:
     @classmethod
     async def open(cls, settings: BusSettings, name: str = "client") -> Bus:
         """Open a session (in a worker thread: ``zenoh.open`` blocks while it connects)."""
+        _recycle_payload_buffers()
         conf = settings.to_zenoh()
         session = await asyncio.to_thread(zenoh.open, conf)
         return cls(session, settings, name)
@@ -236,6 +286,7 @@ class Bus:
 
     def _post(self, fn: Callable[..., Any], *args: Any) -> None:
         """Hand work to the event loop from a zenoh thread; a closed loop just drops it."""
+        _keep_thread_state()
         with contextlib.suppress(RuntimeError):
             self.loop.call_soon_threadsafe(fn, *args)
 
@@ -307,7 +358,11 @@ class Bus:
             if not fut.done():
                 fut.set_result(item)
 
+        answered = False
+
         def on_reply(reply: zenoh.Reply) -> None:
+            nonlocal answered
+            answered = True
             try:
                 if reply.ok is not None:
                     item = ("ok", reply.ok.payload.to_bytes(), "")
@@ -317,8 +372,9 @@ class Bus:
                 item = ("bad", repr(exc).encode(), "")
             self._post(settle, item)
 
-        def on_done() -> None:
-            self._post(settle, ("done", b"", ""))
+        def on_done() -> None:  # after the last reply: only news (NoResponder) when there was none
+            if not answered:
+                self._post(settle, ("done", b"", ""))
 
         # indirect=False: no Python relay thread per call (it doubled the round trip); the callbacks
         # only copy bytes out and post to the loop.
