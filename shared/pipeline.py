@@ -49,6 +49,9 @@ log = logging.getLogger(__name__)
 
 #: Below this confidence the pipeline does not trust the reasoner's answer.
 MIN_CONFIDENCE = 0.2
+#: Where the planner's human area comes from: the transferred affordance alone, or with the coarse
+#: regions the reasoner labelled with a held part added (see :func:`planner_human_area`).
+AREA_SOURCES = ("transfer", "transfer+regions")
 
 
 class PipelineError(Exception):
@@ -89,6 +92,9 @@ class PlanResult:
     grasp: PlanGraspReply
     handover: PlanHandoverReply
     timings_ms: dict[str, float] = field(default_factory=dict)
+    #: What the planner avoided: (N,) heat in [0, 1] and (N,) bool area on the segment's points.
+    human_heat: np.ndarray | None = None
+    human_area: np.ndarray | None = None
 
     @property
     def T_world_grasp(self) -> np.ndarray:
@@ -124,14 +130,18 @@ class PlanResult:
 
 
 class Pipeline:
-    """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method."""
+    """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method;
+    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off."""
 
     def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
-                 max_points: int = 3000) -> None:
+                 max_points: int = 3000, area_source: str = "transfer+regions") -> None:
+        if area_source not in AREA_SOURCES:
+            raise ValueError(f"area_source must be one of {AREA_SOURCES}, not {area_source!r}")
         self.bus = bus
         self.timeouts_s = timeouts_s or {}
         self.n_regions = n_regions
         self.max_points = max_points
+        self.area_source = area_source
 
     async def _call(self, stage: str, service: str, method: str, request: WireModel,
                     timings: dict[str, float]) -> Any:
@@ -175,18 +185,22 @@ class Pipeline:
             camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
             part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
             alignment_parts=match.alignment_parts), timings)
+        held = (held_region_mask(segment, localise, task.human_parts) if self.area_source == "transfer+regions"
+                else np.zeros(len(segment.points_world), dtype=bool))
+        heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
         grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp",
-                                 grasp_request(segment, transfer.human_heat, transfer.human_area, spot), timings)
+                                 grasp_request(segment, heat, area, spot), timings)
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
         handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
-            human_area=transfer.human_area, platform=spot.platform, handover_position=spot.position,
+            human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
             q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
         timings["total"] = (time.perf_counter() - t_start) * 1000
-        return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings)
+        return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
+                          heat, area)
 
     async def trajectory(self, q_start: np.ndarray, waypoints: list[Waypoint], *, label: str = "",
                          gripper_width_m: float | None = None) -> tuple[PlanTrajectoryReply, str, str]:
@@ -271,7 +285,7 @@ class PipelinePlanSource:
                 else HandoverSpot(position=hand_world))
         handover = await self.pipeline._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
             T_world_grasp=plan.T_world_grasp, object_points=result.segment.points_world,
-            human_area=result.transfer.human_area, platform=spot.platform, handover_position=spot.position,
+            human_area=result.human_area, platform=spot.platform, handover_position=spot.position,
             palm_position=spot.palm, q_seed=q_start), timings)
         T_present = np.asarray(handover.T_world_grasp_at_handover)
         present, source, key = await self.pipeline.trajectory(
@@ -301,6 +315,37 @@ class PipelinePlanSource:
             np.asarray(q_start, dtype=np.float64), [Waypoint(label=label, q=np.asarray(q_goal, dtype=np.float64))],
             label=label)
         return PlannedMotion(trajectory=reply.trajectory, source=source, key=key)
+
+
+def held_region_mask(segment: SegmentReply, localise: LocaliseReply, human_parts: list[str]) -> np.ndarray:
+    """(N,) bool: the points of ``segment``'s coarse regions that the reasoner labelled with one of
+    ``human_parts`` (the part localisation of paper Sec. 3.2.2 ii)."""
+    mask = np.zeros(len(segment.points_world), dtype=bool)
+    labels = {label.region_index: label.part for label in localise.labels}
+    for region in segment.regions:
+        if labels.get(region.index) in human_parts:
+            mask[np.asarray(region.point_indices, dtype=np.int64)] = True
+    return mask
+
+
+def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray, held_regions: np.ndarray,
+                       region_heat: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """The human area the planner keeps the hand off: (N,) float32 heat and (N,) bool area.
+
+    The transferred area is the exemplar's contact patch, the size of one hand, where the person's
+    palm closes; the regions the reasoner labelled with a held part cover that part as a whole, but
+    only as coarsely as slices along the principal axis. The union keeps the robot off both: off the
+    rest of a long handle the patch leaves unmarked, and off a part the slices cut badly (a mug's
+    handle beside its body) that the transfer marks. Region points outside the transferred area
+    get ``region_heat`` (the exemplars' area threshold), so they weigh no more than the patch's rim
+    in Eq. 1's ``s_heat``."""
+    transfer_area = np.asarray(transfer_area, dtype=bool)
+    held_regions = np.asarray(held_regions, dtype=bool)
+    if transfer_area.shape != held_regions.shape:
+        raise ValueError(f"transfer area {transfer_area.shape} and regions {held_regions.shape} differ")
+    added = held_regions & ~transfer_area
+    heat = np.where(added, np.float32(region_heat), np.asarray(transfer_heat, dtype=np.float32))
+    return heat.astype(np.float32), transfer_area | held_regions
 
 
 def grasp_request(segment: SegmentReply, human_heat: np.ndarray, human_area: np.ndarray,

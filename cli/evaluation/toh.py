@@ -276,6 +276,7 @@ METHODS: dict[str, str] = {
     "part_reasoning": "part reasoning only (LLM-Handover-like)",
     "same_class": "same-class affordance only (OS-TOG-like)",
     "ours_offline": "ours, offline reasoner",
+    "ours_transfer_area": "ours, transferred area only (ablation)",
     "ours_openai": "ours, OpenAI-compatible reasoner",
     "ours_gt": "ours, ground-truth affordance (upper bound)",
 }
@@ -299,7 +300,8 @@ class Outcome:
 class CaseBus:
     """The pipeline's bus for one trial: perception answers with the trial's segment reply (computed
     once for every method), ``match`` sees only ``exemplars`` when given, and every reply is kept by
-    method name (the stages' answers, for the analysis, even when a later stage fails)."""
+    method name (the stages' answers, for the analysis, even when a later stage fails), and every
+    request too."""
 
     def __init__(self, inner: Any, segment: Any, exemplars: list[Any] | None = None) -> None:
         self.inner = inner
@@ -307,6 +309,7 @@ class CaseBus:
         self.segment = segment
         self.exemplars = exemplars
         self.replies: dict[str, Any] = {}
+        self.requests: dict[str, Any] = {}
 
     async def call(self, channel: Any, request: Any, **kw: Any) -> Any:
         if (channel.service, channel.method) == ("perception", "segment"):
@@ -314,19 +317,10 @@ class CaseBus:
         else:
             if self.exemplars is not None and channel.method == "match":
                 request = request.model_copy(update={"exemplars": self.exemplars})
+            self.requests[channel.method] = request
             reply = await self.inner.call(channel, request, **kw)
         self.replies[channel.method] = reply
         return reply
-
-
-def region_area(segment: Any, localise: Any, human_parts: list[str]) -> np.ndarray:
-    """(N,) bool: the points of the regions the reasoner labelled with one of ``human_parts``."""
-    area = np.zeros(len(segment.points_world), dtype=bool)
-    labels = {lab.region_index: lab.part for lab in localise.labels}
-    for region in segment.regions:
-        if labels.get(region.index) in human_parts:
-            area[np.asarray(region.point_indices)] = True
-    return area
 
 
 class Evaluator:
@@ -389,14 +383,15 @@ class Evaluator:
             "human_parts": list(r["task"].human_parts) if "task" in r else [],
             "exemplar": r["match"].exemplar_id if "match" in r else None,
         }
-        if "transfer" in r:
-            info["area"] = area_scores(r["transfer"].human_area, cloud_human)
+        planned = case_bus.requests.get("plan_grasp")
+        area = None if planned is None else np.asarray(planned.human_area)  # what the planner avoided
+        if area is not None:
+            info["area"] = area_scores(area, cloud_human)
         if failure:
             info["pipeline_error"] = failure
         grasp = r.get("plan_grasp")
         if grasp is None:
             return Outcome(False, failure=failure, info=info), case_bus
-        area = r["transfer"].human_area if "transfer" in r else None
         return self._score(rt, grasp, info, segment, area), case_bus
 
     async def run(self, rt: RenderedTrial) -> dict[str, Outcome]:
@@ -404,7 +399,7 @@ class Evaluator:
         from services.llm_reasoner.reasoner import exemplar_summaries
         from shared.bus import BusError
         from shared.channels import rpc
-        from shared.pipeline import Pipeline
+        from shared.pipeline import Pipeline, held_region_mask
         from shared.wire.perception import SegmentRequest
 
         pair = rt.trial.pair
@@ -425,10 +420,18 @@ class Evaluator:
         if "openai" in self.buses:
             out["ours_openai"], _ = await self._pipeline(rt, segment, cloud_human, self.buses["openai"], pair.task)
 
+        # the ablation: our transferred area alone, without the reasoner's held regions
+        transfer = ours.replies.get("transfer")
+        if transfer is not None:
+            out["ours_transfer_area"] = await self._plan(rt, segment, np.asarray(transfer.human_heat),
+                                                         np.asarray(transfer.human_area), {
+                "area": area_scores(transfer.human_area, cloud_human)})
+        else:
+            out["ours_transfer_area"] = replace(out["ours_offline"])
         # part reasoning only: the same reasoner's task answer and region labels, no transfer
         task, localise = ours.replies.get("task"), ours.replies.get("localise")
         human = list(task.human_parts) if task is not None else []
-        area = region_area(segment, localise, human) if localise is not None else np.zeros(n, bool)
+        area = held_region_mask(segment, localise, human) if localise is not None else np.zeros(n, bool)
         out["part_reasoning"] = await self._plan(rt, segment, area.astype(np.float32), area, {
             "human_parts": human, "area": area_scores(area, cloud_human)})
 

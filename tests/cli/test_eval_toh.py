@@ -24,7 +24,6 @@ from cli.evaluation.toh import (
     closing_region_counts,
     failure_cause,
     is_success,
-    region_area,
     render_trial,
     summarise,
     surface_samples,
@@ -32,8 +31,6 @@ from cli.evaluation.toh import (
 )
 from services.grasp_planner.gripper import FRANKA_HAND
 from shared.settings import free_port
-from shared.wire.common import Region
-from shared.wire.reasoner import LocaliseAnswer, PartLabel
 from tests.cli.test_stack import CLI, run_cli
 from tests.helpers import REPO
 
@@ -84,21 +81,9 @@ def test_surface_samples_are_area_uniform_and_labelled_by_the_nearest_corner():
     assert np.all(lab[near_corner] == 1) and np.all(lab[far_corner] == 0)
 
 
-def test_area_scores_and_region_area():
+def test_area_scores():
     assert area_scores(np.array([1, 1, 0, 0], bool), np.array([1, 0, 1, 0], bool)) == {"precision": 0.5, "recall": 0.5}
     assert area_scores(np.zeros(3, bool), np.ones(3, bool)) == {"precision": 0.0, "recall": 0.0}
-
-    class Segment:
-        points_world = np.zeros((6, 3), np.float32)
-        regions = [Region(index=i, centre_world=np.zeros(3), point_indices=np.array([2 * i, 2 * i + 1], np.int32),
-                          axial_start_m=0.0, axial_end_m=0.1, width_m=0.0, thickness_m=0.0, off_axis_m=0.0,
-                          point_fraction=1 / 3) for i in range(3)]
-
-    answer = LocaliseAnswer(labels=[PartLabel(region_index=0, part="handle", confidence=0.9),
-                                    PartLabel(region_index=1, part="handle", confidence=0.9),
-                                    PartLabel(region_index=2, part="head", confidence=0.9)])
-    assert region_area(Segment(), answer, ["handle"]).tolist() == [True] * 4 + [False] * 2
-    assert not region_area(Segment(), answer, []).any()
 
 
 def _trial(key: str) -> Trial:

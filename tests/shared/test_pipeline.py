@@ -1,0 +1,53 @@
+"""The pipeline's pure parts: the held regions and the human area the planner keeps the hand off."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shared.pipeline import AREA_SOURCES, Pipeline, held_region_mask, planner_human_area
+from shared.wire.common import Region
+from shared.wire.reasoner import LocaliseAnswer, PartLabel
+
+
+class _Segment:
+    """Six points in three regions of two points each."""
+
+    points_world = np.zeros((6, 3), np.float32)
+    regions = [Region(index=i, centre_world=np.zeros(3), point_indices=np.array([2 * i, 2 * i + 1], np.int32),
+                      axial_start_m=0.0, axial_end_m=0.1, width_m=0.0, thickness_m=0.0, off_axis_m=0.0,
+                      point_fraction=1 / 3) for i in range(3)]
+
+
+def test_held_regions_are_the_points_of_regions_labelled_with_a_held_part():
+    answer = LocaliseAnswer(labels=[PartLabel(region_index=0, part="handle", confidence=0.9),
+                                    PartLabel(region_index=1, part="handle", confidence=0.9),
+                                    PartLabel(region_index=2, part="head", confidence=0.9)])
+    assert held_region_mask(_Segment(), answer, ["handle"]).tolist() == [True] * 4 + [False] * 2
+    assert held_region_mask(_Segment(), answer, ["handle", "head"]).all()
+    assert not held_region_mask(_Segment(), answer, []).any()
+
+
+def test_planner_area_is_the_union_with_region_points_at_the_threshold_heat():
+    heat = np.array([1.0, 0.7, 0.2, 0.0, 0.0], np.float32)
+    area = np.array([True, True, False, False, False])
+    held = np.array([False, True, True, True, False])
+    fused_heat, fused_area = planner_human_area(heat, area, held)
+    assert fused_area.tolist() == [True, True, True, True, False]
+    # the transferred heat is kept where the transfer marked the point; added points get 0.5
+    assert fused_heat.tolist() == pytest.approx([1.0, 0.7, 0.5, 0.5, 0.0])
+    assert fused_heat.dtype == np.float32
+    # no held region: the transferred affordance unchanged
+    same_heat, same_area = planner_human_area(heat, area, np.zeros(5, bool))
+    assert same_area.tolist() == area.tolist() and same_heat.tolist() == pytest.approx(heat.tolist())
+
+
+def test_planner_area_refuses_arrays_of_different_lengths():
+    with pytest.raises(ValueError, match="differ"):
+        planner_human_area(np.zeros(3), np.zeros(3, bool), np.zeros(4, bool))
+
+
+def test_pipeline_refuses_an_unknown_area_source():
+    assert AREA_SOURCES == ("transfer", "transfer+regions")
+    with pytest.raises(ValueError, match="area_source"):
+        Pipeline(None, area_source="regions")  # type: ignore[arg-type]
