@@ -55,7 +55,6 @@ def test_unlisted_task_is_derived_from_affordances(table):
 @pytest.mark.parametrize(("obj", "task", "object_class"), [
     ("flux capacitor", "stir the soup", None),      # unknown object
     ("spoon", "fly a kite", "spoon"),               # unknown task
-    ("knife", "hammer a nail", "knife"),            # no part of a knife strikes
 ])
 def test_unknown_inputs_are_refused_honestly(table, obj, task, object_class):
     answer = reason_task(table, obj, task)
@@ -63,6 +62,17 @@ def test_unknown_inputs_are_refused_honestly(table, obj, task, object_class):
     assert answer.human_parts == [] and answer.free_parts == []
     assert answer.confidence <= 0.1
     assert "not" in answer.rationale or "No part" in answer.rationale
+
+
+@pytest.mark.parametrize(("obj", "task", "held", "free"), [
+    ("knife", "hammer a nail", ["handle"], ["blade"]),  # no part of a knife strikes
+    ("knife", "open a jar", ["handle"], ["blade"]),     # nor is known to pry
+])
+def test_a_known_task_no_part_affords_gets_the_conventional_use_at_low_confidence(table, obj, task, held, free):
+    answer = reason_task(table, obj, task)
+    assert (answer.human_parts, answer.free_parts) == (held, free)
+    assert 0.2 <= answer.confidence <= 0.35  # above the pipeline's trust floor, below any derived use
+    assert "No part" in answer.rationale and "as usual" in answer.rationale
 
 
 MATCHES = [  # object, task, query parts, exemplar, (held pair), (working pair)
@@ -101,8 +111,7 @@ def test_match_of_an_unknown_object_uses_its_part_names_with_low_confidence(tabl
     assert answer.confidence < 0.5
 
 
-@pytest.mark.parametrize(("obj", "task", "parts"), [("gizmo", "hammer", []), ("spoon", "fly a kite", []),
-                                                     ("knife", "hammer", [])])
+@pytest.mark.parametrize(("obj", "task", "parts"), [("gizmo", "hammer", []), ("spoon", "fly a kite", [])])
 def test_match_refuses_what_it_cannot_reason_about(table, obj, task, parts):
     request = MatchRequest(object_name=obj, task_text=task, query_parts=parts, exemplars=LIBRARY)
     answer = match_exemplar(table, request)

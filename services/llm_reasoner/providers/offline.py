@@ -1,8 +1,11 @@
 """The ``offline`` provider: reasons from the knowledge table, no network, no model weights.
 
 - task: the table's use of the object for the task; else a derivation from what the parts afford
-  (the part that affords the task's act stays free, a grippable other part is held); else an
-  honest "I do not know" (empty parts, confidence <= 0.05).
+  (the part that affords the task's act stays free, a grippable other part is held); else, for a
+  task it knows that no part of the object is known to afford (a knife to open a jar), the
+  object's conventional use at low confidence: a person asked for a tool for an odd job holds it
+  as usual, so it is handed over that way; else (an unknown object or task) an honest "I do not
+  know" (empty parts, confidence <= 0.05).
 - localise: chain segmentation of the regions against the parts' shape priors.
 - match: exemplars scored by task similarity, object similarity (tag overlap) and how well the
   query's held / free parts map onto the exemplar's held / other parts.
@@ -32,6 +35,7 @@ from shared.wire.reasoner import (
 #: Confidence of a use listed in the table, of one derived from affordances, of an honest refusal.
 LISTED_CONFIDENCE = 0.9
 DERIVED_CONFIDENCE = 0.6
+CONVENTIONAL_CONFIDENCE = 0.3
 UNKNOWN_CONFIDENCE = 0.05
 #: Confidence factor when the object is unknown and only generic part knowledge applies.
 GENERIC_FACTOR = 0.6
@@ -74,7 +78,8 @@ def derive_use(table: KnowledgeTable, parts: dict[str, PartInfo], task: str, obj
 
 
 def use_of_parts(table: KnowledgeTable, obj: Resolved, task: Resolved) -> UseOfParts | None:
-    """The table's use of the object for the task, else a derivation from affordances."""
+    """The table's use of the object for the task, else a derivation from affordances, else the
+    object's conventional (first listed) use."""
     info = table.objects[obj.key]
     use = info.use(task.key)
     factor = obj.score * task.score
@@ -82,9 +87,17 @@ def use_of_parts(table: KnowledgeTable, obj: Resolved, task: Resolved) -> UseOfP
         return UseOfParts(list(use.human_parts), list(use.free_parts), use.how, use.rationale,
                           LISTED_CONFIDENCE * factor)
     derived = derive_use(table, {p.name: p for p in info.parts}, task.key, obj.key)
-    if derived is None:
+    if derived is not None:
+        return UseOfParts(derived.human, derived.free, derived.how, derived.rationale, derived.confidence * factor)
+    if not info.uses:
         return None
-    return UseOfParts(derived.human, derived.free, derived.how, derived.rationale, derived.confidence * factor)
+    usual = info.uses[0]
+    acts = ", ".join(table.tasks[task.key].acts)
+    return UseOfParts(list(usual.human_parts), list(usual.free_parts),
+                      f"Hold the {obj.key} as for {usual.task}: by the {_join(list(usual.human_parts))}.",
+                      f"No part of a {obj.key} is known to afford what {task.key!r} needs ({acts}); a person "
+                      f"asked for it anyway holds it as usual, by the {_join(list(usual.human_parts))}.",
+                      CONVENTIONAL_CONFIDENCE * factor)
 
 
 def reason_task(table: KnowledgeTable, object_name: str, task_text: str) -> TaskAnswer:
@@ -106,7 +119,7 @@ def reason_task(table: KnowledgeTable, object_name: str, task_text: str) -> Task
         return TaskAnswer(object_class=obj.key, how_task_is_done="", human_parts=[], free_parts=[],
                           confidence=UNKNOWN_CONFIDENCE,
                           rationale=f"No part of a {obj.key} affords what {task.key!r} needs "
-                                    f"({', '.join(table.tasks[task.key].acts)}); it knows a {obj.key} for: {known}.")
+                                    f"({', '.join(table.tasks[task.key].acts)}) and no use of it is known.")
     return TaskAnswer(object_class=obj.key, how_task_is_done=use.how, human_parts=use.human,
                       free_parts=use.free, rationale=use.rationale, confidence=round(use.confidence, 3))
 
