@@ -32,7 +32,9 @@ order (the first failure is what it is counted under):
 (thin parts lying flat, whose side faces are barely seen): their width and grip tests are counted
 under ``width`` and ``friction``, then the same collision and table tests apply (the table with
 ``tip_clearance_m``), and the occlusion test to the palm (their width already covers what the part
-may hide).
+may hide). It adds the rim candidates of :mod:`.rim` (the fingers straddle a thin wall at its top
+edge) at farthest-point samples of the wall points, counted the same way, with every hand test of
+an edge candidate.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from services.grasp_planner.gripper import (
     box_grid,
     points_in_boxes,
 )
+from services.grasp_planner.rim import rim_candidates
 from services.grasp_planner.topdown import top_down_candidates
 
 REJECT_REASONS = ("approach", "width", "friction", "collision", "table", "occlusion")
@@ -60,7 +63,8 @@ class SamplerConfig:
     """Defaults of notes §3.2 for the Franka hand; metres. ``top_down_radius_m``, ``tip_clearance_m``
     and ``min_grip_m`` are those of the top-down candidates (:mod:`.topdown`): a vertical descent
     meets the table with the fingertips' flat faces, so they may come closer to it than the corners
-    of a tilted hand (``table_clearance_m``)."""
+    of a tilted hand (``table_clearance_m``); ``n_rim`` wall points (farthest-point samples) and the
+    ``rim_*`` bounds are those of the rim candidates (:mod:`.rim`)."""
 
     voxel_m: float = 0.004
     n_approach: int = 48
@@ -91,6 +95,12 @@ class SamplerConfig:
     top_down_radius_m: float = 0.03
     tip_clearance_m: float = 0.001
     min_grip_m: float = 0.001
+    n_rim: int = 32
+    rim_max_up: float = 0.9
+    rim_wall_tol_m: float = 0.006
+    rim_max_span_m: float = 0.012
+    rim_reach_m: float = 0.05
+    rim_grip_m: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -389,4 +399,16 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
                              clearance_m=config.tip_clearance_m, seen_boxes=(2,))
     out.append(GraspCandidates(_poses(td.rot[good], td.centre[good]), td.width_m[good],
                                np.zeros(int(good.sum()), bool), td.approach_normal[good], td.contact[good]))
+
+    walls = np.nonzero(np.abs(normals @ up) <= config.rim_max_up)[0]
+    if len(walls) and config.n_rim > 0:
+        at = walls[farthest_point_sampling(points[walls], min(config.n_rim, len(walls)), int(rng.integers(len(walls))))]
+        rim = rim_candidates(points, normals, at, up, hand, config)
+        n_sampled += rim.n_sampled
+        rejected["width"] += rim.n_width
+        rejected["friction"] += rim.n_grip
+        good = _pass_hand_checks(rim.rot, rim.centre, rim.width_m, clouds, scene, zbuf, hand, config, rejected,
+                                 clearance_m=config.table_clearance_m, seen_boxes=(0, 2))
+        out.append(GraspCandidates(_poses(rim.rot[good], rim.centre[good]), rim.width_m[good],
+                                   np.zeros(int(good.sum()), bool), rim.approach_normal[good], rim.contact[good]))
     return SampleResult(GraspCandidates.concatenate(out), n_sampled, rejected)

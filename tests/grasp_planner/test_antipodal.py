@@ -53,7 +53,9 @@ def test_counts_add_up_and_candidates_respect_table_and_approach():
     cloud = box_cloud((0.06, 0.04, 0.10), table_z_m=table_z)
     result = sample_grasps(scene_of(cloud, table=(np.array([0.0, 0.0, 1.0]), table_z)), max_candidates=1500)
     c = result.candidates
-    assert result.n_sampled == 1500 + 2 * SamplerConfig().n_approach  # edges + two top-down yaws per point
+    config = SamplerConfig()
+    # edges + two top-down yaws per approach point + the rim samples on the walls
+    assert result.n_sampled == 1500 + 2 * config.n_approach + config.n_rim
     assert sum(result.n_rejected.values()) + len(c) == result.n_sampled
     assert result.n_rejected["table"] > 0
     boxes = FRANKA_HAND.boxes(c.width_m)
