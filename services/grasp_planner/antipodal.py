@@ -101,6 +101,7 @@ class SamplerConfig:
     rim_max_span_m: float = 0.012
     rim_reach_m: float = 0.05
     rim_grip_m: float = 0.02
+    rim_lean_deg: float = 20.0
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,10 @@ right angles to it) find nothing. A person takes a pan by its rim by sliding the
 faces of the wall. Per wall point p (normal n at most ``rim_max_up`` along the table normal ``up``):
 
 - **frame**: the hand closes through the wall (y = n, the +y pad on the seen face) and comes down
-  along it (z = the downward direction in the wall's tangent plane, ``-up + (up · n) n``);
+  along it (z = the downward direction in the wall's tangent plane, ``-up + (up · n) n``); and,
+  where the wall leans, a second frame with y turned ``rim_lean_deg`` toward the horizontal (still
+  inside the friction cone): a less tilted hand whose wide palm keeps clear of the table beside a
+  flaring pan;
 - **rim**: the wall's points in the pad's slab (``|x| < breadth / 2``, ``|y| < rim_wall_tol_m``)
   run up from p without a gap wider than ``gap_m`` to the rim (their highest, least z) within
   ``rim_reach_m``; the fingertips go ``rim_grip_m`` below it;
@@ -64,16 +67,30 @@ def wall_frames(normals: np.ndarray, up: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(y, z), y, z], axis=2)
 
 
+def lean_toward_horizontal(normals: np.ndarray, up: np.ndarray, lean_rad: float) -> np.ndarray:
+    """(E, 3) unit ``normals`` (E, 3) turned by up to ``lean_rad`` toward their horizontal direction
+    (not past it; a horizontal normal stays)."""
+    elevation = np.arcsin(np.clip(normals @ up, -1.0, 1.0))
+    horizontal = normals - (normals @ up)[:, None] * up
+    horizontal /= np.maximum(np.linalg.norm(horizontal, axis=1, keepdims=True), 1e-12)
+    turned = np.sign(elevation) * np.maximum(np.abs(elevation) - lean_rad, 0.0)
+    return np.cos(turned)[:, None] * horizontal + np.sin(turned)[:, None] * up
+
+
 def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up: np.ndarray,
                    hand: ParallelJawHand, config: SamplerConfig) -> RimCandidates:
     """Rim candidates (module docstring) at the ``wall`` point indices (W,) of the object ``points``
     (N, 3) with unit ``normals`` (N, 3) toward the camera; ``up`` (3,) the table normal."""
     wall = wall[np.abs(normals[wall] @ up) <= config.rim_max_up]
+    lean = np.radians(config.rim_lean_deg)
+    leaning = wall[np.abs(normals[wall] @ up) > np.sin(lean / 2)] if lean > 0 else wall[:0]
+    closing = np.vstack([normals[wall], lean_toward_horizontal(normals[leaning], up, lean)])
+    wall = np.concatenate([wall, leaning])
     n_cand = len(wall)
     if n_cand == 0:
         return RimCandidates(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)),
                              0, 0, 0)
-    rot = wall_frames(normals[wall], up)
+    rot = wall_frames(closing, up)
     origin = points[wall]
     x, y, z = (rot[:, :, k] @ points.T - np.sum(rot[:, :, k] * origin, axis=1)[:, None] for k in range(3))  # (E, N)
     half_b, tol = hand.finger_breadth_m / 2, config.rim_wall_tol_m

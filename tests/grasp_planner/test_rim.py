@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from services.grasp_planner.antipodal import SamplerConfig
 from services.grasp_planner.gripper import FRANKA_HAND
-from services.grasp_planner.rim import rim_candidates, wall_frames
+from services.grasp_planner.rim import lean_toward_horizontal, rim_candidates, wall_frames
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -32,9 +34,18 @@ def test_wall_frames_close_through_the_wall_and_come_down_along_it():
     assert R[0, 2, 2] < 0 and abs(R[0, :, 2] @ n[0]) < 1e-9  # leaning wall: down, in its plane
 
 
+def test_lean_toward_horizontal_turns_normals_by_at_most_the_lean():
+    n = np.array([[np.cos(np.radians(50)), 0.0, np.sin(np.radians(50))], [0.0, 1.0, 0.0],
+                  [np.cos(np.radians(10)), 0.0, -np.sin(np.radians(10))]])
+    turned = lean_toward_horizontal(n, UP, np.radians(20))
+    elevation = np.degrees(np.arcsin(turned @ UP))
+    assert elevation == pytest.approx([30.0, 0.0, 0.0], abs=1e-9)  # 50 -> 30; horizontal stays; -10 -> 0
+    assert np.allclose(np.linalg.norm(turned, axis=1), 1.0)
+
+
 @pytest.mark.parametrize("tilt_deg", [0.0, 30.0])
 def test_a_thin_wall_is_straddled_with_the_fingertips_below_its_rim(tilt_deg):
-    config = SamplerConfig()
+    config = replace(SamplerConfig(), rim_lean_deg=0.0)
     points, normals = wall_cloud(tilt_deg)
     mid = np.nonzero((np.abs(points[:, 1]) < 0.02) & (points[:, 2] > 0.015) & (points[:, 2] < 0.03))[0]
     rim = rim_candidates(points, normals, mid, UP, FRANKA_HAND, config)
@@ -50,6 +61,19 @@ def test_a_thin_wall_is_straddled_with_the_fingertips_below_its_rim(tilt_deg):
     assert np.allclose(rim.approach_normal, -rim.rot[:, :, 2])
 
 
+def test_a_leaning_wall_also_gets_a_less_tilted_hand_within_the_friction_cone():
+    config = SamplerConfig()
+    points, normals = wall_cloud(30.0)
+    mid = np.nonzero((np.abs(points[:, 1]) < 0.02) & (points[:, 2] > 0.015) & (points[:, 2] < 0.03))[0]
+    rim = rim_candidates(points, normals, mid, UP, FRANKA_HAND, config)
+    closing_elevation = np.degrees(np.arcsin(rim.rot[:, :, 1] @ UP))
+    along, leaned = np.isclose(closing_elevation, 30.0), np.isclose(closing_elevation, 10.0)
+    assert along.sum() == len(mid) and 0 < leaned.sum() <= len(mid)
+    # the leaned hand comes down nearer the vertical, and the face stays inside the friction cone
+    assert np.all(-rim.rot[leaned, 2, 2] > -rim.rot[along, 2, 2].max())
+    assert np.all(rim.rot[leaned, :, 1] @ normals[0] > 1 / np.sqrt(1 + config.mu**2))
+
+
 def test_points_on_the_floor_and_a_solid_side_are_not_rims():
     config = SamplerConfig()
     points, normals = wall_cloud()
@@ -63,5 +87,5 @@ def test_points_on_the_floor_and_a_solid_side_are_not_rims():
     cloud = np.vstack([points, top])
     cloud_n = np.vstack([normals, np.tile(UP, (len(top), 1))])
     mid = np.nonzero((np.abs(points[:, 1]) < 0.02) & (points[:, 2] > 0.015) & (points[:, 2] < 0.03))[0]
-    solid = rim_candidates(cloud, cloud_n, mid, UP, FRANKA_HAND, config)
+    solid = rim_candidates(cloud, cloud_n, mid, UP, FRANKA_HAND, config)  # a vertical face: no leaned frames
     assert len(solid.width_m) == 0 and solid.n_width == len(mid)
