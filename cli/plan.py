@@ -58,12 +58,15 @@ def frame_of(scene_path: Path):
 
 
 def write_outputs(result, frame, out: Path) -> None:
-    """``result.json``, ``cloud.npz`` (camera-frame points, heat, area) and ``result.png``."""
+    """``result.json``, ``cloud.npz`` (camera-frame points; the heat and area the planner avoided, and
+    the transferred area alone) and ``result.png``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "result.json").write_text(json.dumps(result.summary(), indent=2))
-    seg, tr = result.segment, result.transfer
-    np.savez_compressed(out / "cloud.npz", points=np.asarray(seg.points_camera), human_grasp=np.asarray(tr.human_heat),
-                        human_area=np.asarray(tr.human_area), points_world=np.asarray(seg.points_world))
+    seg = result.segment
+    np.savez_compressed(out / "cloud.npz", points=np.asarray(seg.points_camera),
+                        human_grasp=np.asarray(result.human_heat), human_area=np.asarray(result.human_area),
+                        transferred_area=np.asarray(result.transfer.human_area),
+                        points_world=np.asarray(seg.points_world))
     draw_result(result, frame, out / "result.png")
 
 
@@ -88,8 +91,8 @@ def draw_result(result, frame, path: Path, top: int = 5) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    seg, tr, g = result.segment, result.transfer, result.grasp
-    heat = np.asarray(tr.human_heat)
+    seg, g = result.segment, result.grasp
+    heat = np.asarray(result.human_heat)
     cmap = plt.get_cmap("coolwarm")
     fig = plt.figure(figsize=(13, 5.5))
     ax_img = fig.add_subplot(1, 2, 1)
