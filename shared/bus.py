@@ -358,26 +358,26 @@ class Bus:
             if not fut.done():
                 fut.set_result(item)
 
-        answered = False
+        first: list[tuple[str, bytes, str]] = []
 
         def on_reply(reply: zenoh.Reply) -> None:
-            nonlocal answered
-            answered = True
+            if first:
+                return
             try:
                 if reply.ok is not None:
-                    item = ("ok", reply.ok.payload.to_bytes(), "")
+                    first.append(("ok", reply.ok.payload.to_bytes(), ""))
                 else:
-                    item = ("err", reply.err.payload.to_bytes(), str(reply.err.encoding))
+                    first.append(("err", reply.err.payload.to_bytes(), str(reply.err.encoding)))
             except Exception as exc:  # defensive: never raise into zenoh's thread
-                item = ("bad", repr(exc).encode(), "")
-            self._post(settle, item)
+                first.append(("bad", repr(exc).encode(), ""))
 
-        def on_done() -> None:  # after the last reply: only news (NoResponder) when there was none
-            if not answered:
-                self._post(settle, ("done", b"", ""))
+        def on_done() -> None:
+            self._post(settle, first[0] if first else ("done", b"", ""))
 
         # indirect=False: no Python relay thread per call (it doubled the round trip); the callbacks
-        # only copy bytes out and post to the loop.
+        # only copy bytes out and post to the loop. With the default consolidation zenoh delivers the
+        # reply together with the end of the query, so posting once from on_done costs no latency
+        # and wakes the loop once, after zenoh's thread is done with the GIL.
         self.session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
                          encoding=ENCODING, target=zenoh.QueryTarget.BEST_MATCHING,
                          timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S)
@@ -417,20 +417,22 @@ class Bus:
         key = channel.key(robot or self.robot)
         ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
 
-        def on_query(query: zenoh.Query) -> None:
-            self._post(self._accept, ep, query)
+        def queryable(reply_key: str) -> Any:
+            def on_query(query: zenoh.Query) -> None:
+                self._post(self._accept, ep, query, reply_key)
 
-        # indirect=False: the callback only posts to the loop, so it may run on zenoh's own thread;
-        # a Python relay thread would add one more hop to every request.
-        handler = zenoh.handlers.Callback(on_query, indirect=False)
-        ep.queryable = self.session.declare_queryable(key, handler, complete=True)
+            # indirect=False: the callback only posts to the loop, so it may run on zenoh's own
+            # thread; a Python relay thread would add one more hop to every request.
+            return self.session.declare_queryable(reply_key, zenoh.handlers.Callback(on_query, indirect=False),
+                                                  complete=True)
+
+        ep.queryable = queryable(key)
         # the instance key lets a caller pick this replica (see :meth:`call`)
-        ep.instance_queryable = self.session.declare_queryable(
-            f"{key}/{self.settings.instance}", zenoh.handlers.Callback(on_query, indirect=False), complete=True)
+        ep.instance_queryable = queryable(f"{key}/{self.settings.instance}")
         self.endpoints[key] = ep
         return ep.stats
 
-    def _accept(self, ep: _Endpoint, query: zenoh.Query) -> None:
+    def _accept(self, ep: _Endpoint, query: zenoh.Query, reply_key: str) -> None:
         stats = ep.stats
         refusal = None
         if self._closed:
@@ -446,15 +448,16 @@ class Bus:
                 query.drop()
             return
         stats.queued += 1
-        task = self.loop.create_task(self._handle(ep, query))
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
+        self._tasks.add(self.loop.create_task(self._handle(ep, query, reply_key)))
 
-    async def _handle(self, ep: _Endpoint, query: zenoh.Query) -> None:
+    async def _handle(self, ep: _Endpoint, query: zenoh.Query, reply_key: str) -> None:
+        """Decode, run the handler under the request's deadline, reply on ``reply_key`` (the key of the
+        queryable that got the query: the base key or this instance's)."""
         stats = ep.stats
         started = False
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
+            zbytes = query.payload
+            payload = zbytes.to_bytes() if zbytes is not None else b""
             body, meta = unpack_envelope(payload, max_bytes=ep.channel.max_request_bytes)
             request = validate_body(ep.channel.request, body, meta)
             remaining = meta.remaining_s()
@@ -469,9 +472,7 @@ class Bus:
                     reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
             if not isinstance(reply, ep.channel.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
-            asked = str(query.key_expr)  # the base key or this instance's key; replies must match it
-            query.reply(asked if "*" not in asked else ep.key, encode(reply, id=meta.id, src=self.src),
-                        encoding=ENCODING)
+            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
             stats.served += 1
         except CodecError as exc:
             self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))
@@ -495,6 +496,8 @@ class Bus:
                 stats.queued -= 1
             with contextlib.suppress(Exception):
                 query.drop()
+            # here rather than as a done callback, which would cost the loop one more turn per request
+            self._tasks.discard(asyncio.current_task())  # type: ignore[arg-type]
 
     def _reply_error(self, query: zenoh.Query, ep: _Endpoint, err: ErrorReply) -> None:
         ep.stats.errors += 1
