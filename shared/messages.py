@@ -13,9 +13,9 @@ Array fields declare their dtype, shape (``-1`` = any) and whether values must b
 
 from __future__ import annotations
 
+import os
 import threading
 import time
-import uuid
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, ClassVar, TypeVar
@@ -193,13 +193,18 @@ class ErrorReply(WireModel):
     details: dict[str, Any] = {}
 
 
+def new_id() -> str:
+    """A random 128-bit message id in hex (what ``uuid4().hex`` gives, without building a UUID)."""
+    return os.urandom(16).hex()
+
+
 @dataclass
 class Meta:
     """Envelope metadata of a decoded message."""
 
     schema: str
     version: int
-    id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    id: str = field(default_factory=new_id)
     ts_ns: int = field(default_factory=time.time_ns)
     deadline_ns: int | None = None
     src: str = ""
@@ -219,7 +224,7 @@ def encode(msg: WireModel, *, id: str | None = None, deadline_ns: int | None = N
     envelope = {
         "schema": msg.SCHEMA,
         "v": msg.VERSION,
-        "id": id or uuid.uuid4().hex,
+        "id": id or new_id(),
         "ts_ns": time.time_ns(),
         "deadline_ns": deadline_ns,
         "src": src,
@@ -255,7 +260,7 @@ def unpack_envelope(data: bytes, *, max_bytes: int | None = None) -> tuple[dict[
         raise CodecError(ErrorCode.BAD_MESSAGE, "envelope body must be a map")
     deadline = obj.get("deadline_ns")
     meta = Meta(schema=obj["schema"], version=obj["v"] if isinstance(obj["v"], int) else -1,
-                id=str(obj.get("id") or uuid.uuid4().hex), ts_ns=int(obj.get("ts_ns") or 0),
+                id=str(obj.get("id") or new_id()), ts_ns=int(obj.get("ts_ns") or 0),
                 deadline_ns=deadline if isinstance(deadline, int) else None, src=str(obj.get("src") or ""))
     return body, meta
 
