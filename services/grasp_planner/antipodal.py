@@ -60,8 +60,8 @@ REJECT_REASONS = ("approach", "width", "friction", "collision", "table", "occlus
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    """Defaults of notes §3.2 for the Franka hand; metres. ``top_down_radius_m``, ``tip_clearance_m``
-    and ``min_grip_m`` are those of the top-down candidates (:mod:`.topdown`): a vertical descent
+    """Defaults of notes §3.2 for the Franka hand; metres. ``top_down_radius_m``, ``top_down_depths_m``,
+    ``tip_clearance_m`` and ``min_grip_m`` are those of the top-down candidates (:mod:`.topdown`): a vertical descent
     meets the table with the fingertips' flat faces, so they may come closer to it than the corners
     of a tilted hand (``table_clearance_m``); ``n_rim`` wall points (farthest-point samples) and the
     ``rim_*`` bounds are those of the rim candidates (:mod:`.rim`)."""
@@ -93,6 +93,7 @@ class SamplerConfig:
     occlusion_tol_m: float = 0.01
     chunk: int = 256
     top_down_radius_m: float = 0.03
+    top_down_depths_m: tuple[float, ...] = (0.04, 0.025, 0.015)
     tip_clearance_m: float = 0.001
     min_grip_m: float = 0.001
     n_rim: int = 32

@@ -16,8 +16,10 @@ the table. Per approach point p (the sampler's farthest-point samples):
   (anything farther out would be in view): ``[lo, hi]`` is widened by it, and the hand is centred
   on the result and opens it + 2 x margin. A tall object's hidden back casts a long shadow and gets
   no top-down grasp;
-- **depth**: the fingertips go ``max_depth_m`` below the piece's top, but no lower than
-  ``tip_clearance_m`` above the table;
+- **depth**: the fingertips go each of ``top_down_depths_m`` below the part's top (no lower than
+  ``tip_clearance_m`` above the table) and only the points above them are between the pads; the
+  candidate keeps the deepest that passes width and grip: a spoon handle lying flat is taken down
+  to the table, a bottle's cap only as deep as the cap, above the wide shoulder;
 - **grip** (counted under ``friction``): the piece rises at least ``min_grip_m`` above the
   fingertips; its seen surface covers ``cross_coverage`` of ``[lo, hi]`` in ``cross_bin_m`` bins
   (one part between the pads, not two with air between); and its outline under each pad runs along
@@ -154,14 +156,45 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
 
     x_l, y_l = (rot[:, :, k] @ points.T - np.sum(rot[:, :, k] * points[origin], axis=1)[:, None]
                 for k in range(2))  # (E, N) each, BLAS
-    e, p = np.nonzero((np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m))
+    slab = (np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m)
+    e, p = np.nonzero(slab)
+    e, p, _ = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
+    top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
+
+    # from the deepest reach up: each candidate keeps the deepest that fits and grips
+    found = np.zeros(n_cand, dtype=bool)
+    width_seen = np.zeros(n_cand, dtype=bool)
+    chosen = {"centre": np.zeros((n_cand, 3)), "width": np.zeros(n_cand), "normal": np.zeros((n_cand, 3)),
+              "contact": np.zeros((n_cand, 3))}
+    for depth in sorted(config.top_down_depths_m, reverse=True):
+        tip = top - depth
+        if table_offset_m is not None:
+            tip = np.maximum(tip, table_offset_m + config.tip_clearance_m)
+        at = _at_tip_height(points, normals, height, rot, y_dir, origin, x_l, y_l, slab, top, tip, up,
+                            camera_position, hand, config)
+        new = at["ok"] & ~found
+        for key, values in chosen.items():
+            values[new] = at[key][new]
+        found |= at["ok"]
+        width_seen |= at["width_ok"]
+    idx = np.nonzero(found)[0]
+    return TopDownCandidates(rot[idx], chosen["centre"][idx], chosen["width"][idx], chosen["normal"][idx],
+                             chosen["contact"][idx], n_cand, int((~width_seen).sum()), int((width_seen & ~found).sum()))
+
+
+def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, rot: np.ndarray, y_dir: np.ndarray,
+                   origin: np.ndarray, x_l: np.ndarray, y_l: np.ndarray, slab: np.ndarray, top: np.ndarray,
+                   tip: np.ndarray, up: np.ndarray, camera_position: np.ndarray, hand: ParallelJawHand,
+                   config: SamplerConfig) -> dict[str, np.ndarray]:
+    """Width and grip of E top-down candidates with the fingertips at heights ``tip`` (E,): only the
+    slab's points above the fingertips are between the pads. Returns per candidate ``width_ok``,
+    ``ok`` and, where ok, ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``."""
+    n_cand = len(tip)
+    e, p = np.nonzero(slab & (height[None, :] >= tip[:, None]))
     e, p, y = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
     lo_seen = segment_reduce(np.minimum, y, e, n_cand, np.inf)
     hi_seen = segment_reduce(np.maximum, y, e, n_cand, -np.inf)
-    top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
-    tip = top - config.max_depth_m
-    if table_offset_m is not None:
-        tip = np.maximum(tip, table_offset_m + config.tip_clearance_m)
+    top = np.where(np.isfinite(lo_seen), segment_reduce(np.maximum, height[p], e, n_cand, -np.inf), top)
 
     edge_lo, edge_hi = np.zeros((n_cand, 3)), np.zeros((n_cand, 3))
     at_lo, at_hi = y <= lo_seen[e], y >= hi_seen[e]
@@ -178,14 +211,11 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     bins_needed = np.clip(np.ceil(np.where(width_ok, hi_seen - lo_seen, 0.0) / config.cross_bin_m), 1, n_bins)
     grip_ok = ((top - tip >= config.min_grip_m) & (occupied.sum(axis=1) / bins_needed >= config.cross_coverage)
                & outline_in_friction_cones(e, x_l[e, p], y, n_cand, hand.finger_breadth_m, config.mu))
-    ok = width_ok & grip_ok
 
     base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
     on_top = height[p] >= top[e] - config.contact_band_m
     mean_n = np.stack([np.bincount(e[on_top], normals[p[on_top], k], n_cand) for k in range(3)], axis=1)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
-    idx = np.nonzero(ok)[0]
-    centre = (base[idx] + (tip[idx] + hand.tip_z_m)[:, None] * up
-              + ((lo[idx] + hi[idx]) / 2)[:, None] * y_dir[idx])
-    return TopDownCandidates(rot[idx], centre, width[idx], mean_n[idx], edge_hi[idx], n_cand,
-                             int((~width_ok).sum()), int((width_ok & ~grip_ok).sum()))
+    centre = base + (tip + hand.tip_z_m)[:, None] * up + np.where(width_ok, (lo + hi) / 2, 0.0)[:, None] * y_dir
+    return {"width_ok": width_ok, "ok": width_ok & grip_ok, "centre": centre, "width": width, "normal": mean_n,
+            "contact": edge_hi}

@@ -9,7 +9,7 @@ from services.grasp_planner.antipodal import SamplerConfig, sample_grasps
 from services.grasp_planner.cloud import farthest_point_sampling
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners
 from services.grasp_planner.planning import plan_grasps
-from services.grasp_planner.synthetic import box_cloud, rod_cloud
+from services.grasp_planner.synthetic import PartialCloud, box_cloud, cylinder_cloud, rod_cloud
 from services.grasp_planner.topdown import (
     TopDownCandidates,
     local_axis_angles,
@@ -89,16 +89,36 @@ def test_plate_wider_than_the_hand_gets_no_grasp():
         assert sum(result.n_rejected.values()) == result.n_sampled
 
 
-def test_the_unseen_back_of_a_tall_box_leaves_no_top_down_grasp():
-    """A 6 x 4 x 10 cm box seen from 45 degrees: within the fingers' 4 cm its far sides may run on
-    unseen by more than the hand has left, so the top-down generator offers nothing (the edge
-    candidates take it); 2 cm tall, it is taken across the 4 cm side, opened for the unseen part."""
+def test_the_unseen_back_of_a_tall_box_keeps_top_down_grasps_shallow():
+    """A 6 x 4 x 10 cm box seen from 45 degrees: 4 cm down its far sides may run on unseen by more
+    than the hand has left, so a top-down grasp takes only its top (the fingertips 1.5 or 2.5 cm
+    down, across the 4 cm side); 2 cm tall, it is taken across the 4 cm side, opened for the unseen
+    part."""
     tall = top_down_of(box_cloud((0.06, 0.04, 0.10)))
-    assert len(tall.width_m) == 0 and tall.n_width > 0
+    assert len(tall.width_m) > 0
+    tips = tall.centre[:, 2] - FRANKA_HAND.tip_z_m
+    assert np.all(tips >= 0.10 - 0.025 - 1e-6)  # never 4 cm down
+    assert np.all(np.abs(tall.rot[:, 1, 1]) > 0.85) and np.all(tall.width_m <= FRANKA_HAND.max_width_m)
     low = top_down_of(box_cloud((0.06, 0.04, 0.02)))
     assert len(low.width_m) > 0
     assert np.all(np.abs(low.rot[:, 1, 1]) > 0.85)  # closing along y, across the 4 cm side (~ friction cone)
     assert np.all((low.width_m > 0.07) & (low.width_m <= FRANKA_HAND.max_width_m))
+
+
+def test_a_bottle_cap_is_taken_only_as_deep_as_the_cap():
+    """A 7 cm bottle body with a 2.8 cm cap of 2 cm on top: 4 or 2.5 cm down the pads would close on
+    the shoulder, too wide; 1.5 cm down they hold the cap alone."""
+    body = cylinder_cloud(0.035, 0.12, table_z_m=0.0)
+    cap = cylinder_cloud(0.014, 0.02, table_z_m=0.12, seed=1)
+    below_cap = ~((np.linalg.norm(body.points[:, :2] - [0.5, 0.0], axis=1) < 0.015) & (body.points[:, 2] > 0.119))
+    cloud = PartialCloud(np.vstack([body.points[below_cap], cap.points]),
+                         np.vstack([body.normals[below_cap], cap.normals]), body.camera_position)
+    td = top_down_of(cloud)
+    on_cap = np.linalg.norm(td.centre[:, :2] - [0.5, 0.0], axis=1) < 0.01
+    assert on_cap.any()
+    tips = td.centre[on_cap, 2] - FRANKA_HAND.tip_z_m
+    assert np.allclose(tips, 0.14 - 0.015, atol=0.003)  # above the shoulder at 12 cm
+    assert np.all((td.width_m[on_cap] > 0.028) & (td.width_m[on_cap] <= FRANKA_HAND.max_width_m))
 
 
 def test_pure_pieces_known_answers():
