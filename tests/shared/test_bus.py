@@ -5,17 +5,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import platform
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator
 
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
-from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout
+from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
 from shared.channels import BENCH_ECHO
 from shared.messages import ErrorCode, array_to_wire
 from shared.settings import BusSettings, free_port
@@ -209,3 +212,62 @@ async def test_calls_spread_over_replicas_and_survive_one_dying():
                 if proc.poll() is None:
                     proc.terminate()
                 proc.wait(10)
+
+
+async def test_zenoh_threads_keep_their_python_thread_state():
+    """A ``threading.local`` set in one zenoh callback is seen by the next one on the same thread:
+    the thread state is no longer rebuilt for every callback."""
+    async with router() as ep:
+        bus = await Bus.open(BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"]), "t")
+        publisher = zenoh.open(BusSettings(mode="client", connect=[ep]).to_zenoh())
+        try:
+            marks = threading.local()
+            seen: list[tuple[int, bool]] = []
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                seen.append((threading.get_native_id(), getattr(marks, "here", False)))
+                marks.here = True
+                _keep_thread_state()
+
+            key = "aft/r1/test/thread-state"
+            sub = bus.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+            await asyncio.sleep(0.3)
+            for i in range(30):
+                publisher.put(key, str(i))
+                await asyncio.sleep(0.005)
+            for _ in range(100):
+                if len(seen) == 30:
+                    break
+                await asyncio.sleep(0.02)
+            assert len(seen) == 30
+            threads = {tid for tid, _ in seen}
+            assert sum(not kept for _, kept in seen) == len(threads)  # only each thread's first callback
+            sub.undeclare()
+        finally:
+            publisher.close()
+            await bus.close()
+
+
+_CHURN = """
+import resource, sys
+from shared.bus import _recycle_payload_buffers
+if sys.argv[1] == "recycled":
+    _recycle_payload_buffers()
+def churn():  # three 1 MiB payload copies made and freed, as a message round trip does
+    for _ in range(20):
+        a, b, c = bytes(1 << 20), bytes(1 << 20), bytes(1 << 20)
+        del a, b, c
+churn()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+churn()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator settings are glibc's")
+def test_payload_buffers_are_recycled_instead_of_faulted_in_again():
+    faults = {mode: int(subprocess.run([sys.executable, "-c", _CHURN, mode], cwd=REPO, capture_output=True,
+                                       text=True, check=True).stdout)
+              for mode in ("default", "recycled")}
+    assert faults["default"] > 200, f"glibc did not trim here, nothing to compare: {faults}"
+    assert faults["recycled"] < 20, faults

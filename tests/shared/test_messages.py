@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import Field
 
-from shared.messages import Array, CodecError, ErrorCode, WireModel, array_to_wire, decode, encode
+from shared.messages import Array, CodecError, ErrorCode, WireModel, array_to_wire, decode, encode, new_id
 
 
 class Cloud(WireModel):
@@ -105,3 +105,11 @@ def test_channel_registry_documents_every_key():
         assert rpc(service, "health").key("r1") == f"aft/r1/{service}/rpc/health"
     keys = [ch.key("r1") for ch in CHANNELS]
     assert len(keys) == len(set(keys)), "two channels share a key"
+
+
+def test_message_ids_are_random_128_bit_hex():
+    ids = {new_id() for _ in range(1000)}
+    assert len(ids) == 1000
+    assert all(len(i) == 32 and int(i, 16) >= 0 for i in ids)
+    _, meta = decode(encode(Cloud(points=np.zeros((1, 3), np.float32), width_m=0.01)), Cloud)
+    assert len(meta.id) == 32
