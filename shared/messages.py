@@ -230,7 +230,7 @@ def encode(msg: WireModel, *, id: str | None = None, deadline_ns: int | None = N
         "src": src,
         "body": msg.model_dump(mode="python"),
     }
-    return _packer().pack(envelope)
+    return _pack(envelope)
 
 
 _local = threading.local()
@@ -242,6 +242,40 @@ def _packer() -> msgpack.Packer:
     if packer is None:
         packer = _local.packer = msgpack.Packer(use_bin_type=True, autoreset=True)
     return packer
+
+
+#: Bytes values at least this long are joined into the packed message as they are, instead of going
+#: through the packer's buffer first: one copy of a large payload instead of two. (At 2**16 bytes and
+#: more msgpack's own encoding of them is always bin 32.)
+_JOIN_MIN_BYTES = 1 << 16
+
+
+def _pack(obj: dict[str, Any]) -> bytes:
+    """msgpack of ``obj``, byte for byte what ``Packer.pack`` gives; large bytes in (nested) maps are
+    copied once, by the final join."""
+    packer = _packer()
+    if not _has_large_bytes(obj):
+        return packer.pack(obj)
+    parts: list[bytes] = []
+    _pack_map(obj, parts, packer)
+    return b"".join(parts)
+
+
+def _has_large_bytes(obj: dict[str, Any]) -> bool:
+    return any((isinstance(v, bytes) and len(v) >= _JOIN_MIN_BYTES) or (isinstance(v, dict) and _has_large_bytes(v))
+               for v in obj.values())
+
+
+def _pack_map(obj: dict[str, Any], parts: list[bytes], packer: msgpack.Packer) -> None:
+    parts.append(packer.pack_map_header(len(obj)))
+    for key, value in obj.items():
+        parts.append(packer.pack(key))
+        if isinstance(value, bytes) and len(value) >= _JOIN_MIN_BYTES:
+            parts += (b"\xc6" + len(value).to_bytes(4, "big"), value)  # msgpack bin 32 header, then the bytes
+        elif isinstance(value, dict):
+            _pack_map(value, parts, packer)
+        else:
+            parts.append(packer.pack(value))
 
 
 def unpack_envelope(data: bytes, *, max_bytes: int | None = None) -> tuple[dict[str, Any], Meta]:

@@ -7,7 +7,17 @@ import numpy as np
 import pytest
 from pydantic import Field
 
-from shared.messages import Array, CodecError, ErrorCode, WireModel, array_to_wire, decode, encode, new_id
+from shared.messages import (
+    Array,
+    CodecError,
+    ErrorCode,
+    WireModel,
+    _pack,
+    array_to_wire,
+    decode,
+    encode,
+    new_id,
+)
 
 
 class Cloud(WireModel):
@@ -113,3 +123,14 @@ def test_message_ids_are_random_128_bit_hex():
     assert all(len(i) == 32 and int(i, 16) >= 0 for i in ids)
     _, meta = decode(encode(Cloud(points=np.zeros((1, 3), np.float32), width_m=0.01)), Cloud)
     assert len(meta.id) == 32
+
+
+@pytest.mark.parametrize("size", [0, 10, (1 << 16) - 1, 1 << 16, 240 * 1024])
+def test_large_payloads_pack_exactly_as_msgpack_does(size):
+    data = bytes(range(256)) * (size // 256) + bytes(size % 256)
+    cloud = np.arange(3 * max(1, size // 12), dtype=np.float32).reshape(-1, 3)
+    obj = {"schema": "s", "v": 1, "body": {"data": data, "points": array_to_wire(cloud), "items": [data, 1.5],
+                                            "nested": {"deeper": {"data": data}, "n": None}}}
+    assert _pack(obj) == msgpack.packb(obj, use_bin_type=True)
+    msg, _ = decode(encode(Cloud(points=cloud, width_m=0.01)), Cloud)
+    np.testing.assert_array_equal(msg.points, cloud)
