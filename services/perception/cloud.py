@@ -69,12 +69,46 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     centroid = p.mean(axis=0)
     variances, vectors = np.linalg.eigh(np.cov((p - centroid).T))
     order = np.argsort(variances)[::-1]
-    axes = vectors[:, order].T
+    return centroid, _sign_axes(vectors[:, order].T), variances[order]
+
+
+def _sign_axes(axes: np.ndarray) -> np.ndarray:
+    """Make each of the first two rows' largest-magnitude component positive; the third row is
+    their cross product (right-handed)."""
+    axes = np.array(axes, dtype=np.float64)
     for i in range(2):
         if axes[i, np.argmax(np.abs(axes[i]))] < 0:
             axes[i] = -axes[i]
     axes[2] = np.cross(axes[0], axes[1])
-    return centroid, axes, variances[order]
+    return axes
+
+
+def resting_axes(points: np.ndarray, up: np.ndarray, offset_m: float,
+                 quantile: float = 0.02) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axes of an object resting on the table ``up · p = offset_m`` (``up`` (3,) unit, toward the
+    camera): ``(centroid (3,), axes (3, 3), variances (3,))`` as :func:`principal_axes`.
+
+    Its parts spread either along the table or up from it. The principal direction of its footprint
+    (the points projected onto the table, 2-D PCA) is the first axis, the table normal the third;
+    where the object stands taller above the table than its footprint is long (robust extents,
+    ``quantile`` to ``1 - quantile``), the table normal is the first axis and the footprint's
+    direction the second. A 3-D PCA would tilt the axis of an upright mug toward the camera's
+    side of it, by the part of it the camera sees, and slice handle and body together."""
+    p = np.asarray(points, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    centroid = p.mean(axis=0)
+    height = p @ up - offset_m
+    flat = p - np.outer(p @ up, up)
+    variances, vectors = np.linalg.eigh(np.cov((flat - flat.mean(axis=0)).T))
+    along = vectors[:, np.argmax(variances)]
+    along = along - (along @ up) * up
+    along /= np.linalg.norm(along)
+    s = flat @ along
+    length = float(np.quantile(s, 1 - quantile) - np.quantile(s, quantile))
+    tall = float(np.quantile(height, 1 - quantile)) > length
+    axes = _sign_axes(np.stack([up, along, np.cross(up, along)]) if tall
+                      else np.stack([along, np.cross(up, along), up]))
+    return centroid, axes, np.var((p - centroid) @ axes.T, axis=0)
 
 
 def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = 16) -> np.ndarray:

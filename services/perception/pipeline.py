@@ -13,6 +13,7 @@ from services.perception.cloud import (
     estimate_normals,
     plane_to_world,
     principal_axes,
+    resting_axes,
 )
 from services.perception.crops import encode_png, region_crop
 from services.perception.errors import PerceptionError
@@ -67,8 +68,10 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
         points_world = world_all[keep]
     with timings.stage("normals"):
         normals = estimate_normals(points_world, camera_world)
+    table_world = None if seg.plane_camera is None else plane_to_world(seg.plane_camera, T)
     with timings.stage("regions"):
-        centroid, axes, _ = principal_axes(points_world)
+        centroid, axes, _ = (principal_axes(points_world) if table_world is None
+                             else resting_axes(points_world, table_world[:3], -float(table_world[3])))
         colours = view.colours(rows[keep])
         cut = build_regions(points_world, normals, colours, centroid, axes, request.n_regions)
     if request.with_crops:
@@ -87,7 +90,7 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
         principal_axis_world=axes[0], centroid_world=centroid, camera_position_world=camera_world,
         length_m=float(cut.edges[-1] - cut.edges[0]), regions=cut.regions,
         n_points_before_downsampling=len(rows), n_dropped=len(rows) - len(keep),
-        table_plane_world=None if seg.plane_camera is None else plane_to_world(seg.plane_camera, T),
+        table_plane_world=table_world,
         mask=mask, bbox_xyxy=mask_bbox(mask), candidates=seg.candidates,
         chosen_candidate=seg.chosen, choice_reason=seg.reason, choice_ambiguous=seg.ambiguous,
         timings_ms=dict(timings))

@@ -15,10 +15,16 @@ import numpy as np
 from services.perception.candidates import colour_name
 from shared.wire.common import Region
 
+#: Share of the points at each end of the axis that may lie beyond the end slabs' outer edges: a
+#: few stray points (table pixels at the object's foot) must not stretch an end slab over air.
+EDGE_TRIM = 0.005
 
-def region_edges(axial_m: np.ndarray, n_regions: int) -> np.ndarray:
-    """(n_regions + 1,) slab boundaries spanning ``axial_m`` (N,) evenly from its min to its max."""
-    return np.linspace(float(axial_m.min()), float(axial_m.max()), n_regions + 1)
+
+def region_edges(axial_m: np.ndarray, n_regions: int, trim: float = EDGE_TRIM) -> np.ndarray:
+    """(n_regions + 1,) slab boundaries spanning ``axial_m`` (N,) evenly between its ``trim`` and
+    ``1 - trim`` quantiles (points beyond fall into the end slabs)."""
+    lo, hi = np.quantile(axial_m, [trim, 1.0 - trim])
+    return np.linspace(float(lo), float(hi), n_regions + 1)
 
 
 def assign_regions(axial_m: np.ndarray, edges: np.ndarray) -> np.ndarray:

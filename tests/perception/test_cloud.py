@@ -11,6 +11,7 @@ from services.perception.cloud import (
     estimate_normals,
     plane_to_world,
     principal_axes,
+    resting_axes,
 )
 from shared.scene import transform_points
 
@@ -65,3 +66,35 @@ def test_principal_axes_of_a_rod():
     assert axes[0][np.argmax(np.abs(axes[0]))] > 0  # sign convention
     np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
     assert np.linalg.det(axes) > 0 and variances[0] > variances[1] >= variances[2]
+
+
+def _mug_like(rng: np.random.Generator) -> np.ndarray:
+    """An upright 8 cm cylinder 9 cm tall on z = 0 at (0.5, 0), its handle a 3 x 1.5 x 5 cm block on
+    its +y side; only the camera's half (x < 0.5) and the top are seen."""
+    phi = rng.uniform(np.pi / 2, 3 * np.pi / 2, 3000)
+    z = rng.uniform(0.0, 0.09, 3000)
+    wall = np.c_[0.5 + 0.04 * np.cos(phi), 0.04 * np.sin(phi), z]
+    rim = np.c_[0.5 + 0.04 * np.cos(p := rng.uniform(0, 2 * np.pi, 500)), 0.04 * np.sin(p), np.full(500, 0.09)]
+    handle = np.c_[rng.uniform(0.49, 0.505, 600), rng.uniform(0.04, 0.07, 600), rng.uniform(0.02, 0.07, 600)]
+    return np.vstack([wall, rim, handle])
+
+
+def test_resting_axes_follow_the_footprint_of_a_low_object():
+    rng = np.random.default_rng(5)
+    points = _mug_like(rng)
+    centroid, axes, variances = resting_axes(points, np.array([0.0, 0.0, 1.0]), 0.0)
+    assert abs(axes[0] @ [0.0, 1.0, 0.0]) > 0.95  # through body and handle, in the table plane
+    assert abs(axes[0][2]) < 1e-9 and np.allclose(np.abs(axes[2]), [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(axes) > 0 and axes[0][np.argmax(np.abs(axes[0]))] > 0
+    np.testing.assert_allclose(centroid, points.mean(axis=0))
+    assert variances.shape == (3,)
+
+
+def test_resting_axes_of_a_tall_object_run_up_from_the_table():
+    rng = np.random.default_rng(6)
+    phi, z = rng.uniform(0, 2 * np.pi, 3000), rng.uniform(0.0, 0.25, 3000)
+    bottle = np.c_[0.5 + 0.035 * np.cos(phi), 0.035 * np.sin(phi), z + 0.1]  # a table at z = 0.1
+    _, axes, _ = resting_axes(bottle, np.array([0.0, 0.0, 1.0]), 0.1)
+    np.testing.assert_allclose(axes[0], [0.0, 0.0, 1.0])
+    assert abs(axes[1][2]) < 1e-9

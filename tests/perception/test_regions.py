@@ -6,6 +6,7 @@ import io
 
 import matplotlib.image as mpimg
 import numpy as np
+import pytest
 
 from services.perception.cloud import estimate_normals, principal_axes
 from services.perception.crops import crop_box, encode_png, region_crop
@@ -21,9 +22,17 @@ def _hammer_like(rng: np.random.Generator) -> np.ndarray:
 
 def test_edges_and_assignment_cover_the_ends():
     axial = np.array([-1.0, -0.5, 0.0, 0.49, 1.0])
-    edges = region_edges(axial, 4)
+    edges = region_edges(axial, 4, trim=0.0)
     np.testing.assert_allclose(edges, [-1, -0.5, 0, 0.5, 1])
     np.testing.assert_array_equal(assign_regions(axial, edges), [0, 1, 2, 2, 3])
+
+
+def test_a_few_stray_points_do_not_stretch_the_end_slab():
+    # 1,000 points over [0, 0.1] m and 3 stray table points 5 cm beyond: the slabs span the object
+    axial = np.r_[np.linspace(0.0, 0.1, 1000), [0.14, 0.145, 0.15]]
+    edges = region_edges(axial, 5)
+    assert edges[0] == pytest.approx(0.0, abs=1e-3) and edges[-1] == pytest.approx(0.1, abs=1e-3)
+    assert assign_regions(axial, edges)[-3:].tolist() == [4, 4, 4]  # beyond the edge: the end slab
 
 
 def test_regions_ordered_along_the_axis_with_sensible_geometry():
