@@ -328,23 +328,21 @@ def held_region_mask(segment: SegmentReply, localise: LocaliseReply, human_parts
     return mask
 
 
-def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray, held_regions: np.ndarray,
-                       region_heat: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray,
+                       held_regions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The human area the planner keeps the hand off: (N,) float32 heat and (N,) bool area.
 
     The transferred area is the exemplar's contact patch, the size of one hand, where the person's
     palm closes; the regions the reasoner labelled with a held part cover that part as a whole, but
     only as coarsely as slices along the principal axis. The union keeps the robot off both: off the
     rest of a long handle the patch leaves unmarked, and off a part the slices cut badly (a mug's
-    handle beside its body) that the transfer marks. Region points outside the transferred area
-    get ``region_heat`` (the exemplars' area threshold), so they weigh no more than the patch's rim
-    in Eq. 1's ``s_heat``."""
+    handle beside its body) that the transfer marks. The person may hold a held region anywhere,
+    so its points get heat 1 in Eq. 1's ``s_heat``; the patch keeps its transferred heat outside."""
     transfer_area = np.asarray(transfer_area, dtype=bool)
     held_regions = np.asarray(held_regions, dtype=bool)
     if transfer_area.shape != held_regions.shape:
         raise ValueError(f"transfer area {transfer_area.shape} and regions {held_regions.shape} differ")
-    added = held_regions & ~transfer_area
-    heat = np.where(added, np.float32(region_heat), np.asarray(transfer_heat, dtype=np.float32))
+    heat = np.where(held_regions, np.float32(1.0), np.asarray(transfer_heat, dtype=np.float32))
     return heat.astype(np.float32), transfer_area | held_regions
 
 

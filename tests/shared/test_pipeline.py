@@ -28,14 +28,14 @@ def test_held_regions_are_the_points_of_regions_labelled_with_a_held_part():
     assert not held_region_mask(_Segment(), answer, []).any()
 
 
-def test_planner_area_is_the_union_with_region_points_at_the_threshold_heat():
-    heat = np.array([1.0, 0.7, 0.2, 0.0, 0.0], np.float32)
-    area = np.array([True, True, False, False, False])
+def test_planner_area_is_the_union_with_held_regions_at_full_heat():
+    heat = np.array([1.0, 0.7, 0.2, 0.0, 0.6], np.float32)
+    area = np.array([True, True, False, False, True])
     held = np.array([False, True, True, True, False])
     fused_heat, fused_area = planner_human_area(heat, area, held)
-    assert fused_area.tolist() == [True, True, True, True, False]
-    # the transferred heat is kept where the transfer marked the point; added points get 0.5
-    assert fused_heat.tolist() == pytest.approx([1.0, 0.7, 0.5, 0.5, 0.0])
+    assert fused_area.tolist() == [True, True, True, True, True]
+    # held regions weigh fully; elsewhere the transferred heat is kept
+    assert fused_heat.tolist() == pytest.approx([1.0, 1.0, 1.0, 1.0, 0.6])
     assert fused_heat.dtype == np.float32
     # no held region: the transferred affordance unchanged
     same_heat, same_area = planner_human_area(heat, area, np.zeros(5, bool))
