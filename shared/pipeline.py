@@ -233,6 +233,21 @@ def offset_along_approach(T: np.ndarray, back_m: float) -> np.ndarray:
     return out
 
 
+def retreat_poses(T_present: np.ndarray, back_m: float = RETREAT_BACK_M) -> list[np.ndarray]:
+    """Where the open hand may go from the handover pose ``T_present`` (4, 4), in order of preference:
+    ``back_m`` back along its approach axis, half that, ``back_m`` level toward the robot's base (the
+    world origin), ``back_m`` straight up; the orientation is kept. (A presentation near the edge of
+    the workspace may leave no room behind the hand.)"""
+    toward_base = -np.array([T_present[0, 3], T_present[1, 3], 0.0])
+    toward_base /= max(float(np.linalg.norm(toward_base)), 1e-9)
+    poses = [offset_along_approach(T_present, back_m), offset_along_approach(T_present, back_m / 2)]
+    for direction in (toward_base, np.array([0.0, 0.0, 1.0])):
+        T = np.array(T_present, dtype=np.float64)
+        T[:3, 3] += back_m * direction
+        poses.append(T)
+    return poses
+
+
 class PipelinePlanSource:
     """The robot bridge's plan source over the bus (``AFT_BRIDGE_PLAN_SOURCE`` default): the pipeline
     for grasp and handover pose, the planner's ``plan_trajectory`` for the chained motions (so every
@@ -290,10 +305,17 @@ class PipelinePlanSource:
         T_present = np.asarray(handover.T_world_grasp_at_handover)
         present, source, key = await self.pipeline.trajectory(
             q_start, [Waypoint(label="present", T_world_grasp=T_present, linear=False)], label="present")
-        retreat, _, _ = await self._leg(
-            np.asarray(present.trajectory.q[-1]),
-            Waypoint(label="retreat", T_world_grasp=offset_along_approach(T_present, RETREAT_BACK_M), linear=True),
-            "retreat", 0.08)
+        q_present = np.asarray(present.trajectory.q[-1])
+        options = retreat_poses(T_present)
+        for k, T_retreat in enumerate(options):
+            try:
+                retreat, _, _ = await self._leg(q_present, Waypoint(label="retreat", T_world_grasp=T_retreat,
+                                                                    linear=True), "retreat", 0.08)
+                break
+            except PipelineError as exc:
+                if exc.code not in STRAIGHT_LINE_FAILURES or k == len(options) - 1:
+                    raise
+                log.info("retreat %d of %d out of reach (%s); trying the next", k + 1, len(options), exc.code)
         return HandoverMotion(present=present.trajectory, retreat=retreat.trajectory, T_world_handover=T_present,
                               source=source, key=key)
 
