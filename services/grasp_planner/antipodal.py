@@ -44,7 +44,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, segment_reduce, voxel_downsample
+from services.grasp_planner.cloud import (
+    ZBuffer,
+    farthest_point_sampling,
+    piece_from_largest,
+    segment_reduce,
+    voxel_downsample,
+)
+from services.grasp_planner.frames import FrameCandidates
 from services.grasp_planner.gripper import (
     FRANKA_HAND,
     ParallelJawHand,
@@ -204,19 +211,6 @@ def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, t
     return np.where(lift <= config.max_table_lift_m, lift, 0.0)
 
 
-def _contact_piece(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
-    """Keep, per candidate ``e``, the closing-region points from the contact side (largest y) down to
-    the first gap wider than ``gap_m`` along y: the piece of surface the fingers close on, not the
-    far wall of a mug seen through its opening. Returns (e, p, y) sorted by candidate."""
-    order = np.lexsort((-y, e))
-    e, p, y = e[order], p[order], y[order]
-    cut = np.r_[False, (y[:-1] - y[1:] > gap_m) & (e[:-1] == e[1:])]
-    gaps = np.cumsum(cut)
-    first = np.r_[True, e[1:] != e[:-1]]
-    keep = gaps == np.maximum.accumulate(np.where(first, gaps, 0))
-    return e[keep], p[keep], y[keep]
-
-
 def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.ndarray, rot: np.ndarray,
                           centre: np.ndarray, y_c: np.ndarray, hand: ParallelJawHand,
                           config: SamplerConfig) -> dict[str, np.ndarray]:
@@ -236,7 +230,9 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
             & (y_all >= y_c[e_all] - hand.max_width_m - config.far_band_m - b))
     e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
     region = (z_all >= z0) & (z_all <= z1) & (y_all >= (y_c - hand.max_width_m)[e_all])
-    e, p, yr = _contact_piece(e_all[region], p_all[region], y_all[region], config.gap_m)
+    # the piece of surface the fingers close on, from the contact side down to the first gap (not
+    # the far wall of a mug seen through its opening)
+    e, p, yr = piece_from_largest(e_all[region], p_all[region], y_all[region], config.gap_m)
     hi = segment_reduce(np.maximum, yr, e, n_cand, -np.inf)
     lo_seen = segment_reduce(np.minimum, yr, e, n_cand, np.inf)
     n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
@@ -390,27 +386,25 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
         g = sl.start + idx[good]
         out.append(GraspCandidates(_poses(r[good], c[good]), width[good], res["full"][idx][good], n_a[g], p_c[g]))
 
-    td = top_down_candidates(points, normals, approach, up,
-                             None if scene.table_normal is None else scene.table_offset_m, scene.camera_position,
-                             hand, config)
-    n_sampled += td.n_sampled
-    rejected["width"] += td.n_width
-    rejected["friction"] += td.n_grip
-    # the width covers the part's possible unseen extent (its shadow), so only the palm is checked here
-    good = _pass_hand_checks(td.rot, td.centre, td.width_m, clouds, scene, zbuf, hand, config, rejected,
-                             clearance_m=config.tip_clearance_m, seen_boxes=(2,))
-    out.append(GraspCandidates(_poses(td.rot[good], td.centre[good]), td.width_m[good],
-                               np.zeros(int(good.sum()), bool), td.approach_normal[good], td.contact[good]))
+    def admit(frames: FrameCandidates, clearance_m: float, seen_boxes: tuple[int, ...]) -> None:
+        """Count a generator's candidates and keep those that pass the hand tests (half antipodal)."""
+        nonlocal n_sampled
+        n_sampled += frames.n_sampled
+        rejected["width"] += frames.n_width
+        rejected["friction"] += frames.n_grip
+        good = _pass_hand_checks(frames.rot, frames.centre, frames.width_m, clouds, scene, zbuf, hand, config,
+                                 rejected, clearance_m=clearance_m, seen_boxes=seen_boxes)
+        out.append(GraspCandidates(_poses(frames.rot[good], frames.centre[good]), frames.width_m[good],
+                                   np.zeros(int(good.sum()), bool), frames.approach_normal[good],
+                                   frames.contact[good]))
 
+    # the top-down width covers the part's possible unseen extent (its shadow), so only the palm is
+    # checked for occlusion
+    admit(top_down_candidates(points, normals, approach, up,
+                              None if scene.table_normal is None else scene.table_offset_m, scene.camera_position,
+                              hand, config), config.tip_clearance_m, (2,))
     walls = np.nonzero(np.abs(normals @ up) <= config.rim_max_up)[0]
     if len(walls) and config.n_rim > 0:
         at = walls[farthest_point_sampling(points[walls], min(config.n_rim, len(walls)), int(rng.integers(len(walls))))]
-        rim = rim_candidates(points, normals, at, up, hand, config)
-        n_sampled += rim.n_sampled
-        rejected["width"] += rim.n_width
-        rejected["friction"] += rim.n_grip
-        good = _pass_hand_checks(rim.rot, rim.centre, rim.width_m, clouds, scene, zbuf, hand, config, rejected,
-                                 clearance_m=config.table_clearance_m, seen_boxes=(0, 2))
-        out.append(GraspCandidates(_poses(rim.rot[good], rim.centre[good]), rim.width_m[good],
-                                   np.zeros(int(good.sum()), bool), rim.approach_normal[good], rim.contact[good]))
+        admit(rim_candidates(points, normals, at, up, hand, config), config.table_clearance_m, (0, 2))
     return SampleResult(GraspCandidates.concatenate(out), n_sampled, rejected)

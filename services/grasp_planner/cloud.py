@@ -1,5 +1,5 @@
 """Point-cloud helpers of the sampler: voxel downsampling, farthest-point sampling, per-segment
-reductions, a camera z-buffer."""
+reductions, the piece of a candidate's points cut at a gap, a camera z-buffer."""
 
 from __future__ import annotations
 
@@ -52,6 +52,34 @@ def segment_reduce(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: 
         starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
         out[segment[starts]] = ufunc.reduceat(values, starts)
     return out
+
+
+def piece_from_largest(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
+    """Keep, per candidate ``e``, its points ``p`` from the largest of ``values`` down to the first gap
+    wider than ``gap_m``. Returns (e, p, values) sorted by candidate, then by decreasing value."""
+    order = np.lexsort((-values, e))
+    e, p, values = e[order], p[order], values[order]
+    if len(e) == 0:
+        return e, p, values
+    cut = np.r_[False, (values[:-1] - values[1:] > gap_m) & (e[:-1] == e[1:])]
+    gaps = np.cumsum(cut)
+    first = np.r_[True, e[1:] != e[:-1]]
+    keep = gaps == np.maximum.accumulate(np.where(first, gaps, 0))
+    return e[keep], p[keep], values[keep]
+
+
+def piece_around_zero(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
+    """Keep, per candidate ``e``, its points ``p`` of the run of ``values`` (no gap wider than ``gap_m``)
+    that holds the value nearest 0. Returns (e, p, values) sorted by candidate then value."""
+    order = np.lexsort((values, e))
+    e, p, values = e[order], p[order], values[order]
+    run = np.cumsum(np.r_[True, (values[1:] - values[:-1] > gap_m) | (e[1:] != e[:-1])])
+    nearest = np.lexsort((np.abs(values), e))
+    first = np.r_[True, e[nearest][1:] != e[nearest][:-1]]
+    run_of = np.zeros(e.max() + 1 if len(e) else 0, dtype=np.int64)
+    run_of[e[nearest][first]] = run[nearest][first]
+    keep = run == run_of[e]
+    return e[keep], p[keep], values[keep]
 
 
 @dataclass(frozen=True)

@@ -29,33 +29,16 @@ The far face is not observed, so these are half-antipodal candidates; the approa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from services.grasp_planner.cloud import segment_reduce
+from services.grasp_planner.cloud import piece_around_zero, piece_from_largest, segment_reduce
+from services.grasp_planner.frames import FrameCandidates
 from services.grasp_planner.gripper import ParallelJawHand
-from services.grasp_planner.topdown import _piece_around_centre
 
 if TYPE_CHECKING:
     from services.grasp_planner.antipodal import SamplerConfig
-
-
-@dataclass(frozen=True)
-class RimCandidates:
-    """E candidates that passed width and grip: ``rot`` (E, 3, 3) [x y z], ``centre`` (E, 3)
-    (``panda_hand_tcp``), ``width_m`` (E,), ``approach_normal`` (E, 3), ``contact`` (E, 3) the wall
-    point; ``n_sampled`` tried, ``n_width`` and ``n_grip`` rejected."""
-
-    rot: np.ndarray
-    centre: np.ndarray
-    width_m: np.ndarray
-    approach_normal: np.ndarray
-    contact: np.ndarray
-    n_sampled: int
-    n_width: int
-    n_grip: int
 
 
 def wall_frames(normals: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -78,7 +61,7 @@ def lean_toward_horizontal(normals: np.ndarray, up: np.ndarray, lean_rad: float)
 
 
 def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up: np.ndarray,
-                   hand: ParallelJawHand, config: SamplerConfig) -> RimCandidates:
+                   hand: ParallelJawHand, config: SamplerConfig) -> FrameCandidates:
     """Rim candidates (module docstring) at the ``wall`` point indices (W,) of the object ``points``
     (N, 3) with unit ``normals`` (N, 3) toward the camera; ``up`` (3,) the table normal."""
     wall = wall[np.abs(normals[wall] @ up) <= config.rim_max_up]
@@ -88,8 +71,7 @@ def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up
     wall = np.concatenate([wall, leaning])
     n_cand = len(wall)
     if n_cand == 0:
-        return RimCandidates(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)),
-                             0, 0, 0)
+        return FrameCandidates.empty()
     rot = wall_frames(closing, up)
     origin = points[wall]
     x, y, z = (rot[:, :, k] @ points.T - np.sum(rot[:, :, k] * origin, axis=1)[:, None] for k in range(3))  # (E, N)
@@ -97,14 +79,7 @@ def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up
 
     # the rim: the wall's run up from p (z <= 0) without a gap, its least z
     e, p = np.nonzero((np.abs(x) < half_b) & (np.abs(y) < tol) & (z <= 0) & (z >= -config.rim_reach_m))
-    zs = z[e, p]
-    order = np.lexsort((-zs, e))
-    e, zs = e[order], zs[order]
-    cut = np.r_[False, (zs[:-1] - zs[1:] > config.gap_m) & (e[:-1] == e[1:])]
-    gaps = np.cumsum(cut)
-    first = np.r_[True, e[1:] != e[:-1]]
-    run = gaps == np.maximum.accumulate(np.where(first, gaps, 0))
-    e, zs = e[run], zs[run]
+    e, _, zs = piece_from_largest(e, p, z[e, p], config.gap_m)
     z_rim = segment_reduce(np.minimum, zs, e, n_cand, 0.0)
     n_bins = int(np.ceil(config.rim_reach_m / config.cross_bin_m)) + 1
     occupied = np.zeros((n_cand, n_bins), dtype=bool)
@@ -117,7 +92,7 @@ def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up
     zc = z - shift[:, None]
     e, p = np.nonzero((np.abs(x) < half_b) & (zc >= hand.finger_base_z_m) & (zc <= hand.tip_z_m)
                       & (np.abs(y) <= hand.max_width_m))
-    e, p, yp = _piece_around_centre(e, p, y[e, p], config.gap_m)
+    e, p, yp = piece_around_zero(e, p, y[e, p], config.gap_m)
     lo = segment_reduce(np.minimum, yp, e, n_cand, np.inf)
     hi = segment_reduce(np.maximum, yp, e, n_cand, -np.inf)
     span = hi - lo
@@ -130,5 +105,5 @@ def rim_candidates(points: np.ndarray, normals: np.ndarray, wall: np.ndarray, up
     ok = width_ok & grip_ok
     idx = np.nonzero(ok)[0]
     centre = origin[idx] + shift[idx, None] * rot[idx, :, 2] + ((lo[idx] + hi[idx]) / 2)[:, None] * rot[idx, :, 1]
-    return RimCandidates(rot[idx], centre, width[idx], -rot[idx, :, 2], origin[idx], n_cand,
+    return FrameCandidates(rot[idx], centre, width[idx], -rot[idx, :, 2], origin[idx], n_cand,
                          int((~width_ok).sum()), int((width_ok & ~grip_ok).sum()))

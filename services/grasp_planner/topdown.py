@@ -33,33 +33,17 @@ false); the approach normal is the mean normal of the piece's top, which the pal
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.grasp_planner.cloud import segment_reduce
+from services.grasp_planner.cloud import piece_around_zero, segment_reduce
+from services.grasp_planner.frames import FrameCandidates
 from services.grasp_planner.gripper import ParallelJawHand
 
 if TYPE_CHECKING:
     from services.grasp_planner.antipodal import SamplerConfig
-
-
-@dataclass(frozen=True)
-class TopDownCandidates:
-    """E candidates that passed width and grip: rotations ``rot`` (E, 3, 3) [x y z], ``centre`` (E, 3)
-    (``panda_hand_tcp``), ``width_m`` (E,), ``approach_normal`` (E, 3), ``contact`` (E, 3) the seen
-    +y extreme; ``n_sampled`` tried, ``n_width`` and ``n_grip`` rejected."""
-
-    rot: np.ndarray
-    centre: np.ndarray
-    width_m: np.ndarray
-    approach_normal: np.ndarray
-    contact: np.ndarray
-    n_sampled: int
-    n_width: int
-    n_grip: int
 
 
 def plane_basis(up: np.ndarray) -> np.ndarray:
@@ -82,20 +66,6 @@ def local_axis_angles(plane_xy: np.ndarray, centres: np.ndarray, radius_m: float
     d = d - mean[c_idx]
     sxx, syy, sxy = (np.bincount(c_idx, w, len(centres)) for w in (d[:, 0] ** 2, d[:, 1] ** 2, d[:, 0] * d[:, 1]))
     return 0.5 * np.arctan2(2 * sxy, sxx - syy)
-
-
-def _piece_around_centre(e: np.ndarray, p: np.ndarray, y: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
-    """Keep, per candidate ``e``, the points of the run along y (no gap wider than ``gap_m``) that holds
-    the point nearest y = 0. Returns (e, p, y) sorted by candidate then y."""
-    order = np.lexsort((y, e))
-    e, p, y = e[order], p[order], y[order]
-    run = np.cumsum(np.r_[True, (y[1:] - y[:-1] > gap_m) | (e[1:] != e[:-1])])
-    nearest = np.lexsort((np.abs(y), e))
-    first = np.r_[True, e[nearest][1:] != e[nearest][:-1]]
-    run_of = np.zeros(e.max() + 1 if len(e) else 0, dtype=np.int64)
-    run_of[e[nearest][first]] = run[nearest][first]
-    keep = run == run_of[e]
-    return e[keep], p[keep], y[keep]
 
 
 def outline_in_friction_cones(e: np.ndarray, x: np.ndarray, y: np.ndarray, n: int, breadth_m: float,
@@ -138,7 +108,7 @@ def unseen_extent_m(edge: np.ndarray, outward: np.ndarray, camera: np.ndarray, u
 
 def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.ndarray, up: np.ndarray,
                         table_offset_m: float | None, camera_position: np.ndarray, hand: ParallelJawHand,
-                        config: SamplerConfig) -> TopDownCandidates:
+                        config: SamplerConfig) -> FrameCandidates:
     """Top-down candidates (module docstring) at the approach points ``approach`` (A,) of the object
     ``points`` (N, 3) with ``normals`` (N, 3); ``up`` (3,) the table normal (or world z) and
     ``table_offset_m`` its plane offset (``None``: no table); ``camera_position`` (3,)."""
@@ -158,7 +128,7 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
                 for k in range(2))  # (E, N) each, BLAS
     slab = (np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m)
     e, p = np.nonzero(slab)
-    e, p, _ = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
+    e, p, _ = piece_around_zero(e, p, y_l[e, p], config.gap_m)
     top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
 
     # from the deepest reach up: each candidate keeps the deepest that fits and grips
@@ -178,7 +148,7 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
         found |= at["ok"]
         width_seen |= at["width_ok"]
     idx = np.nonzero(found)[0]
-    return TopDownCandidates(rot[idx], chosen["centre"][idx], chosen["width"][idx], chosen["normal"][idx],
+    return FrameCandidates(rot[idx], chosen["centre"][idx], chosen["width"][idx], chosen["normal"][idx],
                              chosen["contact"][idx], n_cand, int((~width_seen).sum()), int((width_seen & ~found).sum()))
 
 
@@ -191,7 +161,7 @@ def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, 
     ``ok`` and, where ok, ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``."""
     n_cand = len(tip)
     e, p = np.nonzero(slab & (height[None, :] >= tip[:, None]))
-    e, p, y = _piece_around_centre(e, p, y_l[e, p], config.gap_m)
+    e, p, y = piece_around_zero(e, p, y_l[e, p], config.gap_m)
     lo_seen = segment_reduce(np.minimum, y, e, n_cand, np.inf)
     hi_seen = segment_reduce(np.maximum, y, e, n_cand, -np.inf)
     top = np.where(np.isfinite(lo_seen), segment_reduce(np.maximum, height[p], e, n_cand, -np.inf), top)

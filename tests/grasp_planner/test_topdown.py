@@ -7,11 +7,11 @@ import pytest
 
 from services.grasp_planner.antipodal import SamplerConfig, sample_grasps
 from services.grasp_planner.cloud import farthest_point_sampling
+from services.grasp_planner.frames import FrameCandidates
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners
 from services.grasp_planner.planning import plan_grasps
 from services.grasp_planner.synthetic import PartialCloud, box_cloud, cylinder_cloud, rod_cloud
 from services.grasp_planner.topdown import (
-    TopDownCandidates,
     local_axis_angles,
     outline_in_friction_cones,
     plane_basis,
@@ -26,7 +26,7 @@ MAX_SIN = np.sin(np.arctan(CONFIG.mu))
 YAWS = [0.0, 0.8, 1.6, 2.4]
 
 
-def top_down_of(cloud) -> TopDownCandidates:
+def top_down_of(cloud) -> FrameCandidates:
     """The top-down generator alone on a synthetic cloud (table z = 0), at 48 FPS approach points."""
     points = cloud.points.astype(float)
     approach = farthest_point_sampling(points, CONFIG.n_approach)
@@ -34,7 +34,7 @@ def top_down_of(cloud) -> TopDownCandidates:
                                cloud.camera_position, FRANKA_HAND, CONFIG)
 
 
-def poses(c: TopDownCandidates) -> np.ndarray:
+def poses(c: FrameCandidates) -> np.ndarray:
     T = np.tile(np.eye(4), (len(c.rot), 1, 1))
     T[:, :3, :3], T[:, :3, 3] = c.rot, c.centre
     return T
