@@ -184,7 +184,7 @@ class Pipeline:
             points=segment.points_world, normals=segment.normals_world,
             camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
             part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
-            alignment_parts=match.alignment_parts), timings)
+            alignment_parts=match.alignment_parts, up=table_normal(segment)), timings)
         held = (held_region_mask(segment, localise, task.human_parts) if self.area_source == "transfer+regions"
                 else np.zeros(len(segment.points_world), dtype=bool))
         heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
@@ -366,6 +366,12 @@ def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray,
         raise ValueError(f"transfer area {transfer_area.shape} and regions {held_regions.shape} differ")
     heat = np.where(held_regions, np.float32(1.0), np.asarray(transfer_heat, dtype=np.float32))
     return heat.astype(np.float32), transfer_area | held_regions
+
+
+def table_normal(segment: SegmentReply) -> np.ndarray | None:
+    """(3,) unit normal of the table perception fitted under the object (toward the camera), or ``None``."""
+    plane = segment.table_plane_world
+    return None if plane is None else np.asarray(plane[:3], dtype=np.float64)
 
 
 def grasp_request(segment: SegmentReply, human_heat: np.ndarray, human_area: np.ndarray,

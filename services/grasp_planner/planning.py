@@ -111,7 +111,7 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     timings["score_ms"] = (t2 - t1) * 1e3
     s_heat, d_human = human_terms(T, cands.width_m, scene.points, human_heat, human_area, hand=hand)
     J = objective(s_heat, d_human, quality, weights)
-    order = rank(J)
+    order = rank(J, s_heat > 0 if weights.free_first else None)
     t3 = time.perf_counter()
     timings["select_ms"] = (t3 - t2) * 1e3
 

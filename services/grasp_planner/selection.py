@@ -10,6 +10,11 @@
 
 With the paper's weights (1.0, 0.05, 1.0) distance is a tie-breaker: 5 points of overlap outweigh
 its whole range.
+
+``free_first`` (default on) ranks every grasp that leaves the human area untouched (``s_heat = 0``)
+before any grasp that touches it, so Eq. 1 trades overlap against quality only where no free grasp
+exists. Without it a large human area (a whole handle) makes a touch cheap: ``s_heat`` is a fraction
+of that area, and 30 of 1,000 handle points cost less than a few points of quality.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ class Weights:
     w_heat: float = 1.0
     w_dist: float = 0.05
     w_feas: float = 1.0
+    free_first: bool = True
 
 
 DEFAULT_WEIGHTS = Weights()
@@ -81,9 +87,12 @@ def objective(s_heat: np.ndarray, d_human: np.ndarray, q: np.ndarray, weights: W
     return weights.w_heat * s_heat + weights.w_dist * (1.0 - d_human) + weights.w_feas * (1.0 - q)
 
 
-def rank(J: np.ndarray) -> np.ndarray:
-    """Indices from best (lowest J) to worst; ties keep their order."""
-    return np.argsort(J, kind="stable")
+def rank(J: np.ndarray, touches: np.ndarray | None = None) -> np.ndarray:
+    """Indices from best (lowest J) to worst; ties keep their order. With ``touches`` (E,) bool,
+    every grasp that does not touch ranks before every grasp that does."""
+    if touches is None:
+        return np.argsort(J, kind="stable")
+    return np.lexsort((J, np.asarray(touches, dtype=bool)))
 
 
 def flip_about_approach(T: np.ndarray) -> np.ndarray:

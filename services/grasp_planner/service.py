@@ -135,7 +135,7 @@ class GraspPlannerService(Service):
             plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
             request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
             platform=request.platform, T_world_ee=request.current_ee_pose,
-            weights=Weights(w.w_heat, w.w_dist, w.w_feas), max_candidates=request.max_candidates,
+            weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first), max_candidates=request.max_candidates,
             top_k=request.top_k, seed=request.seed, pregrasp_offset_m=s.pregrasp_offset_m,
             max_ik_checks=s.max_ik_checks)
         counts = GraspCounts(n_sampled=plan.n_sampled, n_rejected=plan.n_rejected, n_ranked=plan.n_ranked,

@@ -11,6 +11,8 @@ from shared.messages import Array, WireModel
 
 #: A rigid transform, (4, 4) float64, finite.
 Transform = Annotated[np.ndarray, Array("float64", (4, 4))]
+#: A point or a direction, (3,) float64, finite.
+Vector3 = Annotated[np.ndarray, Array("float64", (3,))]
 
 
 class HealthRequest(WireModel):

@@ -13,10 +13,8 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
-from shared.wire.common import Frame, Region
+from shared.wire.common import Frame, Region, Vector3
 
-#: A 3-D point or direction, world frame, metres.
-Vector3 = Annotated[np.ndarray, Array("float64", (3,))]
 #: (N, 3) float32 rows.
 Rows3 = Annotated[np.ndarray, Array("float32", (-1, 3))]
 

@@ -21,10 +21,8 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
-from shared.wire.common import JointTrajectory, Transform
+from shared.wire.common import JointTrajectory, Transform, Vector3
 
-#: A 3-D point or direction, world frame.
-Vector3 = Annotated[np.ndarray, Array("float64", (3,))]
 #: (N, 3) float32 rows, world frame.
 Rows3 = Annotated[np.ndarray, Array("float32", (-1, 3))]
 #: A Panda arm configuration, (7,) float64 rad.
@@ -62,11 +60,13 @@ class TablePlane(WireModel):
 
 
 class SelectionWeights(WireModel):
-    """Weights of Eq. 1: ``J = w_heat*s_heat + w_dist*(1 - d_human) + w_feas*(1 - q)`` (paper defaults)."""
+    """Weights of Eq. 1: ``J = w_heat*s_heat + w_dist*(1 - d_human) + w_feas*(1 - q)`` (paper defaults);
+    ``free_first``: grasps that leave the human area untouched rank before all that touch it."""
 
     w_heat: float = Field(default=1.0, ge=0.0)
     w_dist: float = Field(default=0.05, ge=0.0)
     w_feas: float = Field(default=1.0, ge=0.0)
+    free_first: bool = True
 
 
 class PlanGraspRequest(WireModel):

@@ -8,10 +8,7 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
-from shared.wire.common import PartPair, Transform
-
-#: A 3-D point in metres, world frame.
-Point3 = Annotated[np.ndarray, Array("float64", (3,))]
+from shared.wire.common import PartPair, Transform, Vector3
 
 
 class TransferRequest(WireModel):
@@ -22,30 +19,34 @@ class TransferRequest(WireModel):
     world frame, optional, used to orient normals when they are not given.
     ``query_part_centres`` maps query part names to their rough 3-D centres (part localisation);
     ``alignment_parts`` are the matched pairs whose centres define the alignment axis (default: the
-    pairs of ``part_mapping`` whose query part has a centre).
+    pairs of ``part_mapping`` whose query part has a centre). ``up`` (3,) world, optional: the
+    normal of the table the object rests on; without two part centres the alignment also tries the
+    object standing upright on it.
     """
 
     points: Annotated[np.ndarray, Array("float32", (-1, 3), min_rows=1)]
     normals: Annotated[np.ndarray, Array("float32", (-1, 3))] | None = None
-    camera_position: Point3 | None = None
+    camera_position: Vector3 | None = None
     exemplar_id: str = Field(min_length=1)
     part_mapping: list[PartPair] = []
-    query_part_centres: dict[str, Point3] = {}
+    query_part_centres: dict[str, Vector3] = {}
     alignment_parts: list[PartPair] = []
+    up: Vector3 | None = None
 
 
 class Alignment(WireModel):
     """The similarity that took the query cloud into the exemplar's frame.
 
     ``T_exemplar_world`` (4, 4): ``x_exemplar = scale * R @ x_world + t`` (the upper 3x3 block is
-    ``scale * R``). ``method``: ``part_axis`` (axis through matched part centres), or
-    ``principal_axis`` (fallback when fewer than two matched centres are known).
+    ``scale * R``). ``method``: ``part_axis`` (axis through matched part centres), or, when
+    fewer than two matched centres are known, ``principal_axis`` (PCA) or ``upright`` (standing on
+    the request's ``up``), whichever fits better.
     ``chamfer_m``: mean distance of the aligned query points to the exemplar surface.
     """
 
     T_exemplar_world: Transform
     rotation: Annotated[np.ndarray, Array("float64", (3, 3))]
-    translation_m: Point3
+    translation_m: Vector3
     scale: float = Field(gt=0)
     method: str
     axis_pairs: list[PartPair] = []

@@ -166,3 +166,20 @@ def test_installed_plug_ins_are_found_by_entry_point_and_loaded_only_when_presen
         make_scorer("edge_grasp_fake")
     with pytest.raises(ScorerUnavailable, match="cannot be imported"):
         make_scorer("broken")
+
+
+def test_free_first_ranks_every_free_grasp_before_any_touching_one():
+    J = np.array([0.2, 0.9, 0.3, 1.2])  # grasp 0 is Eq. 1's best, but it touches the human area
+    touches = np.array([True, False, True, False])
+    assert rank(J, touches).tolist() == [1, 3, 0, 2]
+    assert rank(J).tolist() == [0, 2, 1, 3]
+
+
+def test_free_first_keeps_a_free_grasp_of_poor_quality_over_a_slight_touch():
+    T = np.stack([top_down(0.03), top_down(0.2)])
+    s_heat, d_human = human_terms(T, np.full(2, 0.03), ROD, HEAT, AREA)
+    s_heat = np.array([0.02, 0.0])  # a graze of 2 % of the area
+    q = np.array([0.95, 0.5])
+    J = objective(s_heat, d_human, q)
+    assert rank(J)[0] == 0  # Eq. 1 alone trades the graze for quality
+    assert rank(J, s_heat > 0)[0] == 1

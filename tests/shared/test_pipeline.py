@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.pipeline import AREA_SOURCES, Pipeline, held_region_mask, planner_human_area
+from shared.pipeline import AREA_SOURCES, Pipeline, held_region_mask, planner_human_area, table_normal
 from shared.wire.common import Region
 from shared.wire.reasoner import LocaliseAnswer, PartLabel
 
@@ -14,6 +14,7 @@ class _Segment:
     """Six points in three regions of two points each."""
 
     points_world = np.zeros((6, 3), np.float32)
+    table_plane_world: np.ndarray | None = None
     regions = [Region(index=i, centre_world=np.zeros(3), point_indices=np.array([2 * i, 2 * i + 1], np.int32),
                       axial_start_m=0.0, axial_end_m=0.1, width_m=0.0, thickness_m=0.0, off_axis_m=0.0,
                       point_fraction=1 / 3) for i in range(3)]
@@ -66,3 +67,10 @@ def test_retreat_poses_back_off_then_toward_the_base_then_up():
     np.testing.assert_allclose(moves[2], [-RETREAT_BACK_M, 0.0, 0.0], atol=1e-12)  # toward the origin, level
     np.testing.assert_allclose(moves[3], [0.0, 0.0, RETREAT_BACK_M], atol=1e-12)
     assert all(np.array_equal(p[:3, :3], T[:3, :3]) for p in poses)
+
+
+def test_the_transfer_is_told_the_tables_normal_when_perception_fitted_one():
+    segment = _Segment()
+    assert table_normal(segment) is None  # type: ignore[arg-type]
+    segment.table_plane_world = np.array([0.0, 0.6, 0.8, -0.6])
+    np.testing.assert_allclose(table_normal(segment), [0.0, 0.6, 0.8])  # type: ignore[arg-type]
