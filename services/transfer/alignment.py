@@ -4,10 +4,16 @@ Centre, scale and rotate the query so that the axis through its matched part cen
 the axis through the exemplar's corresponding part centres; the remaining roll about that axis (and
 the axis sign, when it comes from PCA) is chosen by the smallest one-sided chamfer distance of the
 query to the exemplar surface, with a few translation-only ICP steps per candidate.
+
+Without two matched part centres the axis falls back to PCA, which a partial view often tilts (the
+visible half of a mug's body). When the world's ``up`` (the table normal) is known, the object also
+is tried upright: each exemplar principal direction, either sign, turned onto ``up``, the yaw about
+it searched, the query's foot on the exemplar's; the better fit of the two searches wins.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,12 +107,15 @@ def _axis_pairs(pairs: list[tuple[str, str]], query_centres: dict[str, np.ndarra
 
 def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
           query_centres: dict[str, np.ndarray] | None = None,
-          exemplar_centres: dict[str, np.ndarray] | None = None, n_roll: int = N_ROLL) -> AlignmentResult:
+          exemplar_centres: dict[str, np.ndarray] | None = None, n_roll: int = N_ROLL,
+          up: np.ndarray | None = None) -> AlignmentResult:
     """The similarity taking ``query`` (N, 3) into the frame of ``exemplar`` (V, 3).
 
     ``pairs`` are (query part, exemplar part) matches; the two whose centres are known and farthest
     apart define the axis (``method="part_axis"``); without them the principal axes are matched,
-    both signs tried (``method="principal_axis"``). Scale = ratio of the extents along the axis.
+    both signs tried (``method="principal_axis"``), and with ``up`` (3,) in the query's frame the
+    upright search too (``method="upright"``) where it fits better. Scale = ratio of the extents
+    along the axis (upright: along the widest horizontal direction).
     """
     q = np.asarray(query, dtype=np.float64)
     x = np.asarray(exemplar, dtype=np.float64)
@@ -144,28 +153,78 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         d, _ = tree.query(y + t)
         return float(d.mean()), t
 
-    candidates = []  # (chamfer, roll, sign, scale, R0, t)
-    step = 2 * np.pi / n_roll
+    poses = []
     for sign in signs:
         aq = sign * axis_q / np.linalg.norm(axis_q)
         proj_q = q @ aq
         scale = float(proj_e.max() - proj_e.min()) / max(float(proj_q.max() - proj_q.min()), 1e-9)
-        R0 = rotation_between(aq, axis_e)
-        for roll in np.arange(n_roll) * step:
-            score, t = fit(axis_angle(axis_e, roll) @ R0, scale)
-            candidates.append((score, roll, scale, R0, t))
-    candidates.sort(key=lambda c: c[0])
-    best = candidates[0]
-    for _, roll0, scale, R0, _ in candidates[:2]:  # refine the two best rolls finely
-        for roll in roll0 + np.linspace(-step / 2, step / 2, 15):
-            score, t = fit(axis_angle(axis_e, roll) @ R0, scale)
-            if score < best[0]:
-                best = (score, roll, scale, R0, t)
-    score, roll, scale, R0, t = best
-    R = axis_angle(axis_e, roll) @ R0
+        poses.append((axis_e, rotation_between(aq, axis_e), scale))
+    score, roll, R, scale, t = _search_turns(poses, lambda R, scale, axis: fit(R, scale), n_roll)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
-    roll_deg = float(np.degrees(roll)) % 360.0
-    return AlignmentResult(Similarity(R, t, scale), method, roll_deg, score, used)
+    result = AlignmentResult(Similarity(R, t, scale), method, float(np.degrees(roll)) % 360.0, score, used)
+    if used or up is None:
+        return result
+    upright = align_upright(sample, x, tree, np.asarray(up, dtype=np.float64), n_roll)
+    return upright if upright.chamfer < result.chamfer else result
+
+
+def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarray,
+                  n_yaw: int = N_ROLL) -> AlignmentResult:
+    """The best similarity that stands the query ``sample`` (S, 3), whose world ``up`` is (3,), on
+    the exemplar ``x`` (V, 3) with one of the exemplar's principal directions (either sign) as up.
+
+    Per hypothesis: scale = the exemplar's extent along its widest direction across that up over the
+    query's along its widest horizontal direction; the query's lowest point rests at the exemplar's
+    lowest along up; each yaw gets translation-only ICP; the best is refined by trimmed ICP.
+    """
+    up = up / np.linalg.norm(up)
+    horizontal = sample - np.outer(sample @ up, up)
+    extent_q = float(np.ptp(horizontal @ principal_axis(horizontal)))
+    poses = []
+    for axis in np.linalg.svd(x - x.mean(axis=0), full_matrices=False)[2]:
+        for up_e in (axis, -axis):
+            across = x - np.outer(x @ up_e, up_e)
+            scale = float(np.ptp(across @ principal_axis(across))) / max(extent_q, 1e-9)
+            poses.append((up_e, rotation_between(up, up_e), scale))
+
+    def fit(R: np.ndarray, scale: float, up_e: np.ndarray) -> tuple[float, np.ndarray]:
+        """Chamfer and translation of the turned, scaled sample standing on the exemplar's foot."""
+        y = scale * sample @ R.T
+        t = x.mean(axis=0) - y.mean(axis=0)
+        t = t - (t @ up_e) * up_e + float((x @ up_e).min() - (y @ up_e).min()) * up_e
+        for _ in range(ICP_STEPS):
+            _, idx = tree.query(y + t)
+            t = t + np.mean(x[idx] - (y + t), axis=0)
+        d, _ = tree.query(y + t)
+        return float(d.mean()), t
+
+    score, yaw, R, scale, t = _search_turns(poses, fit, n_yaw)
+    R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
+    return AlignmentResult(Similarity(R, t, scale), "upright", float(np.degrees(yaw)) % 360.0, score, [])
+
+
+def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]],
+                  fit: Callable[[np.ndarray, float, np.ndarray], tuple[float, np.ndarray]],
+                  n: int) -> tuple[float, float, np.ndarray, float, np.ndarray]:
+    """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
+    ``axis_angle(axis, a) @ R0``), score each by ``fit(R, scale, axis) -> (chamfer, t)``, refine the
+    two best over half a step either side; the best ``(chamfer, angle, R, scale, t)``."""
+    step = 2 * np.pi / n
+    coarse = []
+    for k, (axis, R0, scale) in enumerate(poses):
+        for a in np.arange(n) * step:
+            coarse.append((fit(axis_angle(axis, a) @ R0, scale, axis)[0], a, k))
+    coarse.sort(key=lambda c: c[0])
+    best: tuple[float, float, np.ndarray, float, np.ndarray] | None = None
+    for _, a0, k in coarse[:2]:
+        axis, R0, scale = poses[k]
+        for a in a0 + np.linspace(-step / 2, step / 2, 15):
+            R = axis_angle(axis, a) @ R0
+            score, t = fit(R, scale, axis)
+            if best is None or score < best[0]:
+                best = (score, float(a), R, scale, t)
+    assert best is not None
+    return best
 
 
 def _refine(q: np.ndarray, x: np.ndarray, tree: cKDTree, R: np.ndarray, t: np.ndarray, scale: float,

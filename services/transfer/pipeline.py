@@ -123,18 +123,19 @@ class Transferer:
     # ---- query ----------------------------------------------------------------------------------
 
     def align(self, points: np.ndarray, exemplar: Exemplar, pairs: list[tuple[str, str]],
-              query_centres: dict[str, np.ndarray]) -> AlignmentResult:
+              query_centres: dict[str, np.ndarray], up: np.ndarray | None = None) -> AlignmentResult:
         return align(points, exemplar.vertices, pairs=pairs, query_centres=query_centres,
-                     exemplar_centres=exemplar.centres)
+                     exemplar_centres=exemplar.centres, up=up)
 
     def transfer(self, points: np.ndarray, exemplar_id: str, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
                  query_centres: dict[str, np.ndarray] | None = None, normals: np.ndarray | None = None,
                  camera_position: np.ndarray | None = None, method: str = "diffusion_net",
-                 alignment: AlignmentResult | None = None) -> TransferResult:
+                 alignment: AlignmentResult | None = None, up: np.ndarray | None = None) -> TransferResult:
         """Heat (N,) and area (N,) for ``points`` (N, 3) world frame; raises ``KeyError`` for an unknown
         exemplar and :class:`~services.transfer.operators.DegenerateGeometry` for unusable clouds.
 
-        ``alignment`` overrides the canonical alignment (the evaluation's no-alignment baseline)."""
+        ``up`` (3,): the table normal, for the upright alignment (see :func:`align`); ``alignment``
+        overrides the canonical alignment (the evaluation's no-alignment baseline)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; one of {METHODS}")
         if method == "diffusion_net" and self.model is None:
@@ -146,7 +147,7 @@ class Transferer:
         if len(unique) < MIN_POINTS:
             raise DegenerateGeometry("CLOUD_TOO_SMALL", f"{len(unique)} distinct points, at least {MIN_POINTS} needed")
         if alignment is None:
-            alignment = self.align(unique, ex, list(pairs), query_centres or {})
+            alignment = self.align(unique, ex, list(pairs), query_centres or {}, up)
         aligned = ex.normalise(alignment.transform.apply(unique))
         timings["alignment"] = (time.perf_counter() - t0) * 1000
         if method == "xyz_nearest":

@@ -129,7 +129,8 @@ class TransferService(Service):
             result = self.transferer.transfer(
                 request.points, request.exemplar_id, pairs=_pairs(pairs),
                 query_centres={k: np.asarray(v) for k, v in request.query_part_centres.items()},
-                normals=request.normals, camera_position=request.camera_position, method=self.cfg.method)
+                normals=request.normals, camera_position=request.camera_position, method=self.cfg.method,
+                up=request.up)
         except DegenerateGeometry as exc:
             raise ServiceError(exc.code, exc.message, details={"points": int(request.points.shape[0])}) from None
         a = result.alignment

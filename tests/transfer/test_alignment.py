@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from services.transfer.alignment import align, axis_angle, part_centres, rotation_between
+from services.transfer.alignment import align, align_upright, axis_angle, part_centres, rotation_between
 
 
 def box_surface(centre, size, n, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -76,3 +77,55 @@ def test_principal_axis_fallback_without_part_centres() -> None:
     assert result.method == "principal_axis" and result.axis_pairs == []
     assert rotation_error_deg(result.transform.rotation, R_true.T) < 5.0
     assert result.chamfer < 0.003
+
+
+def mug(rng, radius_m: float = 0.04, height_m: float = 0.09, handle_x_m: float = 0.055,
+        handle_size_m: tuple[float, float, float] = (0.03, 0.012, 0.06)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A mug-like cloud standing on z = 0: a cylinder with a 3 mm wall, open at the top (outer and
+    inner wall, the floor inside) and a handle box on +x; points, outward normals, part labels
+    (0 body, 1 handle)."""
+    parts, normals = [], []
+    for radius, sign in ((radius_m, 1.0), (radius_m - 0.003, -1.0)):
+        phi, z = rng.uniform(0, 2 * np.pi, 2000), rng.uniform(0, height_m, 2000)
+        parts.append(np.stack([radius * np.cos(phi), radius * np.sin(phi), z], axis=1))
+        normals.append(sign * np.stack([np.cos(phi), np.sin(phi), np.zeros(2000)], axis=1))
+    r, a = (radius_m - 0.003) * np.sqrt(rng.random(600)), rng.uniform(0, 2 * np.pi, 600)
+    parts.append(np.stack([r * np.cos(a), r * np.sin(a), np.full(600, 0.006)], axis=1))
+    normals.append(np.tile([0.0, 0.0, 1.0], (600, 1)))
+    hp, hn = box_surface([handle_x_m, 0.0, height_m / 2], handle_size_m, 700, rng)
+    n_body = sum(len(p) for p in parts)
+    return np.vstack([*parts, hp]), np.vstack([*normals, hn]), np.r_[np.zeros(n_body, int), np.ones(700, int)]
+
+
+def upright_view(X: np.ndarray, N: np.ndarray, yaw_deg: float, camera: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The points of ``X`` a camera in world direction ``camera`` sees, after turning ``X`` by
+    ``yaw_deg`` about z and setting it on a table at z = 0.75; the query and the true rotation."""
+    R = axis_angle([0.0, 0.0, 1.0], np.radians(yaw_deg))
+    visible = (N @ (R.T @ np.asarray(camera))) > 0
+    return X[visible] @ R.T + np.array([0.5, -0.1, 0.75]), visible
+
+
+@pytest.mark.parametrize("yaw_deg", [35.0, 160.0, 250.0])
+@pytest.mark.parametrize("camera", [[-0.3, -1.0, 0.4], [1.0, -0.5, 0.3]])
+def test_upright_search_recovers_the_yaw_of_a_mug_standing_on_the_table(yaw_deg: float, camera: list[float]) -> None:
+    rng = np.random.default_rng(int(yaw_deg))
+    X, N, _ = mug(rng)
+    query, visible = upright_view(X, N, yaw_deg, camera)
+    result = align(query, X, up=np.array([0.0, 0.0, 1.0]))
+    assert result.method in ("upright", "principal_axis")  # whichever fits better
+    upright = align_upright(query, X, cKDTree(X), np.array([0.0, 0.0, 1.0]))
+    for found in (result, upright):
+        R_true = axis_angle([0.0, 0.0, 1.0], np.radians(yaw_deg))
+        assert rotation_error_deg(found.transform.rotation, R_true.T) < 2.0
+        assert np.linalg.norm(found.transform.apply(query) - X[visible], axis=1).mean() < 0.002
+
+
+def test_upright_search_puts_another_mugs_handle_on_the_exemplars_handle() -> None:
+    X, _, labels = mug(np.random.default_rng(0))
+    Y, N, labels_y = mug(np.random.default_rng(1), radius_m=0.045, height_m=0.075, handle_x_m=0.06,
+                         handle_size_m=(0.03, 0.012, 0.05))
+    query, visible = upright_view(Y, N, 160.0, [0.2, 1.0, 0.5])
+    result = align_upright(query, X, cKDTree(X), np.array([0.0, 0.0, 1.0]))
+    assert result.method == "upright"
+    _, nearest = cKDTree(X).query(result.transform.apply(query[labels_y[visible] == 1]))
+    assert (labels[nearest] == 1).mean() > 0.8

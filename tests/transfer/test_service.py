@@ -86,6 +86,13 @@ async def test_transfer_over_zenoh(router_endpoint, tmp_path, hammer_view) -> No
             assert await code_of(bad_part) == "UNKNOWN_PART"
             wrong_normals = request(points, camera, centres, normals=np.zeros((3, 3), np.float32))
             assert await code_of(wrong_normals) == ErrorCode.INVALID_ARGUMENT
+
+            # without part centres: the PCA fallback, and with the table's up also the upright search,
+            # whose better fit is kept
+            pca = await bus.call(CHANNEL, request(points, camera, {}), timeout_s=60)
+            both = await bus.call(CHANNEL, request(points, camera, {}, up=np.array([0.0, 0.0, 1.0])), timeout_s=60)
+            assert pca.alignment.method == "principal_axis" and both.alignment.method in ("principal_axis", "upright")
+            assert both.alignment.chamfer_m <= pca.alignment.chamfer_m
             # the service still answers after the errors
             ok = await bus.call(CHANNEL, request(points[::2], camera, centres), timeout_s=60)
             assert len(ok.human_area) == len(points[::2])
