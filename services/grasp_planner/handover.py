@@ -6,11 +6,17 @@ that takes ``u`` onto the person direction ``d``, followed by a roll about ``d``
 facing exact); rolls are tried from the smallest total change of the gripper's orientation up, and
 the first the Panda reaches is taken (fixed base). The gripper is then placed so the object's centre
 sits at the handover position.
+
+Where there is no human area to face the person (the reasoner labelled no part held, or the area's
+centre is the object's centre, as when the person takes a bottle by its whole body), the object's
+side away from the hand faces the person instead (``u`` = grasp -> object centre): the end a person
+offers when holding the other.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -23,6 +29,8 @@ from shared.wire.planner import PlannerErrorCode
 DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
 #: Default base -> person axis of the fixed base: the person stands in front (+x).
 DEFAULT_PERSON_AXIS = np.array([1.0, 0.0, 0.0])
+#: Shortest object-centre -> human-area-centre offset that still gives a direction to face, metres.
+MIN_FACING_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -38,6 +46,7 @@ class HandoverPose:
     facing_error_deg: float
     reachable: bool | None
     q: np.ndarray | None
+    faces: Literal["human_area", "away_from_grasp"] = "human_area"
 
 
 def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -60,8 +69,8 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
-                      human_centre: np.ndarray | None) -> np.ndarray:
-    """The given centre, else the mean of the human-area points."""
+                      human_centre: np.ndarray | None) -> np.ndarray | None:
+    """The given centre, else the mean of the human-area points (``None`` when it marks none)."""
     if human_centre is not None:
         return np.asarray(human_centre, dtype=float)
     if human_area is None:
@@ -72,27 +81,30 @@ def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
                                 f"human_area has {len(human_area)} entries for {len(object_points)} points",
                                 {"lengths": {"object_points": len(object_points), "human_area": len(human_area)}})
     if not np.any(human_area):
-        raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "human_area marks no point", {"field": "human_area"})
+        return None
     return np.asarray(object_points, dtype=float)[np.asarray(human_area, dtype=bool)].mean(axis=0)
 
 
-def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_centre: np.ndarray,
+def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_centre: np.ndarray | None,
                   handover_position: np.ndarray, person_direction: np.ndarray, *,
                   kin: PandaKinematics | None = None, q_seed: np.ndarray | None = None,
                   n_roll: int = 24) -> HandoverPose:
-    """Gripper pose presenting the human area toward ``person_direction`` with the object centre at
-    ``handover_position``; with ``kin`` (fixed base) the first reachable roll is taken."""
+    """Gripper pose presenting the human area (centre ``human_centre`` (3,), or ``None``: the side away
+    from the hand) toward ``person_direction`` with the object centre at ``handover_position``; with
+    ``kin`` (fixed base) the first reachable roll is taken."""
     T_grasp = check_pose(T_world_grasp, "T_world_grasp")
     if len(object_points) == 0:
         raise PlannerInputError(PlannerErrorCode.CLOUD_TOO_SMALL, "object_points is empty", {"points": 0})
     d = check_direction(person_direction, "person direction")
     R, t = T_grasp[:3, :3], T_grasp[:3, 3]
     centre = np.asarray(object_points, dtype=float).mean(axis=0)
-    u_world = np.asarray(human_centre, dtype=float) - centre
-    if np.linalg.norm(u_world) < 1e-3:
-        raise PlannerInputError(PlannerErrorCode.ZERO_VECTOR,
-                                "the human-area centre coincides with the object centre: no direction to face",
-                                {"field": "human_area"})
+    faces: Literal["human_area", "away_from_grasp"] = "human_area"
+    u_world = np.zeros(3) if human_centre is None else np.asarray(human_centre, dtype=float) - centre
+    if np.linalg.norm(u_world) < MIN_FACING_M:
+        faces, u_world = "away_from_grasp", centre - t
+    if np.linalg.norm(u_world) < MIN_FACING_M:
+        raise PlannerInputError(PlannerErrorCode.ZERO_VECTOR, "the human-area centre and the grasp both lie at "
+                                "the object centre: no direction to face", {"field": "human_area"})
     u_world /= np.linalg.norm(u_world)
     c_grip, u_grip = R.T @ (centre - t), R.T @ u_world
     R_face = rotation_between(u_world, d) @ R
@@ -116,7 +128,8 @@ def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_ce
     facing = chosen[:3, :3] @ u_grip
     delta = chosen @ np.linalg.inv(T_grasp)
     error = float(np.degrees(np.arccos(np.clip(facing @ d, -1.0, 1.0))))
-    return HandoverPose(chosen, delta, chosen[:3, :3] @ c_grip + chosen[:3, 3], facing, d, error, reachable, q)
+    return HandoverPose(chosen, delta, chosen[:3, :3] @ c_grip + chosen[:3, 3], facing, d, error, reachable, q,
+                        faces)
 
 
 def legged_target(palm_position: np.ndarray, ee_position: np.ndarray, standoff_m: float,

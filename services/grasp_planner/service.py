@@ -153,6 +153,7 @@ class GraspPlannerService(Service):
                                  T_world_object_delta=pose.T_world_object_delta, object_centre=pose.object_centre,
                                  facing_direction=pose.facing_direction, person_direction=pose.person_direction,
                                  facing_error_deg=pose.facing_error_deg, reachable=pose.reachable, q_handover=pose.q,
+                                 faces=pose.faces,
                                  timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})
 
     @handles("plan_trajectory")

@@ -164,6 +164,8 @@ class PlanHandoverReply(WireModel):
     ``T_world_object_delta`` (4, 4): the rigid motion of the held object,
     ``p_handover = delta @ p_grasp``. ``facing_direction`` (3,) unit: object centre -> human-area
     centre at handover; ``person_direction`` (3,) unit: the direction it was asked to face.
+    ``faces``: ``human_area``, or ``away_from_grasp`` where the area marks no point or is centred on
+    the object (then the side away from the hand faces the person).
     ``reachable``: Panda IK found ``q_handover`` (fixed base); ``None`` on the legged platform.
     """
 
@@ -174,6 +176,7 @@ class PlanHandoverReply(WireModel):
     person_direction: Vector3
     facing_error_deg: float = Field(ge=0.0)
     reachable: bool | None
+    faces: Literal["human_area", "away_from_grasp"] = "human_area"
     q_handover: JointVector | None = None
     timings_ms: dict[str, float] = Field(default_factory=dict)
 

@@ -65,9 +65,24 @@ def test_rotation_helpers_known_answers():
         assert np.allclose(R @ a, b) and np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
 
 
+@pytest.mark.parametrize("centre", ["none marked", "at the object centre"])
+def test_without_a_human_area_to_face_the_side_away_from_the_hand_faces_the_person(kin, centre):
+    human = None if centre == "none marked" else POINTS.mean(axis=0)
+    assert human_area_centre(POINTS, np.zeros(len(POINTS), bool), None) is None
+    spot, axis = np.array([0.5, 0.0, 0.45]), np.array([1.0, 0.0, 0.0])
+    pose = handover_pose(GRASP, POINTS, human, spot, axis, kin=kin)
+    assert pose.faces == "away_from_grasp" and pose.reachable
+    after = moved(pose.T_world_object_delta, POINTS)
+    away = after.mean(axis=0) - pose.T_world_grasp[:3, 3]  # hand -> object centre, at handover
+    assert away @ axis / np.linalg.norm(away) > 0.999
+    assert handover_pose(GRASP, POINTS, POINTS[AREA].mean(axis=0), spot, axis).faces == "human_area"
+
+
 def test_handover_input_errors():
+    at_centre = GRASP.copy()
+    at_centre[:3, 3] = POINTS.mean(axis=0)
     with pytest.raises(PlannerInputError) as err:
-        handover_pose(GRASP, POINTS, POINTS.mean(axis=0), np.zeros(3), np.array([1.0, 0, 0]))
+        handover_pose(at_centre, POINTS, POINTS.mean(axis=0), np.zeros(3), np.array([1.0, 0, 0]))
     assert err.value.code == PlannerErrorCode.ZERO_VECTOR
     bad = GRASP.copy()
     bad[:3, :3] *= 1.1
