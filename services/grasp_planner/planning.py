@@ -23,6 +23,7 @@ from services.grasp_planner.scorers import GraspScorer
 from services.grasp_planner.selection import (
     DEFAULT_WEIGHTS,
     Weights,
+    contact_tiers,
     flip_about_approach,
     human_terms,
     legged_feasibility,
@@ -111,7 +112,9 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     timings["score_ms"] = (t2 - t1) * 1e3
     s_heat, d_human = human_terms(T, cands.width_m, scene.points, human_heat, human_area, hand=hand)
     J = objective(s_heat, d_human, quality, weights)
-    order = rank(J, s_heat > 0 if weights.free_first else None)
+    tiers = (contact_tiers(T, cands.width_m, scene.points, human_area, s_heat, weights.clearance_m, hand=hand)
+             if weights.free_first else None)
+    order = rank(J, tiers)
     t3 = time.perf_counter()
     timings["select_ms"] = (t3 - t2) * 1e3
 

@@ -13,8 +13,11 @@ its whole range.
 
 ``free_first`` (default on) ranks every grasp that leaves the human area untouched (``s_heat = 0``)
 before any grasp that touches it, so Eq. 1 trades overlap against quality only where no free grasp
-exists. Without it a large human area (a whole handle) makes a touch cheap: ``s_heat`` is a fraction
-of that area, and 30 of 1,000 handle points cost less than a few points of quality.
+exists; and among the untouching, those whose hand stays ``clearance_m`` (2 cm) clear of the area
+first. Without it a large human area (a whole handle) makes a touch cheap: ``s_heat`` is a fraction
+of that area, and 30 of 1,000 handle points cost less than a few points of quality. The clearance
+leaves room for the person's fingers, and for the predicted area's own error at its edge (a part
+boundary cut by a coarse region).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ class Weights:
     w_dist: float = 0.05
     w_feas: float = 1.0
     free_first: bool = True
+    clearance_m: float = 0.02
 
 
 DEFAULT_WEIGHTS = Weights()
@@ -56,6 +60,21 @@ def hand_volume_boxes(width_m: np.ndarray, hand: ParallelJawHand = FRANKA_HAND) 
     return np.stack([fingers, palm], axis=1)
 
 
+def hand_overlap(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarray, weights: np.ndarray, *,
+                 hand: ParallelJawHand = FRANKA_HAND, pad_m: float = 0.01, chunk: int = 512) -> np.ndarray:
+    """(E,) summed ``weights`` (P,) of the ``points`` (P, 3) inside each grasp's hand volume dilated by ``pad_m``."""
+    boxes = hand_volume_boxes(width_m, hand)
+    t = T_world_grasp[:, :3, 3]
+    out = np.zeros(len(T_world_grasp))
+    for s in range(0, len(T_world_grasp), chunk):
+        R, c = T_world_grasp[s:s + chunk, :3, :3], t[s:s + chunk]
+        local = (points[None] - c[:, None]) @ R
+        inside = points_in_boxes(local, boxes[s:s + chunk, 0], pad_m) | points_in_boxes(local, boxes[s:s + chunk, 1],
+                                                                                          pad_m)
+        out[s:s + chunk] = inside @ weights
+    return out
+
+
 def human_terms(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarray, human_heat: np.ndarray,
                 human_area: np.ndarray, *, hand: ParallelJawHand = FRANKA_HAND, pad_m: float = 0.01,
                 chunk: int = 512) -> tuple[np.ndarray, np.ndarray]:
@@ -69,17 +88,24 @@ def human_terms(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarr
     hp, hw = np.asarray(points, dtype=float)[idx], weights[idx]
     centre = hw @ hp / total
     extent = max(float(np.linalg.norm(np.ptp(points, axis=0))), 1e-6)
-    t = T_world_grasp[:, :3, 3]
-    d_human = np.clip(np.linalg.norm(t - centre, axis=1) / extent, 0.0, 1.0)
-    boxes = hand_volume_boxes(width_m, hand)
-    s_heat = np.empty(e)
-    for s in range(0, e, chunk):
-        R, c = T_world_grasp[s:s + chunk, :3, :3], t[s:s + chunk]
-        local = (hp[None] - c[:, None]) @ R
-        inside = points_in_boxes(local, boxes[s:s + chunk, 0], pad_m) | points_in_boxes(local, boxes[s:s + chunk, 1],
-                                                                                          pad_m)
-        s_heat[s:s + chunk] = inside @ hw / total
+    d_human = np.clip(np.linalg.norm(T_world_grasp[:, :3, 3] - centre, axis=1) / extent, 0.0, 1.0)
+    s_heat = hand_overlap(T_world_grasp, width_m, hp, hw, hand=hand, pad_m=pad_m, chunk=chunk) / total
     return s_heat, d_human
+
+
+def contact_tiers(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarray, human_area: np.ndarray,
+                  s_heat: np.ndarray, clearance_m: float, *, hand: ParallelJawHand = FRANKA_HAND) -> np.ndarray:
+    """(E,) int for ``free_first``: 0 = the hand volume stays ``clearance_m`` clear of every human-area
+    point, 1 = it does not touch the area (``s_heat`` (E,) = 0), 2 = it touches."""
+    tiers = np.where(np.asarray(s_heat) > 0, 2, 1)
+    area = np.asarray(human_area, dtype=bool)
+    free = np.nonzero(tiers == 1)[0]
+    if len(free) == 0 or not area.any():
+        return np.where(tiers == 1, 0, tiers)
+    near = hand_overlap(T_world_grasp[free], np.asarray(width_m)[free], np.asarray(points, dtype=float)[area],
+                        np.ones(int(area.sum())), hand=hand, pad_m=clearance_m)
+    tiers[free[near == 0]] = 0
+    return tiers
 
 
 def objective(s_heat: np.ndarray, d_human: np.ndarray, q: np.ndarray, weights: Weights = DEFAULT_WEIGHTS) -> np.ndarray:
@@ -87,12 +113,12 @@ def objective(s_heat: np.ndarray, d_human: np.ndarray, q: np.ndarray, weights: W
     return weights.w_heat * s_heat + weights.w_dist * (1.0 - d_human) + weights.w_feas * (1.0 - q)
 
 
-def rank(J: np.ndarray, touches: np.ndarray | None = None) -> np.ndarray:
-    """Indices from best (lowest J) to worst; ties keep their order. With ``touches`` (E,) bool,
-    every grasp that does not touch ranks before every grasp that does."""
-    if touches is None:
+def rank(J: np.ndarray, tiers: np.ndarray | None = None) -> np.ndarray:
+    """Indices from best (lowest J) to worst; ties keep their order. With ``tiers`` (E,) int (e.g.
+    :func:`contact_tiers`), every grasp of a lower tier ranks before every grasp of a higher one."""
+    if tiers is None:
         return np.argsort(J, kind="stable")
-    return np.lexsort((J, np.asarray(touches, dtype=bool)))
+    return np.lexsort((J, np.asarray(tiers)))
 
 
 def flip_about_approach(T: np.ndarray) -> np.ndarray:

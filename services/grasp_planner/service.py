@@ -135,9 +135,9 @@ class GraspPlannerService(Service):
             plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
             request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
             platform=request.platform, T_world_ee=request.current_ee_pose,
-            weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first), max_candidates=request.max_candidates,
-            top_k=request.top_k, seed=request.seed, pregrasp_offset_m=s.pregrasp_offset_m,
-            max_ik_checks=s.max_ik_checks)
+            weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first, w.clearance_m),
+            max_candidates=request.max_candidates, top_k=request.top_k, seed=request.seed,
+            pregrasp_offset_m=s.pregrasp_offset_m, max_ik_checks=s.max_ik_checks)
         counts = GraspCounts(n_sampled=plan.n_sampled, n_rejected=plan.n_rejected, n_ranked=plan.n_ranked,
                              n_ik_checked=plan.n_ik_checked, n_unreachable=plan.n_unreachable)
         return PlanGraspReply(T_world_grasp=plan.T_world_grasp, width_m=plan.width_m, s_heat=plan.s_heat,

@@ -61,12 +61,14 @@ class TablePlane(WireModel):
 
 class SelectionWeights(WireModel):
     """Weights of Eq. 1: ``J = w_heat*s_heat + w_dist*(1 - d_human) + w_feas*(1 - q)`` (paper defaults);
-    ``free_first``: grasps that leave the human area untouched rank before all that touch it."""
+    ``free_first``: grasps that leave the human area untouched rank before all that touch it, those
+    whose hand stays ``clearance_m`` clear of it first."""
 
     w_heat: float = Field(default=1.0, ge=0.0)
     w_dist: float = Field(default=0.05, ge=0.0)
     w_feas: float = Field(default=1.0, ge=0.0)
     free_first: bool = True
+    clearance_m: float = Field(default=0.02, ge=0.0, le=0.1)
 
 
 class PlanGraspRequest(WireModel):

@@ -16,6 +16,7 @@ from services.grasp_planner.scorers import (
 )
 from services.grasp_planner.selection import (
     Weights,
+    contact_tiers,
     flip_about_approach,
     human_terms,
     legged_feasibility,
@@ -168,18 +169,30 @@ def test_installed_plug_ins_are_found_by_entry_point_and_loaded_only_when_presen
         make_scorer("broken")
 
 
-def test_free_first_ranks_every_free_grasp_before_any_touching_one():
-    J = np.array([0.2, 0.9, 0.3, 1.2])  # grasp 0 is Eq. 1's best, but it touches the human area
-    touches = np.array([True, False, True, False])
-    assert rank(J, touches).tolist() == [1, 3, 0, 2]
-    assert rank(J).tolist() == [0, 2, 1, 3]
+def test_free_first_ranks_every_grasp_of_a_lower_tier_first():
+    J = np.array([0.2, 0.9, 0.3, 1.2, 0.5])  # grasp 0 is Eq. 1's best, but it touches the human area
+    tiers = np.array([2, 1, 2, 0, 1])
+    assert rank(J, tiers).tolist() == [3, 4, 1, 0, 2]
+    assert rank(J).tolist() == [0, 2, 4, 1, 3]
+
+
+def test_contact_tiers_clear_by_the_clearance_then_untouched_then_touching():
+    # the hand reaches 11 mm either side of its centre along the rod, + 1 cm pad for s_heat;
+    # the person holds x < 5 cm
+    x = [0.03, 0.065, 0.075, 0.09, 0.2]
+    T = np.stack([top_down(v) for v in x])
+    width = np.full(len(x), 0.03)
+    s_heat, _ = human_terms(T, width, ROD, HEAT, AREA)
+    assert contact_tiers(T, width, ROD, AREA, s_heat, 0.02).tolist() == [2, 2, 1, 0, 0]
+    assert contact_tiers(T, width, ROD, AREA, s_heat, 0.0).tolist() == [2, 2, 0, 0, 0]
+    assert contact_tiers(T, width, ROD, np.zeros(len(ROD), bool), np.zeros(len(x)), 0.02).tolist() == [0] * 5
 
 
 def test_free_first_keeps_a_free_grasp_of_poor_quality_over_a_slight_touch():
     T = np.stack([top_down(0.03), top_down(0.2)])
-    s_heat, d_human = human_terms(T, np.full(2, 0.03), ROD, HEAT, AREA)
+    _, d_human = human_terms(T, np.full(2, 0.03), ROD, HEAT, AREA)
     s_heat = np.array([0.02, 0.0])  # a graze of 2 % of the area
     q = np.array([0.95, 0.5])
     J = objective(s_heat, d_human, q)
     assert rank(J)[0] == 0  # Eq. 1 alone trades the graze for quality
-    assert rank(J, s_heat > 0)[0] == 1
+    assert rank(J, (s_heat > 0).astype(int))[0] == 1
