@@ -11,6 +11,8 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
 
+from shared.geometry import rotation_between
+
 log = logging.getLogger(__name__)
 
 
@@ -164,28 +166,12 @@ def resting_pose(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     t[facing > 1e-9] = -(normals[facing > 1e-9] @ com + offsets[facing > 1e-9]) / facing[facing > 1e-9]
     exit_facet = int(np.argmin(t))
     n = normals[exit_facet]
-    rot = _rotation_between(n, down)
+    rot = rotation_between(n, down)
     T = np.eye(4)
     T[:3, :3] = rot
     rotated = vertices @ rot.T
     T[:3, 3] = [0.0, 0.0, -rotated[:, 2].min()]
     return T
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation (3, 3) taking unit vector ``a`` to unit vector ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1 + 1e-12:
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

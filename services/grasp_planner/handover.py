@@ -23,6 +23,7 @@ import numpy as np
 from services.grasp_planner.checks import PlannerInputError, check_direction, check_pose
 from services.grasp_planner.kinematics import PandaKinematics
 from services.grasp_planner.selection import rotation_angle
+from shared.geometry import axis_angle, rotation_between
 from shared.wire.planner import PlannerErrorCode
 
 #: Default fixed-base handover spot (object centre), world metres: 0.5 m in front of the robot, 0.45 m up.
@@ -47,25 +48,6 @@ class HandoverPose:
     reachable: bool | None
     q: np.ndarray | None
     faces: Literal["human_area", "away_from_grasp"] = "human_area"
-
-
-def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix about the unit ``axis`` by ``angle`` rad (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit ``a`` onto unit ``b``."""
-    axis = np.cross(a, b)
-    s, c = float(np.linalg.norm(axis)), float(np.dot(a, b))
-    if s < 1e-9:
-        if c > 0:
-            return np.eye(3)
-        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        perp = np.cross(a, helper)
-        return axis_angle(perp / np.linalg.norm(perp), np.pi)
-    return axis_angle(axis / s, float(np.arctan2(s, c)))
 
 
 def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,

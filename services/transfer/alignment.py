@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from shared.geometry import axis_angle, rotation_between
+
 #: Roll angles tried about the alignment axis.
 N_ROLL = 24
 #: Translation-only ICP steps per roll candidate.
@@ -54,28 +56,6 @@ class AlignmentResult:
     roll_deg: float
     chamfer: float
     axis_pairs: list[tuple[str, str]]
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation (3, 3) taking direction ``a`` to direction ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1 + 1e-9:  # opposite: half turn about any axis orthogonal to a
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        return axis_angle(axis, np.pi)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues: rotation (3, 3) by ``angle`` rad about ``axis``."""
-    k = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def principal_axis(points: np.ndarray) -> np.ndarray:

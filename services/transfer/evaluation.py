@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.transfer.alignment import AlignmentResult, Similarity, axis_angle, part_centres
+from services.transfer.alignment import AlignmentResult, Similarity, part_centres
 from services.transfer.pipeline import Transferer
 from services.transfer.training import LabelledShape, generated_shape
+from shared.geometry import axis_angle
 
 log = logging.getLogger(__name__)
 

@@ -219,7 +219,7 @@ def dataset_hash(shapes: list[LabelledShape]) -> str:
 def augment(xyz: np.ndarray, config: TrainConfig, rng: np.random.Generator) -> np.ndarray:
     """Random rotation (up to ``rotation_deg`` about a random axis), per-axis scale in 1 +- skew,
     Gaussian noise (clipped at 5 sigma)."""
-    from services.transfer.alignment import axis_angle
+    from shared.geometry import axis_angle
 
     axis = rng.normal(size=3)
     R = axis_angle(axis, np.radians(rng.uniform(-config.rotation_deg, config.rotation_deg)))

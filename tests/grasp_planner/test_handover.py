@@ -7,11 +7,9 @@ import pytest
 
 from services.grasp_planner.checks import PlannerInputError
 from services.grasp_planner.handover import (
-    axis_angle,
     handover_pose,
     human_area_centre,
     legged_target,
-    rotation_between,
 )
 from services.grasp_planner.synthetic import box_cloud
 from shared.wire.planner import PlannerErrorCode
@@ -55,14 +53,6 @@ def test_legged_faces_the_detected_palm():
     to_palm = palm - after.mean(axis=0)
     facing = after[AREA].mean(axis=0) - after.mean(axis=0)
     assert facing @ to_palm / np.linalg.norm(facing) / np.linalg.norm(to_palm) > 0.999
-
-
-def test_rotation_helpers_known_answers():
-    z, x = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
-    assert np.allclose(axis_angle(z, np.pi / 2) @ x, [0.0, 1.0, 0.0])
-    for a, b in [(x, z), (z, z), (z, -z), (x, np.array([0.0, -1.0, 0.0]))]:
-        R = rotation_between(a, b)
-        assert np.allclose(R @ a, b) and np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
 
 
 @pytest.mark.parametrize("centre", ["none marked", "at the object centre"])

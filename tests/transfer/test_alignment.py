@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from services.transfer.alignment import align, align_upright, axis_angle, part_centres, rotation_between
+from services.transfer.alignment import align, align_upright, part_centres
+from shared.geometry import axis_angle
 
 
 def box_surface(centre, size, n, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -35,14 +36,6 @@ def hammer(rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def rotation_error_deg(A: np.ndarray, B: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(A @ B.T) - 1) / 2, -1, 1))))
-
-
-def test_rotation_helpers() -> None:
-    a, b = np.array([1.0, 2.0, 3.0]), np.array([-2.0, 0.5, 1.0])
-    R = rotation_between(a, b)
-    np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-9)
-    np.testing.assert_allclose(rotation_between(a, -a) @ a, -a, atol=1e-9)
-    np.testing.assert_allclose(axis_angle([0, 0, 1], np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -1,0 +1,35 @@
+"""The rotation helpers on known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shared.geometry import axis_angle, rotation_between, skew
+
+X, Y, Z = np.eye(3)
+
+
+def test_skew_is_the_cross_product():
+    v, w = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.4, -1.0])
+    np.testing.assert_allclose(skew(v) @ w, np.cross(v, w))
+
+
+def test_axis_angle_turns_about_any_length_axis():
+    np.testing.assert_allclose(axis_angle(Z, np.pi / 2) @ X, Y, atol=1e-12)
+    np.testing.assert_allclose(axis_angle(5 * Z, np.pi / 2), axis_angle(Z, np.pi / 2))
+    np.testing.assert_allclose(axis_angle([1.0, 1.0, 1.0], 2 * np.pi / 3) @ X, Y, atol=1e-12)
+
+
+@pytest.mark.parametrize(("a", "b"), [(X, Z), (Z, Z), (Z, -Z), (X, -X), (X, -Y), ([1.0, 2.0, 3.0], [-2.0, 0.5, 1.0])])
+def test_rotation_between_takes_a_onto_b(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    R = rotation_between(a, b)
+    np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-9)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R), 1.0)
+
+
+def test_rotation_between_is_the_smallest_turn():
+    R = rotation_between(X, Y)
+    np.testing.assert_allclose(R, axis_angle(Z, np.pi / 2), atol=1e-12)  # about the common normal
