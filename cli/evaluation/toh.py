@@ -427,7 +427,7 @@ class Evaluator:
                                                          np.asarray(transfer.human_area), {
                 "area": area_scores(transfer.human_area, cloud_human)})
         else:
-            out["ours_transfer_area"] = replace(out["ours_offline"])
+            out["ours_transfer_area"] = replace(out["ours_offline"], info=dict(out["ours_offline"].info))
         # part reasoning only: the same reasoner's task answer and region labels, no transfer
         task, localise = ours.replies.get("task"), ours.replies.get("localise")
         human = list(task.human_parts) if task is not None else []
