@@ -167,10 +167,12 @@ def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarr
             scale = float(np.ptp(across @ principal_axis(across))) / max(extent_q, 1e-9)
             poses.append((up_e, rotation_between(up, up_e), scale))
 
+    centre_x = x.mean(axis=0)
+
     def fit(R: np.ndarray, scale: float, up_e: np.ndarray) -> tuple[float, np.ndarray]:
         """Chamfer and translation of the turned, scaled sample standing on the exemplar's foot."""
         y = scale * sample @ R.T
-        t = x.mean(axis=0) - y.mean(axis=0)
+        t = centre_x - y.mean(axis=0)
         t = t - (t @ up_e) * up_e + float((x @ up_e).min() - (y @ up_e).min()) * up_e
         for _ in range(ICP_STEPS):
             _, idx = tree.query(y + t)
