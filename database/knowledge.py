@@ -12,6 +12,7 @@ import difflib
 import hashlib
 import json
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -183,6 +184,21 @@ class KnowledgeTable(_Model):
                     raise ValueError(f"{name}/{use.task}: a part cannot be held and free at once")
         return self
 
+    # ---- leave-one-class-out ------------------------------------------------------------------------
+
+    def without(self, classes: Iterable[str]) -> KnowledgeTable:
+        """This table with the object classes ``classes`` removed: their entries, so their names
+        and synonyms, their parts' shape priors and their uses. A name of a left-out class then
+        resolves to nothing (``resolve_object`` answers ``None``), never to a neighbour. Unknown
+        class names are an error (a typo would silently leave nothing out)."""
+        gone = set(classes)
+        unknown = gone - set(self.objects)
+        if unknown:
+            raise ValueError(f"cannot leave out unknown classes {sorted(unknown)}; known: {', '.join(self.objects)}")
+        if not gone:
+            return self
+        return self.model_copy(update={"objects": {k: v for k, v in self.objects.items() if k not in gone}})
+
     # ---- look-ups -----------------------------------------------------------------------------------
 
     def resolve_object(self, text: str, min_score: float = 0.85) -> Resolved | None:
@@ -250,10 +266,18 @@ def _load(path: Path, mtime_ns: int) -> tuple[KnowledgeTable, str]:
     return KnowledgeTable.model_validate(json.loads(raw)), hashlib.sha256(raw).hexdigest()[:12]
 
 
-def load_knowledge(path: Path | str | None = None) -> tuple[KnowledgeTable, str]:
-    """The validated table at ``path`` (default: the bundled one) and its content hash (12 hex).
+def load_knowledge(path: Path | str | None = None,
+                   exclude_classes: Iterable[str] = ()) -> tuple[KnowledgeTable, str]:
+    """The validated table at ``path`` (default: the bundled one) less the object classes
+    ``exclude_classes`` (see :meth:`KnowledgeTable.without`), and its content hash (12 hex; it
+    names the left-out classes too, so answers cached with and without them never mix).
 
-    Raises ``FileNotFoundError`` or ``pydantic.ValidationError``; cached until the file changes.
+    Raises ``FileNotFoundError``, ``pydantic.ValidationError`` or ``ValueError`` (an unknown class to
+    leave out); cached until the file changes.
     """
     p = Path(path) if path else DEFAULT_PATH
-    return _load(p.resolve(), p.stat().st_mtime_ns)
+    table, digest = _load(p.resolve(), p.stat().st_mtime_ns)
+    gone = sorted(set(exclude_classes))
+    if not gone:
+        return table, digest
+    return table.without(gone), hashlib.sha256(f"{digest} without {','.join(gone)}".encode()).hexdigest()[:12]

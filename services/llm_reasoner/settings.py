@@ -21,7 +21,8 @@ def default_audit_log() -> Path:
 class ReasonerSettings(EnvSettings):
     """``AFT_LLM_PROVIDER`` (offline | openai | ollama), ``AFT_LLM_BASE_URL``, ``AFT_LLM_MODEL``,
     ``AFT_LLM_API_KEY`` (or ``AFT_LLM_API_KEY_FILE``), ``AFT_LLM_TIMEOUT_S``, ``AFT_LLM_FALLBACK``
-    (none | offline), ``AFT_LLM_MAX_RETRIES``, ``AFT_LLM_CACHE_DIR``, ``AFT_LLM_AUDIT_LOG`` ..."""
+    (none | offline), ``AFT_LLM_MAX_RETRIES``, ``AFT_LLM_CACHE_DIR``, ``AFT_LLM_AUDIT_LOG``,
+    ``AFT_LLM_EXCLUDE_CLASSES`` ..."""
 
     ENV_PREFIX: ClassVar[str] = "AFT_LLM_"
 
@@ -55,6 +56,9 @@ class ReasonerSettings(EnvSettings):
     audit_log: str = Field(default_factory=lambda: str(default_audit_log()))
     #: The offline reasoner's knowledge table; default: ``database/knowledge.json``.
     knowledge: Path | None = None
+    #: Object classes the offline reasoner must not know (leave-one-class-out evaluation):
+    #: ``AFT_LLM_EXCLUDE_CLASSES=spatula,ladle``.
+    exclude_classes: list[str] = Field(default_factory=list)
     #: Seconds the exemplar library read from ``database.exemplars`` is reused.
     library_ttl_s: float = Field(default=10.0, ge=0)
 

@@ -275,7 +275,7 @@ class OfflineProvider:
     prompt_version = "table"
 
     def __init__(self, settings: ReasonerSettings) -> None:
-        self.table, digest = load_knowledge(settings.knowledge)
+        self.table, digest = load_knowledge(settings.knowledge, exclude_classes=settings.exclude_classes)
         self.model = f"knowledge-v{self.table.version}-{digest}"
 
     async def task(self, request: TaskRequest, deadline: Deadline) -> ProviderResult[TaskAnswer]:
