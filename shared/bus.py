@@ -24,6 +24,7 @@ import functools
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -38,6 +39,7 @@ from shared.messages import (
     ErrorReply,
     Meta,
     WireModel,
+    check_size,
     decode,
     encode,
     unpack_envelope,
@@ -51,8 +53,23 @@ ENCODING = zenoh.Encoding("application/msgpack")
 #: Extra seconds zenoh waits past our own deadline, so our timeout fires first and is typed.
 _ZENOH_TIMEOUT_MARGIN_S = 0.5
 
+#: Messages at least this long are decoded and validated in a worker thread, off the event loop
+#: (below it, decoding takes well under a millisecond).
+OFFLOAD_BYTES = 1 << 20
+#: Error replies are small; a longer one is a bad reply.
+_MAX_ERROR_REPLY_BYTES = 1 << 20
+
 Req = TypeVar("Req", bound=WireModel)
 Rep = TypeVar("Rep", bound=WireModel)
+M = TypeVar("M", bound=WireModel)
+
+
+async def decode_bounded(data: bytes, model: type[M], *, max_bytes: int, max_items: int) -> tuple[M, Meta]:
+    """:func:`shared.messages.decode` within a channel's limits; a large message in a worker thread."""
+    check_size(len(data), max_bytes)
+    if len(data) < OFFLOAD_BYTES:
+        return decode(data, model, max_bytes=max_bytes, max_items=max_items)
+    return await asyncio.to_thread(decode, data, model, max_bytes=max_bytes, max_items=max_items)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -202,13 +219,54 @@ class Subscription:
         self.dropped = 0
         self.invalid = 0
         self.subscriber: Any = None
+        #: Large messages waiting for the decoding worker, in arrival order (bounded like the queue).
+        self._undecoded: deque[bytes] = deque()
+        self._worker: asyncio.Task[None] | None = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> Any:
+        """On zenoh's thread: the payload's bytes, or ``None`` for one over the channel's limit (never
+        raises into zenoh)."""
+        try:
+            if len(sample.payload) > self.channel.max_bytes:
+                self.invalid += 1
+                return None
+            return sample.payload.to_bytes()
+        except Exception:  # defensive: a callback must not raise into zenoh
+            self.invalid += 1
+            return None
 
     def _offer(self, payload: bytes) -> None:
+        """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
+        if len(payload) < OFFLOAD_BYTES and not self._undecoded:
+            self._put(self._decode(payload))
+            return
+        if len(self._undecoded) >= self.queue.maxsize:
+            self.dropped += 1
+            if not self.channel.latest_only:
+                return
+            self._undecoded.popleft()
+        self._undecoded.append(payload)
+        if self._worker is None:
+            self._worker = asyncio.get_running_loop().create_task(self._decode_undecoded())
+
+    async def _decode_undecoded(self) -> None:
         try:
-            item = decode(payload, self.channel.model, max_bytes=self.channel.max_bytes)
+            while self._undecoded:
+                self._put(await asyncio.to_thread(self._decode, self._undecoded.popleft()))
+        finally:
+            self._worker = None
+
+    def _decode(self, payload: bytes) -> tuple[WireModel, Meta] | CodecError:
+        try:
+            return decode(payload, self.channel.model, max_bytes=self.channel.max_bytes,
+                          max_items=self.channel.max_items)
         except CodecError as exc:
+            return exc
+
+    def _put(self, item: tuple[WireModel, Meta] | CodecError) -> None:
+        if isinstance(item, CodecError):
             self.invalid += 1
-            log.warning("dropped an invalid message on %s: %s", self.channel.topic, exc)
+            log.warning("dropped an invalid message on %s: %s", self.channel.topic, item)
             return
         if self.queue.full():
             self.dropped += 1
@@ -278,6 +336,9 @@ class Bus:
             _, pending = await asyncio.wait(set(self._tasks), timeout=2.0)
             for task in pending:
                 task.cancel()
+        for sub in self._subscriptions:
+            if sub._worker is not None:
+                sub._worker.cancel()
         for entity in [*self._watchers, *(s.subscriber for s in self._subscriptions),
                        *self._publishers.values(), *self._tokens]:
             with contextlib.suppress(Exception):
@@ -324,7 +385,8 @@ class Bus:
                 if instance in load:
                     load[instance] -= 1
         try:
-            return decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
+            return await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
+                                        max_items=channel.max_items)
         except CodecError as exc:
             raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
 
@@ -404,7 +466,7 @@ class Bus:
                 return RpcTimeout(f"{key}: zenoh query timeout")
             return RemoteError(f"{key}: {text}", code=ErrorCode.UNAVAILABLE)
         try:
-            body, meta = unpack_envelope(data)
+            body, meta = unpack_envelope(data, max_bytes=_MAX_ERROR_REPLY_BYTES)
             err = validate_body(ErrorReply, body, meta)
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
@@ -457,9 +519,11 @@ class Bus:
         started = False
         try:
             zbytes = query.payload
+            ch = ep.channel
+            check_size(0 if zbytes is None else len(zbytes), ch.max_request_bytes)  # before copying it out
             payload = zbytes.to_bytes() if zbytes is not None else b""
-            body, meta = unpack_envelope(payload, max_bytes=ep.channel.max_request_bytes)
-            request = validate_body(ep.channel.request, body, meta)
+            request, meta = await decode_bounded(payload, ch.request, max_bytes=ch.max_request_bytes,
+                                                 max_items=ch.max_items)
             remaining = meta.remaining_s()
             if remaining is not None and remaining <= 0:
                 raise ServiceError(ErrorCode.DEADLINE_EXCEEDED, "request arrived past its deadline")
@@ -526,7 +590,9 @@ class Bus:
         sub = Subscription(channel, queue_size or (1 if channel.latest_only else channel.queue_size))
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._post(sub._offer, sample.payload.to_bytes())
+            payload = sub._on_sample(sample)
+            if payload is not None:
+                self._post(sub._offer, payload)
 
         sub.subscriber = self.session.declare_subscriber(channel.key(robot or self.robot),
                                                          zenoh.handlers.Callback(on_sample))

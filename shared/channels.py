@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from shared.messages import WireModel
+from shared.messages import DEFAULT_MAX_ITEMS, WireModel
 from shared.wire.bridge import (
     BridgeEvent,
     BridgeStatusReply,
@@ -60,6 +60,8 @@ class RpcChannel:
     max_reply_bytes: int = 64 * MiB
     max_concurrency: int = 8
     max_pending: int = 64
+    #: Array elements + map entries a request or reply may hold in all (numpy arrays count as one).
+    max_items: int = DEFAULT_MAX_ITEMS
 
     def key(self, robot: str) -> str:
         return f"aft/{robot}/{self.service}/rpc/{self.method}"
@@ -77,6 +79,8 @@ class StreamChannel:
     latest_only: bool = False
     max_bytes: int = 16 * MiB
     queue_size: int = 64
+    #: Array elements + map entries a message may hold in all (numpy arrays count as one).
+    max_items: int = DEFAULT_MAX_ITEMS
 
     def key(self, robot: str) -> str:
         return f"aft/{robot}/{self.service}/stream/{self.topic}"
@@ -173,9 +177,9 @@ def describe(robot: str = "<robot>") -> str:
         if isinstance(ch, RpcChannel):
             rows.append(f"| `{ch.key(robot)}` | rpc | {ch.request.SCHEMA} v{ch.request.VERSION} | "
                         f"{ch.reply.SCHEMA} v{ch.reply.VERSION} | timeout {ch.timeout_s:g} s, "
-                        f"req <= {ch.max_request_bytes // 1024} KiB | {ch.doc} |")
+                        f"req <= {ch.max_request_bytes // 1024} KiB, <= {ch.max_items} items | {ch.doc} |")
         else:
             qos = "latest-only (drop)" if ch.latest_only else "reliable (block)"
             rows.append(f"| `{ch.key(robot)}` | stream | {ch.model.SCHEMA} v{ch.model.VERSION} | - | "
-                        f"{qos}, <= {ch.max_bytes // 1024} KiB | {ch.doc} |")
+                        f"{qos}, <= {ch.max_bytes // 1024} KiB, <= {ch.max_items} items | {ch.doc} |")
     return "\n".join(rows)

@@ -13,6 +13,7 @@ Array fields declare their dtype, shape (``-1`` = any) and whether values must b
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -26,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, GetJsonSchemaH
 from pydantic_core import PydanticCustomError, core_schema
 
 _REFUSED_KINDS = frozenset("OVSUcMm")
+_MAX_NDIM = 32
 
 
 class ErrorCode(StrEnum):
@@ -85,12 +87,13 @@ def array_from_wire(obj: Any) -> np.ndarray:
     if dtype.kind in _REFUSED_KINDS or dtype.hasobject:
         raise ValueError(f"dtype {dtype.str} is not allowed on the wire")
     shape = obj["shape"]
-    if not isinstance(shape, list | tuple) or not all(isinstance(s, int) and s >= 0 for s in shape):
-        raise ValueError("shape must be a list of non-negative ints")
+    if (not isinstance(shape, list | tuple) or len(shape) > _MAX_NDIM
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)):
+        raise ValueError(f"shape must be a list of at most {_MAX_NDIM} non-negative ints")
     data = obj["data"]
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ValueError("array data must be bytes")
-    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    n = math.prod(shape)  # exact: a forged shape cannot overflow into a match
     if n * dtype.itemsize != len(data):
         raise ValueError(f"array data has {len(data)} bytes, shape {list(shape)} of {dtype.str} needs "
                          f"{n * dtype.itemsize}")
@@ -278,24 +281,101 @@ def _pack_map(obj: dict[str, Any], parts: list[bytes], packer: msgpack.Packer) -
             parts.append(packer.pack(value))
 
 
-def unpack_envelope(data: bytes, *, max_bytes: int | None = None) -> tuple[dict[str, Any], Meta]:
-    """Unpack the envelope without validating the body; raises :class:`CodecError`."""
-    if max_bytes is not None and len(data) > max_bytes:
-        raise CodecError(ErrorCode.PAYLOAD_TOO_LARGE, f"{len(data)} bytes exceeds the limit of {max_bytes}",
-                         {"bytes": len(data), "limit": max_bytes})
+#: Items (array elements plus map entries, counted over the whole message) a message may hold unless
+#: its channel says otherwise; with bin/str copied once, this bounds what decoding N bytes allocates
+#: to about N bytes plus ``max_items`` Python objects (~72 bytes each at most: a small dict and its
+#: reference), whatever the nesting.
+DEFAULT_MAX_ITEMS = 1 << 16
+
+
+class _ItemBudget:
+    """msgpack hooks that count every decoded array element and map entry and stop the unpacker once
+    ``left`` is spent: msgpack's own ``max_array_len``/``max_map_len`` bound one container, not an
+    array of 4096 arrays of 4096 empty maps."""
+
+    __slots__ = ("left", "limit")
+
+    def __init__(self, limit: int) -> None:
+        self.left = self.limit = limit
+
+    def _spend(self, n: int) -> None:
+        self.left -= n + 1
+        if self.left < 0:
+            raise _TooManyItems(self.limit)
+
+    def list_hook(self, items: list[Any]) -> list[Any]:
+        self._spend(len(items))
+        return items
+
+    def object_hook(self, obj: dict[str, Any]) -> dict[str, Any]:
+        self._spend(len(obj))
+        return obj
+
+
+class _TooManyItems(Exception):
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"more than {limit} items (array elements + map entries)")
+        self.limit = limit
+
+
+def check_size(n_bytes: int, max_bytes: int) -> None:
+    """Raise ``PAYLOAD_TOO_LARGE`` for a message of ``n_bytes`` over ``max_bytes`` (before any decoding)."""
+    if n_bytes > max_bytes:
+        raise CodecError(ErrorCode.PAYLOAD_TOO_LARGE, f"{n_bytes} bytes exceeds the limit of {max_bytes}",
+                         {"bytes": n_bytes, "limit": max_bytes})
+
+
+def unpack_bounded(data: bytes, *, max_bytes: int | None = None, max_items: int = DEFAULT_MAX_ITEMS) -> Any:
+    """msgpack of ``data`` decoded within limits: ``data`` no longer than ``max_bytes``, no str or bin
+    longer than that, no ext types, at most ``max_items`` array elements and map entries in all
+    (nesting is bounded by msgpack itself); raises :class:`CodecError` (``PAYLOAD_TOO_LARGE`` or
+    ``BAD_MESSAGE``)."""
+    limit = len(data) if max_bytes is None else max_bytes
+    check_size(len(data), limit)
+    budget = _ItemBudget(max_items)
     try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, max_bin_len=limit, max_str_len=limit,
+                               max_array_len=max_items, max_map_len=max_items, max_ext_len=0,
+                               list_hook=budget.list_hook, object_hook=budget.object_hook)
+    except _TooManyItems as exc:
+        raise CodecError(ErrorCode.PAYLOAD_TOO_LARGE, f"the message holds {exc}",
+                         {"limit_items": exc.limit}) from None
     except Exception as exc:  # msgpack raises several unrelated types
-        raise CodecError(ErrorCode.BAD_MESSAGE, f"malformed msgpack: {exc}") from None
+        if "max_ext_len" in str(exc):
+            raise CodecError(ErrorCode.BAD_MESSAGE, "msgpack ext types are not allowed on the wire") from None
+        if "exceeds max_" in str(exc):  # one container or string over its limit, refused at its header
+            raise CodecError(ErrorCode.PAYLOAD_TOO_LARGE, f"{exc} (the channel's limits: {limit} bytes, "
+                             f"{max_items} items)", {"limit_bytes": limit, "limit_items": max_items}) from None
+        raise CodecError(ErrorCode.BAD_MESSAGE, f"malformed msgpack: {exc or type(exc).__name__}") from None
+
+
+def _envelope_int(obj: dict[str, Any], key: str) -> int | None:
+    """An integer field of the envelope (``None`` when absent); anything else is ``BAD_MESSAGE``."""
+    value = obj.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise CodecError(ErrorCode.BAD_MESSAGE, f"envelope {key} must be an integer (ns), got "
+                         f"{type(value).__name__}")
+    return value
+
+
+def unpack_envelope(data: bytes, *, max_bytes: int | None = None,
+                    max_items: int = DEFAULT_MAX_ITEMS) -> tuple[dict[str, Any], Meta]:
+    """Unpack the envelope within limits (see :func:`unpack_bounded`) without validating the body;
+    raises :class:`CodecError`."""
+    obj = unpack_bounded(data, max_bytes=max_bytes, max_items=max_items)
     if not isinstance(obj, dict) or not isinstance(obj.get("schema"), str) or "v" not in obj:
         raise CodecError(ErrorCode.BAD_MESSAGE, "not an envelope: a map with schema, v and body is expected")
     body = obj.get("body")
     if not isinstance(body, dict):
         raise CodecError(ErrorCode.BAD_MESSAGE, "envelope body must be a map")
-    deadline = obj.get("deadline_ns")
+    for key in ("id", "src"):
+        if not isinstance(obj.get(key) or "", str):
+            raise CodecError(ErrorCode.BAD_MESSAGE, f"envelope {key} must be a string")
     meta = Meta(schema=obj["schema"], version=obj["v"] if isinstance(obj["v"], int) else -1,
-                id=str(obj.get("id") or new_id()), ts_ns=int(obj.get("ts_ns") or 0),
-                deadline_ns=deadline if isinstance(deadline, int) else None, src=str(obj.get("src") or ""))
+                id=obj.get("id") or new_id(), ts_ns=_envelope_int(obj, "ts_ns") or 0,
+                deadline_ns=_envelope_int(obj, "deadline_ns"), src=obj.get("src") or "")
     return body, meta
 
 
@@ -316,7 +396,8 @@ def validate_body(model: type[M], body: dict[str, Any], meta: Meta) -> M:
                          {"errors": errors}) from None
 
 
-def decode(data: bytes, model: type[M], *, max_bytes: int | None = None) -> tuple[M, Meta]:
+def decode(data: bytes, model: type[M], *, max_bytes: int | None = None,
+           max_items: int = DEFAULT_MAX_ITEMS) -> tuple[M, Meta]:
     """Unpack and validate one message; raises :class:`CodecError` with the reply code."""
-    body, meta = unpack_envelope(data, max_bytes=max_bytes)
+    body, meta = unpack_envelope(data, max_bytes=max_bytes, max_items=max_items)
     return validate_body(model, body, meta), meta
