@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -49,9 +50,7 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 
 
 def cmd_handover(args: argparse.Namespace) -> int:
-    from cli.plan import frame_of, stack_bus
-
-    frame = frame_of(Path(args.scene))
+    from cli.plan import failure_line, frame_of, stack_bus
 
     def show(event) -> None:
         if not args.json:
@@ -62,7 +61,15 @@ def cmd_handover(args: argparse.Namespace) -> int:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
                                       timeout_s=args.timeout, on_event=show)
 
-    outcome = asyncio.run(run())
+    try:
+        frame = frame_of(Path(args.scene))
+        outcome = asyncio.run(run())
+    except Exception as exc:
+        line = failure_line("handover", exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(outcome))
     else:

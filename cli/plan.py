@@ -19,42 +19,82 @@ from shared.settings import free_port
 log = logging.getLogger(__name__)
 
 
+async def healthy_stack_bus(endpoint: str, robot: str):
+    """A client bus on the stack at ``endpoint`` if all five services answer ``ok`` there, else ``None``
+    (a failing probe means no usable stack; nothing else is caught here)."""
+    from cli.stack import health_of, open_client
+
+    try:
+        bus = await open_client(endpoint, robot)
+    except Exception:  # zenoh raises its own types for an endpoint nobody listens on
+        return None
+    try:
+        if all(s == "ok" for s in (await health_of(bus, SERVICES)).values()):
+            return bus
+    except Exception:
+        log.debug("health probe of %s failed", endpoint, exc_info=True)
+    await bus.close()
+    return None
+
+
 @contextlib.asynccontextmanager
 async def stack_bus(endpoint: str, robot: str, *, start: bool = True) -> AsyncIterator[object]:
     """A client bus on a healthy stack: the one at ``endpoint`` if all five services answer there,
-    else (``start``) a local stack of our own on a free port, stopped on exit."""
-    from cli.stack import LocalStack, health_of, open_client
+    else (``start``) a local stack of our own on a free port, stopped on exit. Only the probe is
+    guarded: a failure inside the block propagates as it is, and never starts a second stack."""
+    from cli.stack import LocalStack, StackError, open_client
 
-    with contextlib.suppress(Exception):
-        bus = await open_client(endpoint, robot)
-        if all(s == "ok" for s in (await health_of(bus, SERVICES)).values()):
-            try:
-                yield bus
-            finally:
-                await bus.close()
-            return
-        await bus.close()
+    found = await healthy_stack_bus(endpoint, robot)
+    if found is not None:
+        async with found:
+            yield found
+        return
     if not start:
-        raise RuntimeError(f"no healthy stack at {endpoint}")
+        raise StackError(f"no healthy stack at {endpoint}")
     stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}", robot=robot)
     print(f"starting a local stack on {stack.endpoint} ...", file=sys.stderr)
     stack.start()
     try:
         await stack.wait_healthy()
-        bus = await open_client(stack.endpoint, robot)
-        try:
+        async with await open_client(stack.endpoint, robot) as bus:
             yield bus
-        finally:
-            await bus.close()
     finally:
         stack.stop()
 
 
+def failure_line(command: str, exc: BaseException) -> str | None:
+    """The one line (rc 2) a user sees for a failure of the pipeline or of its input, whether the
+    stack was found or started; ``None`` for anything else (a bug: the traceback is kept)."""
+    from pydantic import ValidationError
+
+    from cli.stack import StackError
+    from shared.bus import BusError
+    from shared.pipeline import PipelineError
+    from shared.scene import SceneError
+
+    if isinstance(exc, PipelineError):
+        line = f"{command} failed at {exc.stage}: {exc.code}: {exc.message}"
+    elif isinstance(exc, BusError):
+        line = f"{command} failed: {exc.code}: {exc.message}"
+    elif isinstance(exc, SceneError):
+        line = f"{command}: bad scene file: {exc}"
+    elif isinstance(exc, StackError):
+        line = f"{command}: {exc}"
+    elif isinstance(exc, ValidationError):  # a request built from the arguments (an empty task ...)
+        first = exc.errors()[0]
+        line = f"{command}: INVALID_ARGUMENT: {'.'.join(map(str, first['loc']))}: {first['msg']}"
+    else:
+        return None
+    return " ".join(line.split())
+
+
 def frame_of(scene_path: Path):
-    """The scene file as a wire :class:`Frame`."""
+    """The scene file as a wire :class:`Frame`; a file too large for a ``segment`` request is refused
+    from its header, before it is loaded (:class:`shared.scene.SceneError`)."""
+    from shared.channels import rpc
     from shared.scene import load_scene, scene_to_frame
 
-    return scene_to_frame(load_scene(scene_path))
+    return scene_to_frame(load_scene(scene_path, max_frame_bytes=rpc("perception", "segment").max_request_bytes))
 
 
 def write_outputs(result, frame, out: Path) -> None:
@@ -133,18 +173,20 @@ def draw_result(result, frame, path: Path, top: int = 5) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from shared.pipeline import Pipeline, PipelineError
-
-    frame = frame_of(Path(args.scene))
+    from shared.pipeline import Pipeline
 
     async def run():
         async with stack_bus(args.endpoint, args.robot) as bus:
             return await Pipeline(bus).plan(frame, args.object, args.task)
 
     try:
+        frame = frame_of(Path(args.scene))
         result = asyncio.run(run())
-    except PipelineError as exc:
-        print(f"plan failed at {exc.stage}: {exc.code}: {exc.message}", file=sys.stderr)
+    except Exception as exc:
+        line = failure_line("plan", exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
         return 2
     if args.out:
         write_outputs(result, frame, Path(args.out))

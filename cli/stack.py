@@ -8,12 +8,15 @@ import contextlib
 import json
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import psutil
 
 from shared.channels import SERVICES
 from shared.settings import BusSettings, load_settings
@@ -24,13 +27,29 @@ log = logging.getLogger(__name__)
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
+class StackError(RuntimeError):
+    """The local stack did not come up (or is not there); the message says what happened."""
+
+
 def service_module(service: str) -> str:
     return f"services.{service.replace('-', '_')}"
 
 
-def state_file() -> Path:
-    root = Path(os.environ.get("AFT_STATE_DIR", Path.home() / ".cache" / "aft-handover"))
-    return root / "stack.json"
+def state_dir() -> Path:
+    return Path(os.environ.get("AFT_STATE_DIR", Path.home() / ".cache" / "aft-handover"))
+
+
+def state_file(endpoint: str) -> Path:
+    """Where ``up --detach`` records the stack it left on ``endpoint`` (one file per endpoint)."""
+    return state_dir() / f"stack-{re.sub(r'[^A-Za-z0-9]+', '_', endpoint).strip('_')}.json"
+
+
+def _started_at(pid: int) -> float | None:
+    """The process's start time (to tell it from a later process with a reused pid), ``None`` if gone."""
+    try:
+        return psutil.Process(pid).create_time()
+    except psutil.Error:
+        return None
 
 
 @dataclass
@@ -41,6 +60,8 @@ class LocalStack:
     robot: str = "r1"
     services: tuple[str, ...] = SERVICES
     env: dict[str, str] | None = None
+    #: Detached: each process's stdout and stderr go to ``<log_dir>/<name>.log``, stdin is closed.
+    log_dir: Path | None = None
 
     def __post_init__(self) -> None:
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
@@ -49,8 +70,14 @@ class LocalStack:
     def _spawn(self, name: str, cmd: list[str]) -> None:
         env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
         env.setdefault("AFT_LOG_LEVEL", "WARNING")
-        quiet = subprocess.DEVNULL if name == "router" else None  # keep our stdout for reports
         self.commands[name] = cmd
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            with open(self.log_dir / f"{name}.log", "ab") as log_file:
+                self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL,
+                                                        stdout=log_file, stderr=subprocess.STDOUT)
+            return
+        quiet = subprocess.DEVNULL if name == "router" else None  # keep our stdout for reports
         self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=quiet)
 
     def start(self) -> None:
@@ -79,7 +106,7 @@ class LocalStack:
         try:
             bus = await open_client(self.endpoint, self.robot, wait_s=min(60.0, timeout_s))
         except Exception as exc:
-            raise RuntimeError(f"the stack's router at {self.endpoint} did not come up: {exc}") from None
+            raise StackError(f"the stack's router at {self.endpoint} did not come up: {exc}") from None
         async with bus:
             while time.monotonic() < deadline:
                 status = await health_of(bus, tuple(dict.fromkeys(self.services)))
@@ -87,9 +114,9 @@ class LocalStack:
                     return status
                 dead = [n for n, p in self.processes.items() if p.poll() is not None]
                 if dead:
-                    raise RuntimeError(f"stack process(es) exited during start: {', '.join(dead)}")
+                    raise StackError(f"stack process(es) exited during start: {', '.join(dead)}")
                 await asyncio.sleep(0.5)
-        raise TimeoutError(f"services not healthy after {timeout_s:g} s: {status}")
+        raise StackError(f"services of the stack not healthy after {timeout_s:g} s: {status}")
 
     def stop(self, timeout_s: float = 15.0) -> None:
         """SIGTERM the services, then the router; SIGKILL what does not stop in time."""
@@ -147,8 +174,26 @@ async def health_of(bus, services: tuple[str, ...]) -> dict[str, str]:
 # ---- commands ---------------------------------------------------------------------------------------
 
 
+def _recorded(endpoint: str) -> dict | None:
+    """The state ``up --detach`` left for ``endpoint`` if any of its processes still runs, else ``None``."""
+    path = state_file(endpoint)
+    if not path.exists():
+        return None
+    state = json.loads(path.read_text())
+    if any(_started_at(p["pid"]) == p["started_at"] for p in state["processes"].values()):
+        return state
+    path.unlink()  # every process of it is gone: a stale record
+    return None
+
+
 def cmd_up(args: argparse.Namespace) -> int:
-    stack = LocalStack(endpoint=args.endpoint, robot=args.robot)
+    if args.detach and _recorded(args.endpoint):
+        print(f"error: a detached stack already runs on {args.endpoint}; stop it with "
+              f"`aft-handover down --endpoint {args.endpoint}`", file=sys.stderr)
+        return 1
+    path = state_file(args.endpoint)
+    stack = LocalStack(endpoint=args.endpoint, robot=args.robot,
+                       log_dir=path.with_suffix("") if args.detach else None)
     stop = {"now": False}
 
     def on_signal(signum: int, frame: object) -> None:
@@ -162,10 +207,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         status = asyncio.run(stack.wait_healthy(args.timeout))
         print(f"local stack up on {args.endpoint}: " + ", ".join(f"{k} {v}" for k, v in status.items()))
         if args.detach:
-            state_file().parent.mkdir(parents=True, exist_ok=True)
-            state_file().write_text(json.dumps({"endpoint": args.endpoint, "robot": args.robot,
-                                                "pids": {n: p.pid for n, p in stack.processes.items()}}))
-            print(f"detached; stop with `aft-handover down` (state in {state_file()})")
+            processes = {n: {"pid": p.pid, "started_at": _started_at(p.pid)} for n, p in stack.processes.items()}
+            path.write_text(json.dumps({"endpoint": args.endpoint, "robot": args.robot, "processes": processes}))
+            print(f"detached (logs in {stack.log_dir}); stop with `aft-handover down --endpoint {args.endpoint}`")
             detached = True
             return 0
         print("Ctrl-C stops it")
@@ -185,36 +229,49 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def cmd_down(args: argparse.Namespace) -> int:
-    path = state_file()
-    if not path.exists():
-        print("no detached local stack recorded")
+    state = _recorded(args.endpoint)
+    if state is None:
+        print(f"no detached stack recorded on {args.endpoint}")
         return 1
-    pids = json.loads(path.read_text())["pids"]
-    for name, pid in sorted(pids.items(), key=lambda kv: kv[0] == "router"):
+    order = sorted(state["processes"].items(), key=lambda kv: kv[0] == "router")  # the router last
+    for name, proc in order:
+        if _started_at(proc["pid"]) != proc["started_at"]:
+            continue  # gone, or its pid now belongs to another process: not ours to signal
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(pid, signal.SIGTERM)
-            print(f"stopped {name} (pid {pid})")
-    path.unlink()
+            os.killpg(proc["pid"], signal.SIGTERM)
+            print(f"stopped {name} (pid {proc['pid']})")
+    state_file(args.endpoint).unlink()
     return 0
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    async def run() -> tuple[list[tuple[str, str]], dict[str, str]]:
-        endpoint = args.endpoint or (None if args.config else LOCAL_ENDPOINT)
+    endpoint = args.endpoint or (None if args.config else LOCAL_ENDPOINT)
+    where = endpoint or args.config
+
+    async def run() -> tuple[list[tuple[str, str]], dict[str, str]] | str:
         try:
             bus = await open_client(endpoint, args.robot, config=args.config)
-        except Exception as exc:
-            raise SystemExit(f"cannot reach the bus at {endpoint or args.config}: {exc}") from None
+        except Exception as exc:  # zenoh's own error types: nobody listens there
+            return " ".join(str(exc).split()) or type(exc).__name__
         async with bus:
             alive = await bus.alive(timeout_s=args.timeout)
             status = await health_of(bus, SERVICES)
         return alive, status
 
-    alive, status = asyncio.run(run())
+    outcome = asyncio.run(run())
+    if isinstance(outcome, str):
+        if args.json:
+            print(json.dumps({s: {"alive": False, "instances": [], "health": "unreachable"} for s in SERVICES}))
+        else:
+            print(f"nothing running: cannot reach the bus at {where} ({outcome})")
+        return 3
+    alive, status = outcome
     instances = {s: [i for (svc, i) in alive if svc == s] for s in SERVICES}
     if args.json:
         print(json.dumps({s: {"alive": bool(instances[s]), "instances": instances[s], "health": status[s]}
                           for s in SERVICES}))
+    elif not any(instances.values()) and all(h == "missing" for h in status.values()):
+        print(f"nothing running: the bus at {where} answers, but no service is alive on robot {args.robot}")
     else:
         print(f"{'service':<15} {'alive':<6} {'health':<9} instances")
         for s in SERVICES:
@@ -263,7 +320,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detach", action="store_true", help="leave the stack running in the background")
     p.set_defaults(func=cmd_up)
 
-    p = sub.add_parser("down", help="stop a stack started with `up --detach`")
+    p = sub.add_parser("down", help="stop the stack `up --detach` started on an endpoint (only that one)")
+    p.add_argument("--endpoint", default=os.environ.get("AFT_ENDPOINT", LOCAL_ENDPOINT),
+                   help=f"the endpoint it was started on (AFT_ENDPOINT, default {LOCAL_ENDPOINT})")
     p.set_defaults(func=cmd_down)
 
     p = sub.add_parser("status", help="which services are alive (liveliness) and healthy")

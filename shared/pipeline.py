@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable
+from collections.abc import Coroutine
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -131,23 +131,36 @@ class PlanResult:
 
 class Pipeline:
     """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method;
-    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off."""
+    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off. The three
+    reasoner stages (task, then localise and match) share one budget of ``reasoner_budget_s``
+    (default: the ``task`` channel's timeout), so a stalled provider costs it once, not three times."""
 
     def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
-                 max_points: int = 3000, area_source: str = "transfer+regions") -> None:
+                 max_points: int = 3000, area_source: str = "transfer+regions",
+                 reasoner_budget_s: float | None = None) -> None:
         if area_source not in AREA_SOURCES:
             raise ValueError(f"area_source must be one of {AREA_SOURCES}, not {area_source!r}")
         self.bus = bus
         self.timeouts_s = timeouts_s or {}
+        self.reasoner_budget_s = (rpc("llm-reasoner", "task").timeout_s if reasoner_budget_s is None
+                                  else reasoner_budget_s)
         self.n_regions = n_regions
         self.max_points = max_points
         self.area_source = area_source
 
     async def _call(self, stage: str, service: str, method: str, request: WireModel,
-                    timings: dict[str, float]) -> Any:
+                    timings: dict[str, float], deadline: float | None = None) -> Any:
+        """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget."""
         t0 = time.perf_counter()
+        channel = rpc(service, method)
+        timeout_s = self.timeouts_s.get(method, channel.timeout_s)
+        if deadline is not None:
+            if deadline - time.monotonic() <= 0:
+                raise PipelineError(stage, "DEADLINE_EXCEEDED", f"the reasoner's budget of "
+                                    f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
+            timeout_s = min(timeout_s, deadline - time.monotonic())
         try:
-            return await self.bus.call(rpc(service, method), request, timeout_s=self.timeouts_s.get(method))
+            return await self.bus.call(channel, request, timeout_s=timeout_s)
         except BusError as exc:
             raise PipelineError(stage, exc.code, exc.message, retryable=exc.retryable) from exc
         finally:
@@ -159,12 +172,13 @@ class Pipeline:
         spot = spot or HandoverSpot()
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
+        reasoner_deadline = time.monotonic() + self.reasoner_budget_s
         segment, task = await _both(
             self._call("perception", "perception", "segment",
                        SegmentRequest(frame=frame, object_name=object_name, task_text=task_text,
                                       n_regions=self.n_regions, max_points=self.max_points), timings),
             self._call("task_reasoning", "llm-reasoner", "task",
-                       TaskRequest(object_name=object_name, task_text=task_text), timings))
+                       TaskRequest(object_name=object_name, task_text=task_text), timings, reasoner_deadline))
         if not task.human_parts or task.confidence < MIN_CONFIDENCE:
             raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
                                 f"the reasoner does not know how a person holds a {object_name} to "
@@ -174,9 +188,10 @@ class Pipeline:
             self._call("part_localisation", "llm-reasoner", "localise",
                        LocaliseRequest(object_name=object_name, task_text=task_text, regions=segment.regions,
                                        object_length_m=max(segment.length_m, 1e-3), known_part_names=parts),
-                       timings),
+                       timings, reasoner_deadline),
             self._call("part_matching", "llm-reasoner", "match",
-                       MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings))
+                       MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings,
+                       reasoner_deadline))
         if match.exemplar_id is None:
             raise PipelineError("part_matching", "NO_EXEMPLAR",
                                 f"no exemplar of the database fits {object_name} / {task_text}: {match.rationale}")
@@ -389,12 +404,12 @@ def grasp_request(segment: SegmentReply, human_heat: np.ndarray, human_area: np.
                             current_ee_pose=spot.ee_pose)
 
 
-async def _both(a: Awaitable[Any], b: Awaitable[Any]) -> tuple[Any, Any]:
-    """Run two stages together; the first failure wins and the other is cancelled."""
-    ta, tb = asyncio.ensure_future(a), asyncio.ensure_future(b)
+async def _both(a: Coroutine[Any, Any, Any], b: Coroutine[Any, Any, Any]) -> tuple[Any, Any]:
+    """Run two stages together; the first failure surfaces at once (whichever stage it is) and the
+    other stage is cancelled."""
     try:
-        return await ta, await tb
-    finally:
-        for t in (ta, tb):
-            if not t.done():
-                t.cancel()
+        async with asyncio.TaskGroup() as group:
+            ta, tb = group.create_task(a), group.create_task(b)
+    except BaseExceptionGroup as failed:
+        raise failed.exceptions[0] from None
+    return ta.result(), tb.result()

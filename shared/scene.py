@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -198,39 +199,109 @@ def save_scene(path: str | Path, scene: Scene) -> Path:
     return path
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read and validate a scene file; raises :class:`SceneError` with the reason on a bad file."""
+#: The largest depth image :func:`load_scene` reads (pixels): 8192 x 8192.
+MAX_PIXELS = 1 << 26
+#: Dtype kinds and rank each key may have, checked from the ``.npy`` headers before anything is loaded.
+_HEADER_RULES: dict[str, tuple[str, int]] = {
+    "rgb": ("u", 3), "depth": ("f", 2), "K": ("f", 2), "T_world_camera": ("fiu", 2), "mask": ("b", 2),
+    "instance_ids": ("iu", 2), "part_ids": ("iu", 2), "meta_json": ("U", 0)}
+#: The keys of a scene that travel in a wire frame (``scene_to_frame``).
+_FRAME_KEYS = ("rgb", "depth", "K", "T_world_camera", "mask")
+
+
+def read_npz_header(path: str | Path) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    """``{key: (dtype, shape)}`` of every array in an ``.npz``, read from the ``.npy`` headers inside
+    the zip without loading (or decompressing) any array; raises :class:`SceneError`."""
+    path = Path(path)
+    out: dict[str, tuple[np.dtype, tuple[int, ...]]] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                    elif version == (2, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                    else:
+                        raise SceneError(f"{path}: {info.filename} is .npy format {version}, not 1.0 or 2.0")
+                out[info.filename[:-4]] = (dtype, tuple(shape))
+    except SceneError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, NotImplementedError) as exc:
+        raise SceneError(f"{path}: not a readable .npz scene file ({exc})") from None
+    return out
+
+
+def _check_header(path: Path, header: dict[str, tuple[np.dtype, tuple[int, ...]]],
+                  max_frame_bytes: int | None) -> None:
+    missing = [k for k in _REQUIRED if k not in header]
+    if missing:
+        raise SceneError(f"{path}: missing key(s) {', '.join(missing)} (a scene needs rgb, depth, K)")
+    for key, (kinds, ndim) in _HEADER_RULES.items():
+        if key not in header:
+            continue
+        dtype, shape = header[key]
+        if dtype.kind not in kinds or dtype.hasobject:
+            raise SceneError(f"{path}: {key} must be {_KIND_NAMES[kinds[0]]}, got dtype {dtype.str}")
+        if len(shape) != ndim:
+            raise SceneError(f"{path}: {key} must have {ndim} dimension(s), got shape {shape}")
+    h, w = header["depth"][1]
+    if h * w > MAX_PIXELS:
+        raise SceneError(f"{path}: a {w}x{h} depth image has {h * w} pixels, more than the {MAX_PIXELS} a scene "
+                         "may have; not loaded")
+    frame_bytes = sum(header[k][0].itemsize * int(np.prod(header[k][1])) for k in _FRAME_KEYS if k in header)
+    if max_frame_bytes is not None and frame_bytes > max_frame_bytes:
+        raise SceneError(f"{path}: a {w}x{h} frame is {frame_bytes / 2**20:.1f} MiB, more than the "
+                         f"{max_frame_bytes / 2**20:.0f} MiB a frame may carry on the bus; not loaded")
+
+
+_KIND_NAMES = {"u": "an unsigned integer (uint8) array", "f": "a float array", "b": "a bool array",
+               "i": "an integer array", "U": "a string"}
+
+
+def load_scene(path: str | Path, *, max_frame_bytes: int | None = None) -> Scene:
+    """Read and validate a scene file; raises :class:`SceneError` with the reason on a bad file.
+
+    The ``.npy`` headers are checked first (keys, dtypes, ranks, at most :data:`MAX_PIXELS` and, with
+    ``max_frame_bytes``, a wire frame no larger than that), so an oversize or malformed file is refused
+    before any array is loaded."""
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{path}: no such scene file")
+    _check_header(path, read_npz_header(path), max_frame_bytes)
     try:
         with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            data = {k: z[k] for k in _KNOWN if k in z.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, zlib.error) as exc:
         raise SceneError(f"{path}: not a readable .npz scene file ({exc})") from exc
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise SceneError(f"{path}: missing key(s) {', '.join(missing)} (a scene needs rgb, depth, K)")
-    meta: dict[str, Any] = {}
-    if "meta_json" in data:
-        try:
-            meta = json.loads(str(data["meta_json"]))
-        except json.JSONDecodeError as exc:
-            raise SceneError(f"{path}: meta_json is not valid JSON ({exc})") from exc
     try:
-        objects = [SceneObject(o["name"], o["object_class"], tuple(o["part_names"]),
+        meta = _meta(data)
+        objects = [SceneObject(str(o["name"]), str(o["object_class"]), tuple(map(str, o["part_names"])),
                                np.asarray(o["T_world_object"], np.float64)) for o in meta.pop("objects", [])]
-        K = data["K"]
-        if K.dtype.kind != "f":
-            raise SceneError(f"K must be a float array, got {K.dtype}")
-        return Scene(rgb=data["rgb"], depth=data["depth"], K=K.astype(np.float64),
+        return Scene(rgb=data["rgb"], depth=data["depth"], K=data["K"].astype(np.float64),
                      T_world_camera=data.get("T_world_camera", np.eye(4)).astype(np.float64),
                      mask=data.get("mask"), instance_ids=data.get("instance_ids"), part_ids=data.get("part_ids"),
                      objects=objects, meta=meta)
     except SceneError as exc:
         raise SceneError(f"{path}: {exc}") from None
-    except (KeyError, TypeError) as exc:
-        raise SceneError(f"{path}: malformed meta_json objects ({exc})") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SceneError(f"{path}: malformed meta_json objects ({type(exc).__name__}: {exc})") from None
+
+
+def _meta(data: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The ``meta_json`` object (``{}`` without one); raises :class:`SceneError`."""
+    if "meta_json" not in data:
+        return {}
+    try:
+        meta = json.loads(str(data["meta_json"]))
+    except json.JSONDecodeError as exc:
+        raise SceneError(f"meta_json is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("objects", []), list):
+        raise SceneError(f"meta_json must be a JSON object with an 'objects' list, got {str(data['meta_json'])[:60]!r}")
+    return meta
 
 
 # ---- geometry -------------------------------------------------------------------------------

@@ -57,6 +57,12 @@ def check_task(answer: TaskAnswer, request: TaskRequest) -> None:
     both = set(answer.human_parts) & set(answer.free_parts)
     if both:
         raise AnswerError(f"parts {sorted(both)} are listed as held and as free")
+    if request.known_part_names:
+        for field, parts in (("human_parts", answer.human_parts), ("free_parts", answer.free_parts)):
+            bad = [p for p in parts if p not in request.known_part_names]
+            if bad:
+                raise AnswerError(f"{field} {bad} are not parts of a {request.object_name}; its parts are "
+                                  f"{request.known_part_names}")
     if answer.human_parts and not answer.how_task_is_done.strip():
         raise AnswerError("how_task_is_done is empty")
 

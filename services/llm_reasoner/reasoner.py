@@ -13,6 +13,7 @@ Used by the service handlers and the ``aft-handover reason`` command alike. A ca
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from pathlib import Path
@@ -87,6 +88,8 @@ class Reasoner:
     # ---- the three calls ----------------------------------------------------------------------------
 
     async def task(self, request: TaskRequest, remaining_s: float | None = None) -> TaskReply:
+        if not request.known_part_names:
+            request = request.model_copy(update={"known_part_names": await self.object_parts(request.object_name)})
         answer, prov = await self._run("task", request, TaskAnswer, remaining_s)
         return TaskReply(**answer.model_dump(), **prov.model_dump(), object_name=request.object_name)
 
@@ -100,6 +103,25 @@ class Reasoner:
             request = request.model_copy(update={"exemplars": await self.library()})
         answer, prov = await self._run("match", request, MatchAnswer, remaining_s)
         return MatchReply(**answer.model_dump(), **prov.model_dump())
+
+    async def object_parts(self, object_name: str) -> list[str]:
+        """The part names of the object ``object_name`` names, from the knowledge table's entry and the
+        library's exemplars of that class; empty when neither knows the object (the answer is then not
+        checked against parts)."""
+        try:
+            from database.knowledge import load_knowledge
+        except ImportError:
+            return []
+        table, _ = load_knowledge(self.settings.knowledge)
+        resolved = table.resolve_object(object_name)
+        if resolved is None:
+            return []
+        parts = list(table.objects[resolved.key].part_names)
+        with contextlib.suppress(ProviderError):  # no library: the table's parts alone
+            for exemplar in await self.library():
+                if exemplar.object_class == resolved.key:
+                    parts += [p for p in exemplar.part_names if p not in parts]
+        return parts
 
     async def library(self) -> list[ExemplarSummary]:
         """The database's exemplar library, re-read after ``library_ttl_s``."""

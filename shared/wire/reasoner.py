@@ -61,6 +61,11 @@ class TaskRequest(WireModel):
 
     object_name: str = Field(min_length=1, max_length=200)
     task_text: str = Field(min_length=1, max_length=1000)
+    #: The object's part names when known (empty: the reasoner fills them in from its knowledge table
+    #: and exemplar library); a held or free part outside them is a bad answer.
+    known_part_names: list[PartName] = Field(default_factory=list, max_length=32)
+
+    _clean = field_validator("known_part_names")(_clean_parts)
 
 
 class TaskAnswer(WireModel):

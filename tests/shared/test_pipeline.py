@@ -74,3 +74,88 @@ def test_the_transfer_is_told_the_tables_normal_when_perception_fitted_one():
     assert table_normal(segment) is None  # type: ignore[arg-type]
     segment.table_plane_world = np.array([0.0, 0.6, 0.8, -0.6])
     np.testing.assert_allclose(table_normal(segment), [0.0, 0.6, 0.8])  # type: ignore[arg-type]
+
+
+async def test_both_surfaces_a_failure_of_the_second_stage_at_once_and_cancels_the_first():
+    import asyncio
+
+    from shared.pipeline import PipelineError, _both
+
+    cancelled = asyncio.Event()
+
+    async def slow_first() -> None:
+        try:
+            await asyncio.sleep(60)
+        except asyncio.CancelledError:
+            cancelled.set()
+            raise
+
+    async def failing_second() -> None:
+        await asyncio.sleep(0.01)
+        raise PipelineError("task_reasoning", "UNAVAILABLE", "the reasoner is down")
+
+    async with asyncio.timeout(20):  # waiting on the first stage first would take 60 s
+        with pytest.raises(PipelineError) as err:
+            await _both(slow_first(), failing_second())
+    assert err.value.stage == "task_reasoning" and cancelled.is_set()
+
+
+async def test_both_returns_both_results_in_order():
+    import asyncio
+
+    from shared.pipeline import _both
+
+    async def value(x: int, delay_s: float) -> int:
+        await asyncio.sleep(delay_s)
+        return x
+
+    assert await _both(value(1, 0.02), value(2, 0.0)) == (1, 2)
+
+
+class _SlowReasonerBus:
+    """A bus double whose reasoner answers after ``delay_s`` (or times out first), recording the
+    timeout each call was given."""
+
+    robot = "r1"
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self.timeouts: list[float] = []
+
+    async def call(self, channel, request, *, timeout_s=None):
+        import asyncio
+
+        from shared.bus import RpcTimeout
+
+        self.timeouts.append(timeout_s)
+        if self.delay_s > timeout_s:
+            await asyncio.sleep(timeout_s)
+            raise RpcTimeout(f"{channel.method}: no reply within {timeout_s:g} s")
+        await asyncio.sleep(self.delay_s)
+        return "answer"
+
+
+async def test_the_three_reasoner_stages_share_one_deadline_budget():
+    import time
+
+    from shared.pipeline import PipelineError
+    from shared.wire.reasoner import TaskRequest
+
+    bus = _SlowReasonerBus(delay_s=0.3)
+    pipeline = Pipeline(bus, reasoner_budget_s=0.5)  # type: ignore[arg-type]
+    request, timings = TaskRequest(object_name="mug", task_text="drink"), {}
+    deadline = time.monotonic() + pipeline.reasoner_budget_s
+    assert await pipeline._call("task_reasoning", "llm-reasoner", "task", request, timings, deadline) == "answer"
+    with pytest.raises(PipelineError) as err:  # only ~0.2 s of the budget is left for the next stage
+        await pipeline._call("part_matching", "llm-reasoner", "match", request, timings, deadline)
+    assert err.value.code == "DEADLINE_EXCEEDED"
+    assert bus.timeouts[0] == pytest.approx(0.5, abs=0.05) and bus.timeouts[1] < 0.25
+    with pytest.raises(PipelineError, match="budget"):  # spent: the stage is not even asked
+        await pipeline._call("part_localisation", "llm-reasoner", "localise", request, timings, deadline)
+    assert len(bus.timeouts) == 2
+
+
+def test_the_reasoner_budget_defaults_to_the_task_channels_timeout():
+    from shared.channels import rpc
+
+    assert Pipeline(None).reasoner_budget_s == rpc("llm-reasoner", "task").timeout_s  # type: ignore[arg-type]

@@ -9,7 +9,8 @@ the server's reply (:meth:`ChatProvider.read_reply`); everything else is here:
 - HTTP: retries on 408/409/429/5xx and connection failures with exponential backoff and jitter,
   honouring ``Retry-After``, never sleeping past the deadline; 401/403 -> ``PERMISSION_DENIED``,
   other 4xx -> ``FAILED_PRECONDITION``; retries exhausted -> ``RESOURCE_EXHAUSTED`` (429) or
-  ``UNAVAILABLE``. The caller bounds the whole call with ``asyncio.timeout`` (httpx timeouts are
+  ``UNAVAILABLE``; an error that names the answer format (:meth:`ChatProvider.refuses_format`) is
+  not retried as it is. The caller bounds the whole call with ``asyncio.timeout`` (httpx timeouts are
   per socket operation).
 """
 
@@ -125,6 +126,11 @@ class ChatProvider(abc.ABC):
     def read_reply(self, data: Any) -> ChatReply:
         """The assistant's text and usage from the server's JSON; ``ValueError`` if malformed."""
 
+    def refuses_format(self, status: int, body: str) -> bool:
+        """Whether an error answer says the server does not support the requested answer format (then
+        it is not retried as it is: the subclass asks differently)."""
+        return False
+
     # ---- the three calls ----------------------------------------------------------------------------
 
     async def task(self, request: TaskRequest, deadline: Deadline) -> ProviderResult[TaskAnswer]:
@@ -227,6 +233,10 @@ class ChatProvider(abc.ABC):
                         raise ProviderError(ErrorCode.UNAVAILABLE, f"{self.name}: the server's reply is not JSON",
                                             details={"body": resp.text[:500]}) from None
                 details = {"status": resp.status_code, "body": resp.text[:500], "url": url}
+                if self.refuses_format(resp.status_code, resp.text):
+                    raise ProviderError(ErrorCode.FAILED_PRECONDITION, f"{self.name}: {resp.status_code} from {url}: "
+                                        f"the server refuses the answer format: {resp.text[:200]}",
+                                        details={**details, "format_refused": True})
                 if resp.status_code in (401, 403):
                     raise ProviderError(ErrorCode.PERMISSION_DENIED, f"{self.name}: {resp.status_code} from "
                                         f"{url} (check AFT_LLM_API_KEY)", details=details)

@@ -2,8 +2,11 @@
 llama.cpp server, LM Studio, Ollama's ``/v1``).
 
 ``AFT_LLM_RESPONSE_FORMAT=json_schema`` asks for strict structured outputs; a server that refuses
-``response_format`` with a 400 is asked again in JSON mode (``json_object``) and, failing that,
-with the schema in the prompt only; the answer is validated here in every case.
+the format with an error naming it (vLLM and OpenAI answer 400; llama.cpp's server before it knew
+``json_schema`` answers 500 ``response_format type must be one of "text" or "json_object"``) is
+asked again, once, in JSON mode (``json_object``) and, failing that, with no ``response_format``;
+the prompt carries the schema in every case and the answer is validated here. Streaming is off
+(``stream: false``): one JSON reply per request.
 """
 
 from __future__ import annotations
@@ -14,7 +17,6 @@ from typing import Any
 from services.llm_reasoner.providers import Deadline, ProviderError, ProviderResult, register_provider
 from services.llm_reasoner.providers.chat import ChatProvider, ChatReply, Message, b64
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.messages import ErrorCode
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,7 @@ class OpenAIProvider(ChatProvider):
             "messages": [self._message(m) for m in messages],
             "temperature": self.settings.temperature,
             "max_tokens": self.settings.max_tokens,
+            "stream": False,
         }
         if self.response_format == "json_schema":
             body["response_format"] = {"type": "json_schema",
@@ -65,15 +68,17 @@ class OpenAIProvider(ChatProvider):
                          refusal=message.get("refusal"), prompt_tokens=usage.get("prompt_tokens"),
                          completion_tokens=usage.get("completion_tokens"))
 
+    def refuses_format(self, status: int, body: str) -> bool:
+        return (self.response_format in _DOWNGRADE and status >= 400 and status not in (401, 403, 408, 429)
+                and ("response_format" in body or self.response_format in body))
+
     async def _complete(self, messages: list[Message], schema_name: str, schema: dict[str, Any],
                         deadline: Deadline, result: ProviderResult[Any]) -> ChatReply:
         while True:
             try:
                 return await super()._complete(messages, schema_name, schema, deadline, result)
             except ProviderError as exc:
-                refused = (exc.code == ErrorCode.FAILED_PRECONDITION and exc.details.get("status") == 400
-                           and "response_format" in str(exc.details.get("body", "")))
-                if not refused or self.response_format not in _DOWNGRADE:
+                if not exc.details.get("format_refused") or self.response_format not in _DOWNGRADE:
                     raise
                 log.warning("openai: %s refuses response_format %s; using %s from now on", self.base_url,
                             self.response_format, _DOWNGRADE[self.response_format])
