@@ -113,6 +113,23 @@ def _recycle_payload_buffers() -> None:
         mallopt(_M_TRIM_THRESHOLD, 64 << 20)
 
 
+#: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
+#: in a worker thread): without it the buffers zenoh and the codec freed stay in the process, +60 to
+#: +110 MB after a burst of 16-33 MB requests, which a robot computer wants back.
+_TRIM_AFTER_BYTES = 8 << 20
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    return getattr(ctypes.CDLL(None), "malloc_trim", None)
+
+
+def _release_freed_heap() -> None:
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 # --------------------------------------------------------------------------------------------------
 # errors
 # --------------------------------------------------------------------------------------------------
@@ -517,10 +534,12 @@ class Bus:
         queryable that got the query: the base key or this instance's)."""
         stats = ep.stats
         started = False
+        size = 0
         try:
             zbytes = query.payload
             ch = ep.channel
-            check_size(0 if zbytes is None else len(zbytes), ch.max_request_bytes)  # before copying it out
+            size = 0 if zbytes is None else len(zbytes)
+            check_size(size, ch.max_request_bytes)  # before copying it out
             payload = zbytes.to_bytes() if zbytes is not None else b""
             request, meta = await decode_bounded(payload, ch.request, max_bytes=ch.max_request_bytes,
                                                  max_items=ch.max_items)
@@ -562,6 +581,8 @@ class Bus:
                 query.drop()
             # here rather than as a done callback, which would cost the loop one more turn per request
             self._tasks.discard(asyncio.current_task())  # type: ignore[arg-type]
+            if size >= _TRIM_AFTER_BYTES:  # on the next turn, once this task has let go of the payload
+                self.loop.call_soon(self.loop.run_in_executor, None, _release_freed_heap)
 
     def _reply_error(self, query: zenoh.Query, ep: _Endpoint, err: ErrorReply) -> None:
         ep.stats.errors += 1

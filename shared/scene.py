@@ -201,10 +201,13 @@ def save_scene(path: str | Path, scene: Scene) -> Path:
 
 #: The largest depth image :func:`load_scene` reads (pixels): 8192 x 8192.
 MAX_PIXELS = 1 << 26
-#: Dtype kinds and rank each key may have, checked from the ``.npy`` headers before anything is loaded.
-_HEADER_RULES: dict[str, tuple[str, int]] = {
-    "rgb": ("u", 3), "depth": ("f", 2), "K": ("f", 2), "T_world_camera": ("fiu", 2), "mask": ("b", 2),
-    "instance_ids": ("iu", 2), "part_ids": ("iu", 2), "meta_json": ("U", 0)}
+#: Per key: the dtype kinds it may have (and how to say so) and its shape, checked from the ``.npy``
+#: headers before anything is loaded (exact dtypes and sizes are checked after, by :func:`validate_scene`).
+_HEADER_RULES: dict[str, tuple[str, str, str]] = {
+    "rgb": ("u", "uint8", "(H, W, 3)"), "depth": ("f", "float32", "(H, W)"), "K": ("f", "a float array", "(3, 3)"),
+    "T_world_camera": ("fiu", "a numeric array", "(4, 4)"), "mask": ("b", "bool", "(H, W)"),
+    "instance_ids": ("iu", "int32", "(H, W)"), "part_ids": ("iu", "int32", "(H, W)"),
+    "meta_json": ("U", "a JSON string", "()")}
 #: The keys of a scene that travel in a wire frame (``scene_to_frame``).
 _FRAME_KEYS = ("rgb", "depth", "K", "T_world_camera", "mask")
 
@@ -240,14 +243,14 @@ def _check_header(path: Path, header: dict[str, tuple[np.dtype, tuple[int, ...]]
     missing = [k for k in _REQUIRED if k not in header]
     if missing:
         raise SceneError(f"{path}: missing key(s) {', '.join(missing)} (a scene needs rgb, depth, K)")
-    for key, (kinds, ndim) in _HEADER_RULES.items():
+    for key, (kinds, dtype_text, shape_text) in _HEADER_RULES.items():
         if key not in header:
             continue
         dtype, shape = header[key]
         if dtype.kind not in kinds or dtype.hasobject:
-            raise SceneError(f"{path}: {key} must be {_KIND_NAMES[kinds[0]]}, got dtype {dtype.str}")
-        if len(shape) != ndim:
-            raise SceneError(f"{path}: {key} must have {ndim} dimension(s), got shape {shape}")
+            raise SceneError(f"{path}: {key} must be {dtype_text}, got {dtype}")
+        if len(shape) != len(shape_text.strip("()").split(", ")) - (shape_text == "()"):  # the rank
+            raise SceneError(f"{path}: {key} must have shape {shape_text}, got {shape}")
     h, w = header["depth"][1]
     if h * w > MAX_PIXELS:
         raise SceneError(f"{path}: a {w}x{h} depth image has {h * w} pixels, more than the {MAX_PIXELS} a scene "
@@ -256,10 +259,6 @@ def _check_header(path: Path, header: dict[str, tuple[np.dtype, tuple[int, ...]]
     if max_frame_bytes is not None and frame_bytes > max_frame_bytes:
         raise SceneError(f"{path}: a {w}x{h} frame is {frame_bytes / 2**20:.1f} MiB, more than the "
                          f"{max_frame_bytes / 2**20:.0f} MiB a frame may carry on the bus; not loaded")
-
-
-_KIND_NAMES = {"u": "an unsigned integer (uint8) array", "f": "a float array", "b": "a bool array",
-               "i": "an integer array", "U": "a string"}
 
 
 def load_scene(path: str | Path, *, max_frame_bytes: int | None = None) -> Scene:

@@ -71,3 +71,15 @@ def test_bench_bus_prints_both_paths_and_their_ratio():
         assert 0 < row["zenoh_ms"]["p50"] <= row["zenoh_ms"]["p99"]
         assert 0 < row["rpc_ms"]["p50"] <= row["rpc_ms"]["p99"]
         assert abs(row["ratio_p50"] - row["rpc_ms"]["p50"] / row["zenoh_ms"]["p50"]) < 0.01
+
+
+def test_plan_with_a_bad_scene_file_is_one_line_rc_2_and_starts_nothing(tmp_path):
+    not_a_scene = tmp_path / "passwd.npz"
+    not_a_scene.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    for command in ("plan", "handover"):
+        proc = run_cli(command, "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--scene", str(not_a_scene),
+                       "--object", "mug", "--task", "drink")
+        assert proc.returncode == 2, proc.stderr
+        (line,) = proc.stderr.strip().splitlines()
+        assert line.startswith(f"{command}: bad scene file: ") and "not a readable .npz" in line
+        assert "starting a local stack" not in proc.stderr

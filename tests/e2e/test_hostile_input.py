@@ -87,7 +87,7 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
     keys = [ch for ch in CHANNELS if isinstance(ch, RpcChannel) and ch is not BENCH_ECHO]
     assert {ch.service for ch in keys} == set(SERVICES)
     async with await open_client(stack.endpoint) as bus:
-        rss_before = _rss_mb(stack)
+        rss = [_rss_mb(stack)]
         latencies: list[float] = []
         stop = asyncio.Event()
 
@@ -102,26 +102,32 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
         codes: dict[str, str] = {}
         t0 = time.perf_counter()
         try:
-            for ch in keys:
-                for name, bomb in (("maps", MAPS_BOMB), ("nested", NESTED_BOMB), ("deep", DEEP_BOMB)):
-                    with pytest.raises(RemoteError) as err:
-                        await bus.request_raw(ch.key(bus.robot), bomb, 30.0)
-                    codes[f"{ch.service}/{ch.method} {name}"] = err.value.code
+            for round_ in range(2):  # the second round shows whether memory keeps growing per message
+                for ch in keys:
+                    for name, bomb in (("maps", MAPS_BOMB), ("nested", NESTED_BOMB), ("deep", DEEP_BOMB)):
+                        with pytest.raises(RemoteError) as err:
+                            await bus.request_raw(ch.key(bus.robot), bomb, 30.0)
+                        codes[f"{ch.service}/{ch.method} {name} {round_}"] = err.value.code
+                await asyncio.sleep(1.0)
+                rss.append(_rss_mb(stack))
         finally:
             stop.set()
             await prober
         elapsed = time.perf_counter() - t0
-        await asyncio.sleep(1.0)
-        rss_after = _rss_mb(stack)
-    growth = {n: round(rss_after[n] - rss_before[n], 1) for n in rss_after}
+    growth = {n: round(rss[2][n] - rss[0][n], 1) for n in rss[0]}
+    second_round = {n: round(rss[2][n] - rss[1][n], 1) for n in rss[0]}
     median, worst = statistics.median(latencies), max(latencies)
     print(f"\n{len(codes)} bombs in {elapsed:.1f} s: {sorted(set(codes.values()))}; bridge health "
-          f"{len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; "
-          f"RSS growth MB {growth}; load {psutil.getloadavg()}")
+          f"{len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; RSS growth MB "
+          f"{growth}, of it in the second round {second_round}; load {psutil.getloadavg()}")
     assert set(codes.values()) <= {ErrorCode.PAYLOAD_TOO_LARGE, ErrorCode.BAD_MESSAGE}, codes
-    assert len(codes) == 3 * len(keys)
+    assert len(codes) == 2 * 3 * len(keys)
     assert median < HEALTH_MEDIAN_S and worst < HEALTH_WORST_S
-    assert all(g < RSS_GROWTH_MB for g in growth.values()), growth
+    assert growth["robot-bridge"] < RSS_GROWTH_MB, growth
+    # zenoh-python alone keeps ~20 MB after receiving such queries (measured with a bare queryable);
+    # the other services get more bombs (up to 4 keys each) and stay within twice the bridge's bound
+    assert all(g < 2 * RSS_GROWTH_MB for g in growth.values()), growth
+    assert all(g < RSS_GROWTH_MB / 2 for g in second_round.values()), second_round  # no growth per message
 
 
 # ---- plan and handover with a stack already up --------------------------------------------------------
