@@ -219,6 +219,7 @@ class _Endpoint:
     handler: Handler
     key: str
     semaphore: asyncio.Semaphore
+    priority: zenoh.Priority
     stats: EndpointStats = field(default_factory=EndpointStats)
     queryable: Any = None
     instance_queryable: Any = None
@@ -390,14 +391,15 @@ class Bus:
         deadline_ns = time.time_ns() + int(timeout_s * 1e9)
         payload = encode(request, deadline_ns=deadline_ns, src=self.src)
         if instance is None:
-            data = await self.request_raw(key or base, payload, timeout_s)
+            data = await self.request_raw(key or base, payload, timeout_s, priority=channel.priority)
         else:
             load = self._instances[channel.service]
             load[instance] = load.get(instance, 0) + 1
             try:
-                data = await self.request_raw(f"{base}/{instance}", payload, timeout_s)
+                data = await self.request_raw(f"{base}/{instance}", payload, timeout_s, priority=channel.priority)
             except NoResponder:  # the instance left between liveliness and the call
-                data = await self.request_raw(base, payload, max(0.05, (deadline_ns - time.time_ns()) / 1e9))
+                data = await self.request_raw(base, payload, max(0.05, (deadline_ns - time.time_ns()) / 1e9),
+                                              priority=channel.priority)
             finally:
                 if instance in load:
                     load[instance] -= 1
@@ -429,8 +431,9 @@ class Bus:
         rotated = names[start:] + names[:start]
         return min(rotated, key=lambda n: load[n])
 
-    async def request_raw(self, key: str, payload: bytes, timeout_s: float) -> bytes:
-        """Send raw bytes to ``key``; return the first ok reply's bytes or raise a typed error."""
+    async def request_raw(self, key: str, payload: bytes, timeout_s: float, *, priority: str = "DATA") -> bytes:
+        """Send raw bytes to ``key`` (at a ``zenoh.Priority`` name); return the first ok reply's bytes or
+        raise a typed error."""
         fut: asyncio.Future[tuple[str, bytes, str]] = self.loop.create_future()
 
         def settle(item: tuple[str, bytes, str]) -> None:
@@ -459,7 +462,7 @@ class Bus:
         # and wakes the loop once, after zenoh's thread is done with the GIL.
         self.session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
                          encoding=ENCODING, target=zenoh.QueryTarget.BEST_MATCHING,
-                         timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S)
+                         timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S, priority=getattr(zenoh.Priority, priority))
         timer = self.loop.call_later(timeout_s, settle, ("timeout", b"", ""))
         try:
             kind, data, encoding = await fut
@@ -494,7 +497,8 @@ class Bus:
     def serve(self, channel: RpcChannel, handler: Handler, *, robot: str | None = None) -> EndpointStats:
         """Answer ``channel`` with ``handler(request, ctx) -> reply`` (async). Returns live counters."""
         key = channel.key(robot or self.robot)
-        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
+        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency),
+                       getattr(zenoh.Priority, channel.priority))
 
         def queryable(reply_key: str) -> Any:
             def on_query(query: zenoh.Query) -> None:
@@ -555,7 +559,7 @@ class Bus:
                     reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
             if not isinstance(reply, ep.channel.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
-            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
+            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING, priority=ep.priority)
             stats.served += 1
         except CodecError as exc:
             self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))

@@ -62,6 +62,9 @@ class RpcChannel:
     max_pending: int = 64
     #: Array elements + map entries a request or reply may hold in all (numpy arrays count as one).
     max_items: int = DEFAULT_MAX_ITEMS
+    #: zenoh priority of the request and its reply (a ``zenoh.Priority`` name): a higher one overtakes
+    #: the fragments of a large message of a lower one on the same link.
+    priority: str = "DATA"
 
     def key(self, robot: str) -> str:
         return f"aft/{robot}/{self.service}/rpc/{self.method}"
@@ -93,7 +96,8 @@ def liveliness_key(robot: str, service: str = "*", instance: str = "*") -> str:
 def health(service: str) -> RpcChannel:
     """The ``health`` method every service answers."""
     return RpcChannel(service, "health", HealthRequest, HealthReply, "liveness, readiness and load",
-                      timeout_s=2.0, max_request_bytes=64 * 1024, max_concurrency=4, max_pending=256)
+                      timeout_s=2.0, max_request_bytes=64 * 1024, max_concurrency=4, max_pending=256,
+                      priority="INTERACTIVE_HIGH")
 
 
 #: Echo server of ``aft-handover bench bus`` and of the transport tests.
@@ -177,7 +181,8 @@ def describe(robot: str = "<robot>") -> str:
         if isinstance(ch, RpcChannel):
             rows.append(f"| `{ch.key(robot)}` | rpc | {ch.request.SCHEMA} v{ch.request.VERSION} | "
                         f"{ch.reply.SCHEMA} v{ch.reply.VERSION} | timeout {ch.timeout_s:g} s, "
-                        f"req <= {ch.max_request_bytes // 1024} KiB, <= {ch.max_items} items | {ch.doc} |")
+                        f"req <= {ch.max_request_bytes // 1024} KiB, <= {ch.max_items} items, "
+                        f"priority {ch.priority.lower()} | {ch.doc} |")
         else:
             qos = "latest-only (drop)" if ch.latest_only else "reliable (block)"
             rows.append(f"| `{ch.key(robot)}` | stream | {ch.model.SCHEMA} v{ch.model.VERSION} | - | "

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
+from pydantic import ValidationError
 
 from shared.bus import Bus, BusError
 from shared.channels import rpc
@@ -173,12 +174,17 @@ class Pipeline:
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
         reasoner_deadline = time.monotonic() + self.reasoner_budget_s
+        try:  # the caller's arguments (an empty or 100 KB task ...) are refused before any stage starts
+            segment_request = SegmentRequest(frame=frame, object_name=object_name, task_text=task_text,
+                                             n_regions=self.n_regions, max_points=self.max_points)
+            task_request = TaskRequest(object_name=object_name, task_text=task_text)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            raise PipelineError("request", "INVALID_ARGUMENT",
+                                f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from None
         segment, task = await _both(
-            self._call("perception", "perception", "segment",
-                       SegmentRequest(frame=frame, object_name=object_name, task_text=task_text,
-                                      n_regions=self.n_regions, max_points=self.max_points), timings),
-            self._call("task_reasoning", "llm-reasoner", "task",
-                       TaskRequest(object_name=object_name, task_text=task_text), timings, reasoner_deadline))
+            self._call("perception", "perception", "segment", segment_request, timings),
+            self._call("task_reasoning", "llm-reasoner", "task", task_request, timings, reasoner_deadline))
         if not task.human_parts or task.confidence < MIN_CONFIDENCE:
             raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
                                 f"the reasoner does not know how a person holds a {object_name} to "

@@ -193,9 +193,9 @@ async def test_calls_spread_over_replicas_and_survive_one_dying():
                 answered_by: list[str] = []
                 original = bus.request_raw
 
-                async def recording(key: str, payload: bytes, timeout_s: float) -> bytes:
+                async def recording(key: str, payload: bytes, timeout_s: float, **kw) -> bytes:
                     answered_by.append(key.rsplit("/", 1)[-1])
-                    return await original(key, payload, timeout_s)
+                    return await original(key, payload, timeout_s, **kw)
 
                 bus.request_raw = recording  # type: ignore[method-assign]
                 for _ in range(3):  # the first calls may precede the liveliness history

@@ -108,3 +108,29 @@ def test_the_largest_legitimate_messages_fit_the_limits():
     values = np.zeros(7_000_000, np.float32)
     echo, _ = decode(encode(Echo(values=values)), Echo, max_bytes=32 << 20, max_items=DEFAULT_MAX_ITEMS)
     assert echo.values is not None and echo.values.shape == (7_000_000,)
+
+
+async def test_streams_keep_order_across_large_messages_and_drop_oversize_ones(router_endpoint):
+    """Large stream messages are decoded in a worker thread, in arrival order with the small ones;
+    one over the channel's limit is counted invalid on zenoh's thread and never copied out."""
+    import asyncio
+
+    from shared.bus import OFFLOAD_BYTES, Bus
+    from shared.channels import StreamChannel
+    from shared.settings import BusSettings
+
+    channel = StreamChannel("bench", "bounded", Echo, "test stream", max_bytes=4 << 20, queue_size=16)
+    settings = BusSettings(mode="client", connect=[router_endpoint])
+    async with await Bus.open(settings, "sub") as sub_bus, await Bus.open(settings, "pub") as pub_bus:
+        sub = sub_bus.subscribe(channel)
+        await asyncio.sleep(0.5)
+        sizes = [10, 2 * OFFLOAD_BYTES, 10, 5 << 20, 3 * OFFLOAD_BYTES, 10]
+        for i, n in enumerate(sizes):
+            await pub_bus.publish(channel, Echo(data=bytes([i]) * n))
+        got = []
+        async with asyncio.timeout(20):
+            while len(got) < len(sizes) - 1:
+                msg, _ = await sub.queue.get()
+                got.append(msg.data[0])
+        assert got == [0, 1, 2, 4, 5]  # the 5 MiB message (3) is over the 4 MiB limit
+        assert sub.invalid == 1 and sub.dropped == 0
