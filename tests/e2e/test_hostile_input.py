@@ -152,9 +152,9 @@ def _bad_scenes(tmp: Path, good: Path) -> dict[str, Path]:
     np.save(tmp / "depth.npy", arrays["depth"])
     (tmp / "depth.npy").rename(out["renamed npy"])
     write("missing K", K=None)
-    # 2100 x 2100: 35 MB of rgb + depth + mask, over the 32 MiB of a segment request
-    write("frame over the bus limit", rgb=np.zeros((2100, 2100, 3), np.uint8),
-          depth=np.full((2100, 2100), 0.5, np.float32), mask=None, instance_ids=None, part_ids=None)
+    # 2400 x 2400: 40 MB of rgb + depth, over the 32 MiB a segment request may carry
+    write("frame over the bus limit", rgb=np.zeros((2400, 2400, 3), np.uint8),
+          depth=np.full((2400, 2400), 0.5, np.float32), mask=None, instance_ids=None, part_ids=None)
     # a 20000 x 20000 depth (1.6 GB) whose header alone says so: refused without reading the data
     out["20000x20000 depth"] = tmp / "huge.npz"
     with zipfile.ZipFile(out["20000x20000 depth"], "w") as zf:
