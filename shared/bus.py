@@ -650,8 +650,9 @@ class Bus:
         (existing tokens are reported first)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            service_name, instance = str(sample.key_expr).split("/")[-2:]
-            self._post(on_change, sample.kind == zenoh.SampleKind.PUT, service_name, instance)
+            parts = str(sample.key_expr).split("/")
+            if len(parts) >= 2:  # a callback never raises into zenoh
+                self._post(on_change, sample.kind == zenoh.SampleKind.PUT, parts[-2], parts[-1])
 
         key = liveliness_key(robot or self.robot, service)
         self._watchers.append(self.session.liveliness().declare_subscriber(
