@@ -305,6 +305,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_bus)
 
-    p = bsub.add_parser("echo-server", help=argparse.SUPPRESS)
+    p = bsub.add_parser("echo-server")  # internal: no help, so --help does not list it
     p.add_argument("--listen", required=True)
     p.set_defaults(func=cmd_echo_server)

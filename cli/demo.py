@@ -56,6 +56,8 @@ def ground_truth_check(scene, result, object_name: str, human_part: str) -> tupl
 def cmd_demo(args: argparse.Namespace) -> int:
     from cli.handover import run_handover
     from cli.plan import write_outputs
+    from cli.progress import stage_printer
+    from cli.rerun_view import pair_recording, write_views
     from cli.stack import LocalStack, open_client
     from database.scenes import bundled_scene
     from shared.pipeline import Pipeline, PipelineError
@@ -70,7 +72,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     async def run() -> None:
         await stack.wait_healthy(args.timeout)
         async with await open_client(stack.endpoint) as bus:
-            pipeline = Pipeline(bus)
+            pipeline = Pipeline(bus, progress=stage_printer(args))
             for k, (scene_name, object_name, task, human_part) in enumerate(DEMO_PAIRS[: args.pairs]):
                 path, _, _ = bundled_scene(scene_name)
                 scene = load_scene(path)
@@ -83,6 +85,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                     continue
                 pair_dir = out / f"{k}_{object_name}_{task.replace(' ', '_')}"
                 write_outputs(result, frame, pair_dir)
+                await write_views(args, pipeline, result, frame, path=pair_recording(args.rerun, k, object_name))
                 ok, why = ground_truth_check(scene, result, object_name, human_part)
                 outcomes.append(ok)
                 s = result.summary()
@@ -112,9 +115,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the main job on the embedded default (bundled scenes, sim handover)")
+    from cli.rerun_view import add_view_arguments
+
     p.add_argument("--out", default="demo_out", help="where the pictures go (default ./demo_out)")
     p.add_argument("--pairs", type=int, default=len(DEMO_PAIRS), help="how many object-task pairs")
+    add_view_arguments(p)
+    p.add_argument("--progress", dest="quiet", action="store_false",
+                   help="print each pipeline stage as it starts and ends (default: one line per pair)")
     p.add_argument("--no-handover", dest="handover", action="store_false", help="skip the sim handover")
     p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
-    p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the stack and each handover")
     p.set_defaults(func=cmd_demo)

@@ -6,7 +6,6 @@ import argparse
 import asyncio
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -49,11 +48,16 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 
 
 def cmd_handover(args: argparse.Namespace) -> int:
-    from cli.plan import frame_of, stack_bus
+    from cli.frames import frame_from_args
+    from cli.plan import stack_bus
+    from cli.rerun_view import log_event, open_frame_view
 
-    frame = frame_of(Path(args.scene))
+    frame = frame_from_args(args)
+    view = open_frame_view(args, frame)
 
     def show(event) -> None:
+        if view is not None:
+            log_event(view, event)
         if not args.json:
             print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
 
@@ -63,6 +67,8 @@ def cmd_handover(args: argparse.Namespace) -> int:
                                       timeout_s=args.timeout, on_event=show)
 
     outcome = asyncio.run(run())
+    if view is not None:
+        view.flush()
     if args.json:
         print(json.dumps(outcome))
     else:
@@ -72,15 +78,19 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from cli.frames import add_input_arguments
+    from cli.rerun_view import add_view_arguments
     from cli.stack import LOCAL_ENDPOINT
 
     p = sub.add_parser("handover", help="run the whole handover behaviour tree (sim by default)")
-    p.add_argument("--scene", required=True, help="scene file (.npz) the camera sees")
-    p.add_argument("--object", required=True)
-    p.add_argument("--task", required=True)
-    p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"), help="person position, world (m)")
-    p.add_argument("--timeout", type=float, default=300.0)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--endpoint", default=LOCAL_ENDPOINT)
-    p.add_argument("--robot", default="r1")
+    add_input_arguments(p)
+    p.add_argument("--object", required=True, help='the object to hand over, e.g. "mug"')
+    p.add_argument("--task", required=True, help='what the person will do with it, e.g. "drink some tea"')
+    p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="where the person stands, in panda_link0 (m)")
+    p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the outcome (default 300)")
+    p.add_argument("--json", action="store_true", help="print the outcome and its events as JSON")
+    add_view_arguments(p)
+    p.add_argument("--endpoint", default=LOCAL_ENDPOINT, help=f"router of a running stack (default {LOCAL_ENDPOINT})")
+    p.add_argument("--robot", default="r1", help="robot name in the bus keys (default r1)")
     p.set_defaults(func=cmd_handover)

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-from shared.service import setup_logging
+from shared.service import package_version, setup_logging
 
 #: Command-group modules, in the order ``--help`` lists them.
 COMMAND_MODULES: list[str] = [
@@ -45,7 +46,8 @@ def command_group(sub: argparse._SubParsersAction, name: str, help: str) -> argp
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aft-handover", description=__doc__.splitlines()[0])
-    parser.add_argument("--log-level", default=None, help="DEBUG, INFO (default), WARNING ...")
+    parser.add_argument("--version", action="version", version=f"aft-handover {package_version()}")
+    parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default) ...")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
@@ -55,7 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level or "WARNING")
-    code = args.func(args)
+    try:
+        code = args.func(args)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # the reader went away (``aft-handover ... | head``): stop quietly, as a Unix tool does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return int(code or 0)
 
 

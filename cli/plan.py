@@ -133,13 +133,19 @@ def draw_result(result, frame, path: Path, top: int = 5) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    from cli.frames import frame_from_args
+    from cli.progress import stage_printer
+    from cli.rerun_view import write_views
     from shared.pipeline import Pipeline, PipelineError
 
-    frame = frame_of(Path(args.scene))
+    frame = frame_from_args(args)
 
     async def run():
         async with stack_bus(args.endpoint, args.robot) as bus:
-            return await Pipeline(bus).plan(frame, args.object, args.task)
+            pipeline = Pipeline(bus, progress=stage_printer(args))
+            result = await pipeline.plan(frame, args.object, args.task)
+            await write_views(args, pipeline, result, frame)
+            return result
 
     try:
         result = asyncio.run(run())
@@ -162,14 +168,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from cli.frames import add_input_arguments
+    from cli.rerun_view import add_view_arguments
     from cli.stack import LOCAL_ENDPOINT
 
     p = sub.add_parser("plan", help="run the pipeline on a scene up to the chosen grasp and handover pose")
-    p.add_argument("--scene", required=True, help="scene file (.npz, see README)")
-    p.add_argument("--object", required=True)
-    p.add_argument("--task", required=True)
+    add_input_arguments(p)
+    p.add_argument("--object", required=True, help='the object to hand over, e.g. "mug"')
+    p.add_argument("--task", required=True, help='what the person will do with it, e.g. "drink some tea"')
     p.add_argument("--json", action="store_true", help="print the result object on stdout")
     p.add_argument("--out", help="write result.json, cloud.npz and result.png here")
-    p.add_argument("--endpoint", default=LOCAL_ENDPOINT, help="a running stack (started when none is healthy)")
-    p.add_argument("--robot", default="r1")
+    add_view_arguments(p)
+    p.add_argument("--quiet", "-q", action="store_true", help="no stage-by-stage progress on stderr")
+    p.add_argument("--endpoint", default=LOCAL_ENDPOINT,
+                   help=f"router of a running stack (default {LOCAL_ENDPOINT}; a local one is started when none "
+                        "is healthy there)")
+    p.add_argument("--robot", default="r1", help="robot name in the bus keys (default r1)")
     p.set_defaults(func=cmd_plan)

@@ -16,7 +16,7 @@ import sys
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reason", help="task reasoning (and exemplar matching) for an object and a task",
-                              description=__doc__.replace("``", "'"))
+                              description=__doc__.split("\n\n")[0].replace("``", "'"))
     p.add_argument("--object", required=True, help='the object, e.g. "spoon"')
     p.add_argument("--task", required=True, help='the task, e.g. "stir the soup"')
     p.add_argument("--match", action="store_true", help="also match it against the exemplar library")

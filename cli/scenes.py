@@ -24,6 +24,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("scene", help="a .npz scene file or a bundled scene name")
     s.add_argument("--png", type=Path, default=None)
     s.set_defaults(func=cmd_show)
+    imp = sub.add_parser("import", help="write one frame of a rosbag2 (sqlite3 or MCAP) as a scene file")
+    from cli.frames import add_input_arguments
+
+    add_input_arguments(imp)
+    imp.add_argument("--out", type=Path, required=True, help="the scene file to write (.npz)")
+    imp.add_argument("--png", type=Path, default=None, help="also picture it: RGB and depth side by side")
+    imp.set_defaults(func=cmd_import)
     ls = sub.add_parser("list", help="the bundled demo scenes")
     ls.set_defaults(func=cmd_list)
     b = sub.add_parser("build", help="re-render the bundled demo scenes into database/scenes/")
@@ -90,6 +97,21 @@ def cmd_show(args: argparse.Namespace) -> int:
     _describe(scene, path.name)
     if args.png is not None:
         save_scene_png(scene, str(args.png), title=path.name)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from cli.frames import scene_from_args
+    from shared.scene import save_scene
+
+    scene = scene_from_args(args)
+    _describe(scene, args.bag or args.scene)
+    print(f"wrote {save_scene(args.out, scene)}")
+    if args.png is not None:
+        from database.render import save_scene_png
+
+        save_scene_png(scene, str(args.png), title=Path(args.bag or args.scene).name)
         print(f"wrote {args.png}")
     return 0
 

@@ -147,8 +147,17 @@ async def health_of(bus, services: tuple[str, ...]) -> dict[str, str]:
 # ---- commands ---------------------------------------------------------------------------------------
 
 
+def stack_services(ros2: bool = False) -> tuple[str, ...]:
+    """The five services, and the ROS 2 role when asked or ``AFT_ROS2_ENABLED`` is set."""
+    if not ros2:
+        from services.ros2_bridge.service import Ros2Settings
+
+        ros2 = load_settings(Ros2Settings).enabled
+    return (*SERVICES, "ros2-bridge") if ros2 else SERVICES
+
+
 def cmd_up(args: argparse.Namespace) -> int:
-    stack = LocalStack(endpoint=args.endpoint, robot=args.robot)
+    stack = LocalStack(endpoint=args.endpoint, robot=args.robot, services=stack_services(args.ros2))
     stop = {"now": False}
 
     def on_signal(signum: int, frame: object) -> None:
@@ -261,6 +270,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     bus_flags(p)
     p.add_argument("--timeout", type=float, default=180.0, help="seconds to wait for health")
     p.add_argument("--detach", action="store_true", help="leave the stack running in the background")
+    p.add_argument("--ros2", action="store_true",
+                   help="also start the ROS 2 role over rmw_zenoh (AFT_ROS2_ENABLED=1; needs the ros2 extra)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("down", help="stop a stack started with `up --detach`")

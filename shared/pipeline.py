@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -20,6 +20,7 @@ import numpy as np
 
 from shared.bus import Bus, BusError
 from shared.channels import rpc
+from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
 from shared.messages import WireModel
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
@@ -112,6 +113,7 @@ class PlanResult:
                              for p in self.match.part_mapping],
             "human_parts": list(self.task.human_parts),
             "grasp": {
+                "pose": named_pose(self.T_world_grasp, BASE_FRAME, TOOL_FRAME),
                 "T_world_grasp": np.round(self.T_world_grasp, 6).tolist(),
                 "width_m": round(float(g.width_m[0]), 5),
                 "terms": {"s_heat": float(g.s_heat[0]), "d_human": float(g.d_human[0]),
@@ -119,22 +121,31 @@ class PlanResult:
                 "n_candidates": len(g.width_m),
             },
             "handover": {
+                "pose": named_pose(np.asarray(self.handover.T_world_grasp_at_handover), BASE_FRAME, TOOL_FRAME),
                 "T_world_grasp": np.round(np.asarray(self.handover.T_world_grasp_at_handover), 6).tolist(),
                 "reachable": self.handover.reachable,
                 "facing_error_deg": round(float(self.handover.facing_error_deg), 2),
             },
+            "part_centres_frame_id": BASE_FRAME,
             "part_centres": {k: np.round(np.asarray(v), 4).tolist() for k, v in self.localise.part_centres.items()},
             "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()},
             "provider": self.task.provider + (" (fallback)" if self.task.fallback_used else ""),
         }
 
 
+#: ``progress(stage, event, elapsed_ms)``: ``event`` is ``"start"`` (``elapsed_ms`` None), ``"done"`` or
+#: ``"failed"``; called on the event loop as each stage starts and ends (the CLI prints it).
+StageProgress = Callable[[str, str, float | None], None]
+
+
 class Pipeline:
     """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method;
-    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off."""
+    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off;
+    ``progress`` (a :data:`StageProgress`) hears each stage start and end."""
 
     def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
-                 max_points: int = 3000, area_source: str = "transfer+regions") -> None:
+                 max_points: int = 3000, area_source: str = "transfer+regions",
+                 progress: StageProgress | None = None) -> None:
         if area_source not in AREA_SOURCES:
             raise ValueError(f"area_source must be one of {AREA_SOURCES}, not {area_source!r}")
         self.bus = bus
@@ -142,16 +153,24 @@ class Pipeline:
         self.n_regions = n_regions
         self.max_points = max_points
         self.area_source = area_source
+        self.progress = progress
 
     async def _call(self, stage: str, service: str, method: str, request: WireModel,
                     timings: dict[str, float]) -> Any:
         t0 = time.perf_counter()
+        outcome = "failed"
+        if self.progress:
+            self.progress(stage, "start", None)
         try:
-            return await self.bus.call(rpc(service, method), request, timeout_s=self.timeouts_s.get(method))
+            reply = await self.bus.call(rpc(service, method), request, timeout_s=self.timeouts_s.get(method))
+            outcome = "done"
+            return reply
         except BusError as exc:
             raise PipelineError(stage, exc.code, exc.message, retryable=exc.retryable) from exc
         finally:
             timings[stage] = (time.perf_counter() - t0) * 1000
+            if self.progress:
+                self.progress(stage, outcome, timings[stage])
 
     async def plan(self, frame: Frame | None, object_name: str, task_text: str,
                    spot: HandoverSpot | None = None) -> PlanResult:

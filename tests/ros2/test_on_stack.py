@@ -1,0 +1,154 @@
+"""On a real stack (router + five services + the ROS 2 role, separate processes): ``plan --bag`` gives
+the grasp ``plan --scene`` gives, ``plan --rerun`` writes a recording Rerun reads back, and a ROS 2
+peer on its own zenoh session drives the role over rmw_zenoh keys and decodes what it publishes."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from cli.main import main
+from cli.stack import LocalStack
+from database.scenes import bundled_scene
+from shared.channels import SERVICES
+from shared.scene import load_scene
+from shared.settings import free_port
+from tests.ros2.camera import TS, camera_messages, write_bag
+from tests.ros2.test_messages import JAZZY_HASHES
+
+POSE_KEY = ("0/aft/grasp_pose/geometry_msgs::msg::dds_::PoseStamped_/"
+            "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8")
+CLOUD_KEY = ("0/aft/object_cloud/sensor_msgs::msg::dds_::PointCloud2_/"
+             "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5")
+RESULT_KEY = f"0/aft/result/std_msgs::msg::dds_::String_/{JAZZY_HASHES['std_msgs/msg/String']}"
+
+
+@pytest.fixture(scope="module")
+def stack():
+    s = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}", services=(*SERVICES, "ros2-bridge"))
+    s.start()
+    try:
+        asyncio.run(s.wait_healthy(240))
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def mug():
+    return load_scene(bundled_scene("mug_table")[0])
+
+
+def _plan(stack, tmp_path, name: str, *source: str) -> dict:
+    out = tmp_path / name
+    assert main(["plan", *source, "--object", "mug", "--task", "drink some tea", "--quiet", "--out", str(out),
+                 "--endpoint", stack.endpoint]) == 0
+    return json.loads((out / "result.json").read_text())
+
+
+def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recording(stack, mug, tmp_path):
+    import rerun as rr
+
+    hammer = load_scene(bundled_scene("hammer_table")[0])
+    frames = [(0.0, hammer), (0.5, mug), (1.0, hammer)]
+    scene_path = bundled_scene("mug_table")[0]
+    on_scene = _plan(stack, tmp_path, "scene", "--scene", str(scene_path))
+    rrd = tmp_path / "out.rrd"
+    for storage, depth in (("sqlite3", "32FC1"), ("mcap", "16UC1")):
+        bag = write_bag(tmp_path / f"bag_{storage}", frames, storage=storage, depth_encoding=depth)
+        extra = ["--rerun", str(rrd)] if storage == "sqlite3" else []
+        on_bag = _plan(stack, tmp_path, storage, "--bag", str(bag), "--at", "0.5", *extra)
+        a, b = on_scene["grasp"]["pose"], on_bag["grasp"]["pose"]
+        assert a["frame_id"] == b["frame_id"] == "panda_link0" and b["child_frame_id"] == "panda_hand_tcp"
+        assert on_bag["human_parts"] == on_scene["human_parts"] and on_bag["exemplar"] == on_scene["exemplar"]
+        # the same grasp: 32-bit metres exactly the scene's depth, 16-bit millimetres within half a millimetre
+        dist_m = np.linalg.norm(np.subtract(a["position"], b["position"]))
+        angle_deg = np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(a["orientation"], b["orientation"]))))))
+        assert dist_m < 0.005 and angle_deg < 5.0, (storage, dist_m, angle_deg)
+    recording = rr.dataframe.load_recording(str(rrd))
+    paths = {col.entity_path for col in recording.schema().component_columns()}
+    for entity in ("/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth", "/world/object/cloud",
+                   "/world/grasps/chosen", "/world/grasps/candidates", "/world/handover",
+                   "/world/trajectory/gripper", "/trajectory/q/panda_joint1"):
+        assert entity in paths, (entity, sorted(paths))
+
+
+def _session(endpoint: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def _key(topic: str, msgtype: str) -> str:
+    pkg, _, name = msgtype.split("/")
+    return f"0{topic}/{pkg}::msg::dds_::{name}_/{JAZZY_HASHES[msgtype]}"
+
+
+async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
+    received: dict[str, list[zenoh.Sample]] = {}
+
+    def keep(sample: zenoh.Sample) -> None:
+        received.setdefault(str(sample.key_expr), []).append(sample)
+
+    session = _session(stack.endpoint)
+    try:
+        session.declare_subscriber("0/aft/**", zenoh.handlers.Callback(keep))
+        camera = camera_messages(mug, time.time_ns())
+        request = TS.serialize_cdr(TS.types["std_msgs/msg/String"](data=json.dumps(
+            {"object": "mug", "task": "drink some tea"})), "std_msgs/msg/String")
+        deadline = time.monotonic() + 240
+        for k in range(2400):  # bounded: 0.1 s a round
+            if RESULT_KEY in received or time.monotonic() > deadline:
+                break
+            if k % 5 == 0:  # the camera at 2 Hz
+                for topic, (msgtype, message) in camera.items():
+                    session.put(_key(topic, msgtype), TS.serialize_cdr(message, msgtype))
+            if k == 20:
+                session.put(_key("/aft/request", "std_msgs/msg/String"), request)
+            await asyncio.sleep(0.1)
+        tokens = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0)
+                  if r.ok is not None]
+    finally:
+        session.close()
+    assert RESULT_KEY in received, sorted(received)
+    answer = json.loads(TS.deserialize_cdr(received[RESULT_KEY][-1].payload.to_bytes(), "std_msgs/msg/String").data)
+    assert answer["ok"], answer
+    summary = answer["result"]
+    # the PoseStamped on the documented key equals result.json's grasp, in panda_link0
+    pose = TS.deserialize_cdr(received[POSE_KEY][-1].payload.to_bytes(), "geometry_msgs/msg/PoseStamped")
+    p, q = pose.pose.position, pose.pose.orientation
+    assert pose.header.frame_id == summary["grasp"]["pose"]["frame_id"] == "panda_link0"
+    np.testing.assert_allclose([p.x, p.y, p.z], summary["grasp"]["pose"]["position"], atol=1e-6)
+    np.testing.assert_allclose([q.x, q.y, q.z, q.w], summary["grasp"]["pose"]["orientation"], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(summary["grasp"]["T_world_grasp"])[:3, 3], [p.x, p.y, p.z], atol=1e-6)
+    attachment = received[POSE_KEY][-1].attachment.to_bytes()
+    assert len(attachment) == 33 and int.from_bytes(attachment[:8], "little") >= 1
+    # the cloud: the mug's points in panda_link0 with the human-grasp heat as a field
+    cloud = TS.deserialize_cdr(received[CLOUD_KEY][-1].payload.to_bytes(), "sensor_msgs/msg/PointCloud2")
+    names = [f.name for f in cloud.fields]
+    assert names == ["x", "y", "z", "human_grasp", "human_area"] and cloud.header.frame_id == "panda_link0"
+    table = np.frombuffer(bytes(cloud.data), "<f4").reshape(cloud.width, len(names))
+    mug_px = mug.instance_ids == 1 + next(k for k, o in enumerate(mug.objects) if o.object_class == "mug")
+    truth = mug.points_world(mug_px)
+    assert cloud.width > 500
+    assert np.all(table[:, :3] >= truth.min(0) - 0.01) and np.all(table[:, :3] <= truth.max(0) + 0.01)
+    heat, area = table[:, 3], table[:, 4].astype(bool)
+    assert heat.min() >= 0 and heat.max() <= 1 and area.any() and not area.all()
+    assert heat[area].mean() > heat[~area].mean()
+    # the trajectory and the markers arrived too; the liveliness tokens make `ros2 topic list` see the topics
+    assert any(k.startswith("0/aft/trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_") for k in received)
+    assert any(k.startswith("0/aft/grasp_markers/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_")
+               for k in received)
+    assert any(t.endswith("/NN/%/%/aft_handover") for t in tokens), tokens
+    pose_token = [t for t in tokens if "/MP/%/%/aft_handover/%aft%grasp_pose/geometry_msgs::msg::dds_::PoseStamped_/"
+                  "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8/" in t]
+    assert pose_token, tokens
+    assert any("/MS/%/%/aft_handover/%camera%camera%color%image_raw/sensor_msgs::msg::dds_::Image_/" in t
+               for t in tokens)
