@@ -207,5 +207,5 @@ def cmd_faults(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("faults", help="fault suite: every call ends in a reply or a coded error")
     p.add_argument("--short", action="store_true", help="the short CI setting")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the outcomes as JSON")
     p.set_defaults(func=cmd_faults)

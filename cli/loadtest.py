@@ -195,6 +195,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--replicas", type=int, nargs="+", default=[1],
                    help="replica counts to run one after the other (e.g. 1 2); ignored with --endpoint")
     p.add_argument("--endpoint", help="load a running deployment instead of starting private replicas")
-    p.add_argument("--robot", default="r1")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--robot", default="r1", help="robot name in the bus keys (default r1)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=cmd_loadtest)

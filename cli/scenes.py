@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=cmd_render)
     s = sub.add_parser("show", help="summarise a scene file or bundled scene (and picture it with --png)")
     s.add_argument("scene", help="a .npz scene file or a bundled scene name")
-    s.add_argument("--png", type=Path, default=None)
+    s.add_argument("--png", type=Path, default=None, help="also picture it: RGB, depth and part labels")
     s.set_defaults(func=cmd_show)
     imp = sub.add_parser("import", help="write one frame of a rosbag2 (sqlite3 or MCAP) as a scene file")
     from cli.frames import add_input_arguments
@@ -37,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.set_defaults(func=cmd_build)
     bench = sub.add_parser("bench", help="time mesh generation per class and scene rendering")
     bench.add_argument("--classes", nargs="+", default=None, help="default: every class")
-    bench.add_argument("--repeats", type=int, default=3)
-    bench.add_argument("--json", action="store_true")
+    bench.add_argument("--repeats", type=int, default=3, help="seeds per class (default 3)")
+    bench.add_argument("--json", action="store_true", help="print the figures as JSON")
     bench.set_defaults(func=cmd_bench)
 
 

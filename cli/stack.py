@@ -264,7 +264,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     def bus_flags(p: argparse.ArgumentParser) -> None:
         p.add_argument("--endpoint", default=os.environ.get("AFT_ENDPOINT", LOCAL_ENDPOINT),
                        help=f"router endpoint of the stack (AFT_ENDPOINT, default {LOCAL_ENDPOINT})")
-        p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
+        p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"),
+                       help="robot name in the bus keys (AFT_ROBOT, default r1)")
 
     p = sub.add_parser("up", help="start the router and the five services on loopback, wait until healthy")
     bus_flags(p)
@@ -282,9 +283,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"router endpoint (AFT_ENDPOINT; default {LOCAL_ENDPOINT}, or the --config file's)")
     p.add_argument("--config", "-c", default=os.environ.get("AFT_ZENOH_CONFIG"),
                    help="zenoh JSON5 client config, e.g. deploy/onboard-tls.json5 (AFT_ZENOH_CONFIG)")
-    p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
-    p.add_argument("--timeout", type=float, default=1.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"),
+                   help="robot name in the bus keys (AFT_ROBOT, default r1)")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to collect liveliness tokens (default 1)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("router", help="a zenoh router from zenoh-python (for sites without zenohd)")
@@ -294,5 +296,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("channels", help="print the channel registry as a Markdown table")
-    p.add_argument("--robot", default="<robot>")
+    p.add_argument("--robot", default="<robot>", help="robot name to print in the keys (default <robot>)")
     p.set_defaults(func=cmd_channels)

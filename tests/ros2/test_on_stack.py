@@ -69,9 +69,13 @@ def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recordin
         # the same grasp: 32-bit metres exactly the scene's depth, 16-bit millimetres within half a millimetre
         dist_m = np.linalg.norm(np.subtract(a["position"], b["position"]))
         angle_deg = np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(a["orientation"], b["orientation"]))))))
+        print(f"{storage} ({depth}): grasp {dist_m * 1000:.3f} mm and {angle_deg:.3f} deg from the scene's")
         assert dist_m < 0.005 and angle_deg < 5.0, (storage, dist_m, angle_deg)
-    recording = rr.dataframe.load_recording(str(rrd))
-    paths = {col.entity_path for col in recording.schema().component_columns()}
+    reader = rr.chunk.RrdReader(rrd)
+    assert [r.application_id for r in reader.recordings()] == ["aft-handover"]
+    chunks = list(reader.stream())
+    paths = {c.entity_path for c in chunks}
+    assert any("trajectory" in c.timeline_names for c in chunks if c.entity_path == "/world/trajectory/gripper")
     for entity in ("/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth", "/world/object/cloud",
                    "/world/grasps/chosen", "/world/grasps/candidates", "/world/handover",
                    "/world/trajectory/gripper", "/trajectory/q/panda_joint1"):
@@ -101,15 +105,15 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     try:
         session.declare_subscriber("0/aft/**", zenoh.handlers.Callback(keep))
         camera = camera_messages(mug, time.time_ns())
-        request = TS.serialize_cdr(TS.types["std_msgs/msg/String"](data=json.dumps(
-            {"object": "mug", "task": "drink some tea"})), "std_msgs/msg/String")
+        request = bytes(TS.serialize_cdr(TS.types["std_msgs/msg/String"](data=json.dumps(
+            {"object": "mug", "task": "drink some tea"})), "std_msgs/msg/String"))
         deadline = time.monotonic() + 240
         for k in range(2400):  # bounded: 0.1 s a round
             if RESULT_KEY in received or time.monotonic() > deadline:
                 break
             if k % 5 == 0:  # the camera at 2 Hz
                 for topic, (msgtype, message) in camera.items():
-                    session.put(_key(topic, msgtype), TS.serialize_cdr(message, msgtype))
+                    session.put(_key(topic, msgtype), bytes(TS.serialize_cdr(message, msgtype)))
             if k == 20:
                 session.put(_key("/aft/request", "std_msgs/msg/String"), request)
             await asyncio.sleep(0.1)
