@@ -50,7 +50,7 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 def cmd_handover(args: argparse.Namespace) -> int:
     from cli.frames import frame_from_args
     from cli.plan import stack_bus
-    from cli.rerun_view import log_event, open_frame_view
+    from cli.rerun_view import close_recording, log_event, open_frame_view
 
     frame = frame_from_args(args)
     view = open_frame_view(args, frame)
@@ -68,7 +68,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
     outcome = asyncio.run(run())
     if view is not None:
-        view.flush()
+        close_recording(view)
     if args.json:
         print(json.dumps(outcome))
     else:

@@ -193,5 +193,15 @@ async def write_views(args: Any, pipeline: Any, result: Any, frame: Any, path: s
         except PipelineError as exc:
             rec.log("trajectory/waypoint", rr.TextLog(f"no trajectory: {exc.code}: {exc.message}"))
     finally:
+        close_recording(rec)
+
+
+def close_recording(rec: Any) -> None:
+    """Flush the recording; an unreachable viewer (``--rerun-connect``) is one line on stderr."""
+    import sys
+
+    try:
         rec.flush()
-        rec.disconnect()
+    except RuntimeError as exc:
+        print(f"rerun: {exc}", file=sys.stderr)
+    rec.disconnect()

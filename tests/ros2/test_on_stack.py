@@ -44,25 +44,31 @@ def mug():
     return load_scene(bundled_scene("mug_table")[0])
 
 
-def _plan(stack, tmp_path, name: str, *source: str) -> dict:
+def _plan(stack, tmp_path, name: str, *flags: str) -> dict:
     out = tmp_path / name
-    assert main(["plan", *source, "--object", "mug", "--task", "drink some tea", "--quiet", "--out", str(out),
+    assert main(["plan", *flags, "--object", "mug", "--task", "drink some tea", "--out", str(out),
                  "--endpoint", stack.endpoint]) == 0
     return json.loads((out / "result.json").read_text())
 
 
-def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recording(stack, mug, tmp_path):
+def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recording(stack, mug, tmp_path, capfd):
     import rerun as rr
 
     hammer = load_scene(bundled_scene("hammer_table")[0])
     frames = [(0.0, hammer), (0.5, mug), (1.0, hammer)]
     scene_path = bundled_scene("mug_table")[0]
     on_scene = _plan(stack, tmp_path, "scene", "--scene", str(scene_path))
+    # each stage printed as it starts and as it ends, in pipeline order
+    progress = [line.split("] ", 1)[1] for line in capfd.readouterr().err.splitlines() if line.startswith("[")]
+    starts = [line.split(":")[0] for line in progress if line.endswith("...")]
+    assert starts[:2] == ["perception", "task_reasoning"] or starts[:2] == ["task_reasoning", "perception"]
+    assert starts[2:] == ["part_localisation", "part_matching", "transfer", "grasp_planning", "handover_pose"]
+    assert sum(line.startswith(tuple(starts)) and ": done (" in line for line in progress) == 7
     rrd = tmp_path / "out.rrd"
     for storage, depth in (("sqlite3", "32FC1"), ("mcap", "16UC1")):
         bag = write_bag(tmp_path / f"bag_{storage}", frames, storage=storage, depth_encoding=depth)
         extra = ["--rerun", str(rrd)] if storage == "sqlite3" else []
-        on_bag = _plan(stack, tmp_path, storage, "--bag", str(bag), "--at", "0.5", *extra)
+        on_bag = _plan(stack, tmp_path, storage, "--bag", str(bag), "--at", "0.5", "--quiet", *extra)
         a, b = on_scene["grasp"]["pose"], on_bag["grasp"]["pose"]
         assert a["frame_id"] == b["frame_id"] == "panda_link0" and b["child_frame_id"] == "panda_hand_tcp"
         assert on_bag["human_parts"] == on_scene["human_parts"] and on_bag["exemplar"] == on_scene["exemplar"]
@@ -142,7 +148,11 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     mug_px = mug.instance_ids == 1 + next(k for k, o in enumerate(mug.objects) if o.object_class == "mug")
     truth = mug.points_world(mug_px)
     assert cloud.width > 500
-    assert np.all(table[:, :3] >= truth.min(0) - 0.01) and np.all(table[:, :3] <= truth.max(0) + 0.01)
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(truth).query(table[:, :3])[0] < 0.005  # within 5 mm of a ground-truth mug point
+    print(f"cloud: {cloud.width} points, {100 * near.mean():.1f} % within 5 mm of the mug's ground truth")
+    assert near.mean() > 0.95
     heat, area = table[:, 3], table[:, 4].astype(bool)
     assert heat.min() >= 0 and heat.max() <= 1 and area.any() and not area.all()
     assert heat[area].mean() > heat[~area].mean()
