@@ -134,3 +134,30 @@ def test_bad_requests_are_refused_with_what_a_request_is(text, match):
     with pytest.raises(ValueError, match=match):
         parse_request(text)
     assert parse_request('{"object": " mug ", "task": "drink tea"}') == {"object": "mug", "task": "drink tea"}
+
+
+def test_humble_peers_get_the_placeholder_hash_and_any_hash_reaches_our_subscriptions():
+    import json
+    import threading
+
+    import zenoh
+
+    from services.ros2_bridge.node import RosNode
+
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([]))
+    with zenoh.open(conf) as session:
+        humble, jazzy = (RosNode(session, name=f"n_{d}", distro=d) for d in ("humble", "jazzy"))
+        got: list[str] = []
+        arrived = threading.Event()
+        key = jazzy.subscribe("/chatter", "std_msgs/msg/String", lambda m: (got.append(m.data), arrived.set()))
+        assert key == "0/chatter/std_msgs::msg::dds_::String_/*"
+        pub = humble.publisher("chatter", "std_msgs/msg/String")
+        assert pub.key == "0/chatter/std_msgs::msg::dds_::String_/TypeHashNotSupported"
+        assert pub.token_key.endswith("/MP/%/%/n_humble/%chatter/std_msgs::msg::dds_::String_/TypeHashNotSupported/"
+                                      "::,10:,:,:,,")
+        pub.publish(ros_msgs.string("from humble"))
+        assert arrived.wait(5.0) and got == ["from humble"]
+        humble.close()
+        jazzy.close()

@@ -16,8 +16,10 @@ from cli.main import main
 from cli.stack import LocalStack
 from database.scenes import bundled_scene
 from shared.channels import SERVICES
+from shared.messages import decode
 from shared.scene import load_scene
 from shared.settings import free_port
+from shared.wire.common import Frame
 from tests.ros2.camera import TS, camera_messages, write_bag
 from tests.ros2.test_messages import JAZZY_HASHES
 
@@ -110,6 +112,7 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     session = _session(stack.endpoint)
     try:
         session.declare_subscriber("0/aft/**", zenoh.handlers.Callback(keep))
+        session.declare_subscriber("aft/r1/perception/stream/frames", zenoh.handlers.Callback(keep))
         camera = camera_messages(mug, time.time_ns())
         request = bytes(TS.serialize_cdr(TS.types["std_msgs/msg/String"](data=json.dumps(
             {"object": "mug", "task": "drink some tea"})), "std_msgs/msg/String"))
@@ -156,6 +159,10 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     heat, area = table[:, 3], table[:, 4].astype(bool)
     assert heat.min() >= 0 and heat.max() <= 1 and area.any() and not area.all()
     assert heat[area].mean() > heat[~area].mean()
+    # the camera fed perception's frames stream
+    frame, _ = decode(received["aft/r1/perception/stream/frames"][-1].payload.to_bytes(), Frame)
+    np.testing.assert_array_equal(frame.rgb, mug.rgb)
+    np.testing.assert_allclose(frame.T_world_camera, mug.T_world_camera, atol=1e-9)
     # the trajectory and the markers arrived too; the liveliness tokens make `ros2 topic list` see the topics
     assert any(k.startswith("0/aft/trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_") for k in received)
     assert any(k.startswith("0/aft/grasp_markers/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_")
