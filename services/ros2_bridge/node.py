@@ -9,8 +9,17 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+import zenoh.ext
 
-from services.ros2_bridge.rmw import HUMBLE_TYPE_HASH, Attachment, NodeName, fully_qualified, topic_key
+from services.ros2_bridge.rmw import (
+    DEFAULT_QOS,
+    HUMBLE_TYPE_HASH,
+    LATCHED_QOS,
+    Attachment,
+    NodeName,
+    fully_qualified,
+    topic_key,
+)
 from shared import ros_msgs
 
 log = logging.getLogger(__name__)
@@ -64,9 +73,11 @@ class RosNode:
         self._entities.append(pub)
         return pub
 
-    def subscribe(self, topic: str, msgtype: str, callback: Callable[[Any], None]) -> str:
+    def subscribe(self, topic: str, msgtype: str, callback: Callable[[Any], None], *,
+                  transient_local: bool = False) -> str:
         """Call ``callback(message)`` (on a zenoh thread) for each sample of ``topic`` of any type hash;
-        a sample that does not decode is logged and dropped. Returns the key expression."""
+        a sample that does not decode is logged and dropped. ``transient_local`` (``/tf_static``): also
+        what publishers cached before we joined. Returns the key expression."""
         topic = self.topic(topic)
         key = topic_key(self.name.domain_id, topic, msgtype, "*")
 
@@ -78,8 +89,14 @@ class RosNode:
                 return
             callback(message)
 
-        self._entities.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample)))
-        token = self.name.entity_token(self.next_entity_id(), "MS", topic, msgtype, self.hash_of(msgtype))
+        handler = zenoh.handlers.Callback(on_sample)
+        if transient_local:
+            history = zenoh.ext.HistoryConfig(detect_late_publishers=True)
+            self._entities.append(zenoh.ext.declare_advanced_subscriber(self.session, key, handler, history=history))
+        else:
+            self._entities.append(self.session.declare_subscriber(key, handler))
+        token = self.name.entity_token(self.next_entity_id(), "MS", topic, msgtype, self.hash_of(msgtype),
+                                       LATCHED_QOS if transient_local else DEFAULT_QOS)
         self._entities.append(self.session.liveliness().declare_token(token))
         return key
 

@@ -13,6 +13,10 @@ Service name mapping to Zenoh key expressions", "Graph Cache" and "Publishers"):
 - payload: CDR; attachment: int64 sequence number, int64 source timestamp (ns since the epoch),
   both little-endian, then one length byte (16) and the 16-byte publisher GID.
 
+A TRANSIENT_LOCAL topic (``/tf_static``) is served to late joiners from the publisher's cache by
+zenoh's advanced publisher; our subscription to it is an advanced subscriber that asks for that
+history (design document, "Quality of Service", DURABILITY).
+
 Humble has no type hashes: rmw_zenoh's Humble build writes :data:`HUMBLE_TYPE_HASH` in their place.
 Our publishers write the hash of the configured distribution (``jazzy``: computed by rosbags,
 tested against the published values; ``humble``: the placeholder), and our subscriptions match any
@@ -30,6 +34,8 @@ LIVELINESS_PREFIX = "@ros2_lv"
 #: Default QoS (reliable, volatile, keep last 10) in rmw_zenoh's compact form: every field left at
 #: its default except the history depth (``<rel>:<dur>:<hist>,<depth>:<deadline>:<lifespan>:<liveliness>``).
 DEFAULT_QOS = "::,10:,:,:,,"
+#: TRANSIENT_LOCAL (durability 1), keep last 1: what tf2's static broadcaster offers on ``/tf_static``.
+LATCHED_QOS = ":1:,1:,:,:,,"
 
 
 def dds_type_name(msgtype: str) -> str:

@@ -103,7 +103,7 @@ class Ros2BridgeService(Service):
                 ("/tf_static", "tf2_msgs/msg/TFMessage", self.tf.add),
                 ("/joint_states", "sensor_msgs/msg/JointState", self._on_joints),
                 (f"{s.prefix.rstrip('/')}/request", STRING, self._on_request)):
-            self.node.subscribe(topic, msgtype, self._on_loop(handler))
+            self.node.subscribe(topic, msgtype, self._on_loop(handler), transient_local=topic == "/tf_static")
         self._spawn(self._forward_events())
 
     async def teardown(self) -> None:

@@ -161,3 +161,36 @@ def test_humble_peers_get_the_placeholder_hash_and_any_hash_reaches_our_subscrip
         assert arrived.wait(5.0) and got == ["from humble"]
         humble.close()
         jazzy.close()
+
+
+def test_a_latched_tf_static_published_before_we_joined_still_arrives():
+    import json
+    import threading
+
+    import zenoh
+    import zenoh.ext
+
+    from services.ros2_bridge.node import RosNode
+    from services.ros2_bridge.rmw import topic_key
+
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([]))
+    conf.insert_json5("timestamping/enabled", "true")  # an advanced publisher needs it (rmw_zenoh enables it)
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.3]
+    with zenoh.open(conf) as session:
+        key = topic_key(0, "/tf_static", "tf2_msgs/msg/TFMessage", ros_msgs.type_hash("tf2_msgs/msg/TFMessage"))
+        latched = zenoh.ext.declare_advanced_publisher(session, key, cache=zenoh.ext.CacheConfig(max_samples=1),
+                                                       publisher_detection=True)
+        latched.put(ros_msgs.serialize(ros_msgs.msg("tf2_msgs/msg/TFMessage", transforms=[
+            ros_msgs.transform_stamped(T, "panda_link0", "camera_link")])))
+        tree, arrived, plain = ros_msgs.TfTree(), threading.Event(), threading.Event()
+        node = RosNode(session)
+        node.subscribe("/tf_static", "tf2_msgs/msg/TFMessage", lambda m: plain.set())  # volatile: misses it
+        node.subscribe("/tf_static", "tf2_msgs/msg/TFMessage", lambda m: (tree.add(m), arrived.set()),
+                       transient_local=True)
+        assert arrived.wait(5.0) and not plain.wait(0.5)
+        np.testing.assert_allclose(tree.lookup("panda_link0", "camera_link"), T, atol=1e-12)
+        node.close()
+        latched.undeclare()
