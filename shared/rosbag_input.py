@@ -65,8 +65,22 @@ def _open(path: Path) -> Any:
         raise BagError(f"{bag_dir}: not a readable rosbag2 ({type(exc).__name__}: {exc})") from None
 
 
-def _nearest(stamps: list[int], t_ns: int) -> int:
-    return int(np.argmin(np.abs(np.asarray(stamps, dtype=np.int64) - t_ns)))
+class _Nearest:
+    """The sample of one topic nearest a time, kept while streaming through the bag (one raw message
+    in memory, not the topic)."""
+
+    def __init__(self, t_ns: int) -> None:
+        self.t_want = t_ns
+        self.t_ns: int | None = None
+        self.raw: bytes | None = None
+
+    def offer(self, t_ns: int, raw: bytes) -> None:
+        if self.t_ns is None or abs(t_ns - self.t_want) < abs(self.t_ns - self.t_want):
+            self.t_ns, self.raw = t_ns, raw
+
+    def settled(self, t_ns: int) -> bool:
+        """Past the wanted time with a candidate: later samples can only be farther."""
+        return self.t_ns is not None and t_ns > self.t_want and t_ns - self.t_want >= abs(self.t_ns - self.t_want)
 
 
 def read_bag_scene(path: str | Path, topics: BagTopics | None = None, *, at_s: float = 0.0,
@@ -80,30 +94,34 @@ def read_bag_scene(path: str | Path, topics: BagTopics | None = None, *, at_s: f
         if missing:
             raise BagError(f"{path}: no topic {', '.join(missing)}; the bag has {', '.join(sorted(by_topic))} "
                            "(choose with --rgb-topic / --depth-topic / --info-topic)")
-        t_want = reader.start_time + int(at_s * 1e9)
-        want = [by_topic[t] for t in (topics.rgb, topics.depth, topics.info)]
+        # pass 1: the colour image nearest the time; pass 2: depth and info nearest that image, and
+        # every transform sent up to it; both passes stop as soon as later samples can only be farther
+        colour = _Nearest(reader.start_time + int(at_s * 1e9))
+        for _, t_ns, raw in reader.messages(connections=[by_topic[topics.rgb]]):
+            if colour.settled(t_ns):
+                break
+            colour.offer(t_ns, raw)
+        if colour.t_ns is None:
+            raise BagError(f"{path}: no message on {topics.rgb}")
+        t_rgb = colour.t_ns
+        near = {topics.depth: _Nearest(t_rgb), topics.info: _Nearest(t_rgb)}
         tf_conns = [by_topic[t] for t in TF_TOPICS if t in by_topic]
-        stamps: dict[str, list[int]] = {t: [] for t in (topics.rgb, topics.depth, topics.info)}
-        raws: dict[str, list[bytes]] = {t: [] for t in stamps}
-        tf_msgs: list[tuple[int, bool, bytes]] = []
-        for conn, t_ns, raw in reader.messages(connections=want + tf_conns):
-            if conn.topic in stamps:
-                stamps[conn.topic].append(t_ns)
-                raws[conn.topic].append(raw)
-            else:
-                tf_msgs.append((t_ns, conn.topic == "/tf_static", raw))
-        k = _nearest(stamps[topics.rgb], t_want)
-        t_rgb = stamps[topics.rgb][k]
+        tree = TfTree()
         try:
-            rgb_msg = reader.deserialize(raws[topics.rgb][k], by_topic[topics.rgb].msgtype)
-            depth_msg = reader.deserialize(raws[topics.depth][_nearest(stamps[topics.depth], t_rgb)],
-                                           by_topic[topics.depth].msgtype)
-            info_msg = reader.deserialize(raws[topics.info][_nearest(stamps[topics.info], t_rgb)],
-                                          by_topic[topics.info].msgtype)
-            tree = TfTree()
-            for t_ns, static, raw in tf_msgs:
-                if static or t_ns <= t_rgb:
+            for conn, t_ns, raw in reader.messages(connections=[by_topic[topics.depth], by_topic[topics.info],
+                                                                *tf_conns]):
+                if all(n.settled(t_ns) for n in near.values()):
+                    break
+                if conn.topic in near:
+                    near[conn.topic].offer(t_ns, raw)
+                elif t_ns <= t_rgb:
                     tree.add(reader.deserialize(raw, "tf2_msgs/msg/TFMessage"))
+            empty = [t for t, n in near.items() if n.raw is None]
+            if empty:
+                raise BagError(f"{path}: no message on {', '.join(empty)}")
+            rgb_msg = reader.deserialize(colour.raw, by_topic[topics.rgb].msgtype)
+            depth_msg = reader.deserialize(near[topics.depth].raw, by_topic[topics.depth].msgtype)
+            info_msg = reader.deserialize(near[topics.info].raw, by_topic[topics.info].msgtype)
             rgb, depth, K = colour_image(rgb_msg), depth_image_m(depth_msg), intrinsics(info_msg)
         except RosMessageError as exc:
             raise BagError(f"{path}: {exc}") from None
