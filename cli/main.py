@@ -45,7 +45,9 @@ def command_group(sub: argparse._SubParsersAction, name: str, help: str) -> argp
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="aft-handover", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="aft-handover", epilog="New here? `aft-handover demo` runs the whole job on the bundled scenes.",
+        description="Hand a tool to a person the way a person would: oriented for what they will do next.")
     parser.add_argument("--version", action="version", version=f"aft-handover {package_version()}")
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default) ...")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -43,6 +43,7 @@ def test_help_texts_carry_no_developer_notes():
     texts = {name: p.format_help() for name, p in _parsers(build_parser())}
     assert not [n for n, t in texts.items() if "==SUPPRESS==" in t]
     assert "eval localise" not in texts["aft-handover reason"]
+    assert not [n for n, t in texts.items() if "``" in t or ":class:" in t]
 
 
 def test_a_pipe_closed_early_does_not_raise():
