@@ -16,9 +16,10 @@ from cli.main import main
 from cli.stack import LocalStack
 from database.scenes import bundled_scene
 from shared.channels import SERVICES
-from shared.messages import decode
+from shared.messages import decode, encode
 from shared.scene import load_scene
 from shared.settings import free_port
+from shared.wire.bridge import BridgeEvent
 from shared.wire.common import Frame
 from tests.ros2.camera import TS, camera_messages, write_bag
 from tests.ros2.test_messages import JAZZY_HASHES
@@ -125,6 +126,8 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
                     session.put(_key(topic, msgtype), bytes(TS.serialize_cdr(message, msgtype)))
             if k == 20:
                 session.put(_key("/aft/request", "std_msgs/msg/String"), request)
+                session.put("aft/r1/robot-bridge/stream/events", encode(BridgeEvent(
+                    seq=1, t_ns=time.time_ns(), kind="handover", handover_id="h-ros", status="accepted")))
             await asyncio.sleep(0.1)
         tokens = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0)
                   if r.ok is not None]
@@ -163,6 +166,11 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     frame, _ = decode(received["aft/r1/perception/stream/frames"][-1].payload.to_bytes(), Frame)
     np.testing.assert_array_equal(frame.rgb, mug.rgb)
     np.testing.assert_allclose(frame.T_world_camera, mug.T_world_camera, atol=1e-9)
+    # the bridge's events come out as JSON strings
+    events_key = _key("/aft/events", "std_msgs/msg/String")
+    events = [json.loads(TS.deserialize_cdr(e.payload.to_bytes(), "std_msgs/msg/String").data)
+              for e in received.get(events_key, [])]
+    assert {"handover_id": "h-ros", "status": "accepted", "kind": "handover"}.items() <= events[0].items()
     # the trajectory and the markers arrived too; the liveliness tokens make `ros2 topic list` see the topics
     assert any(k.startswith("0/aft/trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_") for k in received)
     assert any(k.startswith("0/aft/grasp_markers/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_")
