@@ -194,3 +194,15 @@ def test_a_latched_tf_static_published_before_we_joined_still_arrives():
         np.testing.assert_allclose(tree.lookup("panda_link0", "camera_link"), T, atol=1e-12)
         node.close()
         latched.undeclare()
+
+
+def test_humble_and_jazzy_lay_out_every_type_we_carry_alike():
+    """Humble peers get the Jazzy CDR: for these types the two distributions' fields are the same
+    (Marker only gained the ARROW_STRIP constant)."""
+    from services.ros2_bridge.service import CAMERA_INFO, IMAGE, OUTPUTS
+
+    humble, jazzy = ros_msgs.typestore("humble"), ros_msgs.typestore("jazzy")
+    carried = {*OUTPUTS.values(), IMAGE, CAMERA_INFO, "tf2_msgs/msg/TFMessage", "sensor_msgs/msg/JointState",
+               "visualization_msgs/msg/Marker"}
+    for msgtype in sorted(carried):
+        assert humble.fielddefs[msgtype][1] == jazzy.fielddefs[msgtype][1], msgtype
