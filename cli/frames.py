@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from shared.geometry import BASE_FRAME
+from shared.geometry import BASE_FRAME, CAMERA_OPTICAL_FRAME
 from shared.rosbag_input import DEPTH_TOPIC, INFO_TOPIC, RGB_TOPIC
 
 
@@ -52,4 +52,6 @@ def frame_from_args(args: argparse.Namespace):
     from shared.scene import scene_to_frame
 
     scene = scene_from_args(args)
-    return scene_to_frame(scene, stamp_ns=int(scene.meta.get("stamp_ns", 0)))
+    return scene_to_frame(scene, stamp_ns=int(scene.meta.get("stamp_ns", 0)),
+                          camera=str(scene.meta.get("camera_frame", CAMERA_OPTICAL_FRAME)))
+

@@ -61,7 +61,7 @@ def write_outputs(result, frame, out: Path) -> None:
     """``result.json``, ``cloud.npz`` (camera-frame points; the heat and area the planner avoided, and
     the transferred area alone) and ``result.png``."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "result.json").write_text(json.dumps(result.summary(), indent=2))
+    (out / "result.json").write_text(json.dumps(result.summary(frame), indent=2))
     seg = result.segment
     np.savez_compressed(out / "cloud.npz", points=np.asarray(seg.points_camera),
                         human_grasp=np.asarray(result.human_heat), human_area=np.asarray(result.human_area),
@@ -154,7 +154,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         return 2
     if args.out:
         write_outputs(result, frame, Path(args.out))
-    summary = result.summary()
+    summary = result.summary(frame)
     if args.json:
         print(json.dumps(summary))
     else:

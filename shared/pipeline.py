@@ -102,8 +102,9 @@ class PlanResult:
         """The chosen grasp, (4, 4) float64."""
         return np.asarray(self.grasp.T_world_grasp[0])
 
-    def summary(self) -> dict[str, Any]:
-        """The ``result.json`` object: exemplar, part mapping, human parts, grasp, handover, timings."""
+    def summary(self, frame: Frame | None = None) -> dict[str, Any]:
+        """The ``result.json`` object: exemplar, part mapping, human parts, grasp, handover, timings;
+        with ``frame``, also the camera's pose (its optical frame ``frame.camera`` in the base frame)."""
         g = self.grasp
         return {
             "object": self.object_name,
@@ -130,6 +131,7 @@ class PlanResult:
             "part_centres": {k: np.round(np.asarray(v), 4).tolist() for k, v in self.localise.part_centres.items()},
             "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()},
             "provider": self.task.provider + (" (fallback)" if self.task.fallback_used else ""),
+            "camera": None if frame is None else named_pose(np.asarray(frame.T_world_camera), BASE_FRAME, frame.camera),
         }
 
 

@@ -44,8 +44,9 @@ log = logging.getLogger(__name__)
 
 IMAGE, CAMERA_INFO, STRING = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "std_msgs/msg/String"
 PANDA_JOINTS = tuple(f"panda_joint{k}" for k in range(1, 8))
-#: What a request may carry (characters of the JSON string).
+#: What a request may carry (characters of the JSON string); requests wait their turn, this many at most.
 MAX_REQUEST_CHARS = 4096
+MAX_WAITING_REQUESTS = 4
 
 
 class Ros2Settings(EnvSettings):
@@ -96,6 +97,7 @@ class Ros2BridgeService(Service):
         self.counts = {"frames": 0, "frames_forwarded": 0, "requests": 0, "plans": 0, "errors": 0}
         self._last_forward = 0.0
         self._busy = asyncio.Lock()
+        self._waiting = 0
         self._tasks: set[asyncio.Task[Any]] = set()
         for topic, msgtype, handler in (
                 (s.rgb_topic, IMAGE, self._on_rgb), (s.depth_topic, IMAGE, self._keep("depth")),
@@ -182,18 +184,25 @@ class Ros2BridgeService(Service):
 
     async def _answer(self, text: str) -> None:
         try:
-            request = parse_request(text)
+            request: Any = parse_request(text)
         except ValueError as exc:
-            await self._reply({"ok": False, "request": text[:200],
-                               "error": {"stage": "request", "code": "BAD_REQUEST", "message": str(exc)}})
+            await self._reply(refusal(text[:200], "request", "BAD_REQUEST", str(exc)))
             return
+        if self._waiting >= MAX_WAITING_REQUESTS:
+            await self._reply(refusal(request, "request", "BUSY", f"{self._waiting} requests wait already"))
+            return
+        self._waiting += 1
         async with self._busy:
+            self._waiting -= 1
             try:
                 reply = await self.plan_and_publish(request["object"], request["task"])
             except PipelineError as exc:
                 self.counts["errors"] += 1
-                reply = {"ok": False, "request": request,
-                         "error": {"stage": exc.stage, "code": exc.code, "message": exc.message}}
+                reply = refusal(request, exc.stage, exc.code, exc.message)
+            except Exception as exc:  # every request gets an answer, whatever broke
+                log.exception("request %s failed", request)
+                self.counts["errors"] += 1
+                reply = refusal(request, "ros2-bridge", "INTERNAL", f"{type(exc).__name__}: {exc}")
             await self._reply(reply)
 
     async def _reply(self, reply: dict[str, Any]) -> None:
@@ -213,7 +222,7 @@ class Ros2BridgeService(Service):
                               ("object_cloud", convert.object_cloud(result, stamp_ns)),
                               ("grasp_markers", convert.grasp_markers(result, stamp_ns))):
             await self._publish(name, message)
-        summary = result.summary()
+        summary = result.summary(self.frame)
         try:
             trajectory = (await plan_preview(pipeline, result, self.q_now)).trajectory
             await self._publish("trajectory", convert.joint_trajectory(trajectory, stamp_ns))
@@ -229,6 +238,11 @@ class Ros2BridgeService(Service):
         assert self.bus is not None
         async for event, _ in self.bus.subscribe(stream("robot-bridge", "events")):
             await self._publish("events", ros_msgs.string(json.dumps(event.model_dump(mode="json"))))
+
+
+def refusal(request: Any, stage: str, code: str, message: str) -> dict[str, Any]:
+    """The ``result`` topic's answer to a request that got no plan."""
+    return {"ok": False, "request": request, "error": {"stage": stage, "code": code, "message": message}}
 
 
 def parse_request(text: str) -> dict[str, str]:

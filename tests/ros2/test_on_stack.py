@@ -67,6 +67,10 @@ def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recordin
     assert starts[:2] == ["perception", "task_reasoning"] or starts[:2] == ["task_reasoning", "perception"]
     assert starts[2:] == ["part_localisation", "part_matching", "transfer", "grasp_planning", "handover_pose"]
     assert sum(line.startswith(tuple(starts)) and ": done (" in line for line in progress) == 7
+    # result.json names the camera's pose too: its optical frame in panda_link0
+    cam = on_scene["camera"]
+    assert (cam["frame_id"], cam["child_frame_id"]) == ("panda_link0", "camera_color_optical_frame")
+    np.testing.assert_allclose(cam["position"], mug.T_world_camera[:3, 3], atol=1e-6)
     rrd = tmp_path / "out.rrd"
     for storage, depth in (("sqlite3", "32FC1"), ("mcap", "16UC1")):
         bag = write_bag(tmp_path / f"bag_{storage}", frames, storage=storage, depth_encoding=depth)
@@ -119,11 +123,15 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
             {"object": "mug", "task": "drink some tea"})), "std_msgs/msg/String"))
         deadline = time.monotonic() + 240
         for k in range(2400):  # bounded: 0.1 s a round
-            if RESULT_KEY in received or time.monotonic() > deadline:
+            if len(received.get(RESULT_KEY, [])) >= 2 or time.monotonic() > deadline:
                 break
             if k % 5 == 0:  # the camera at 2 Hz
                 for topic, (msgtype, message) in camera.items():
                     session.put(_key(topic, msgtype), bytes(TS.serialize_cdr(message, msgtype)))
+            if k == 10:  # not JSON: refused at once, with what a request is
+                session.put(_key("/aft/request", "std_msgs/msg/String"),
+                            bytes(TS.serialize_cdr(TS.types["std_msgs/msg/String"](data="mug please"),
+                                                   "std_msgs/msg/String")))
             if k == 20:
                 session.put(_key("/aft/request", "std_msgs/msg/String"), request)
                 session.put("aft/r1/robot-bridge/stream/events", encode(BridgeEvent(
@@ -133,8 +141,11 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
                   if r.ok is not None]
     finally:
         session.close()
-    assert RESULT_KEY in received, sorted(received)
-    answer = json.loads(TS.deserialize_cdr(received[RESULT_KEY][-1].payload.to_bytes(), "std_msgs/msg/String").data)
+    answers = [json.loads(TS.deserialize_cdr(r.payload.to_bytes(), "std_msgs/msg/String").data)
+               for r in received.get(RESULT_KEY, [])]
+    assert len(answers) == 2, (answers, sorted(received))
+    refused, answer = answers
+    assert not refused["ok"] and refused["error"]["code"] == "BAD_REQUEST" and refused["request"] == "mug please"
     assert answer["ok"], answer
     summary = answer["result"]
     # the PoseStamped on the documented key equals result.json's grasp, in panda_link0
@@ -144,6 +155,8 @@ async def test_a_ros2_peer_drives_the_role_and_decodes_its_plan(stack, mug):
     np.testing.assert_allclose([p.x, p.y, p.z], summary["grasp"]["pose"]["position"], atol=1e-6)
     np.testing.assert_allclose([q.x, q.y, q.z, q.w], summary["grasp"]["pose"]["orientation"], atol=1e-6)
     np.testing.assert_allclose(np.asarray(summary["grasp"]["T_world_grasp"])[:3, 3], [p.x, p.y, p.z], atol=1e-6)
+    assert summary["camera"]["child_frame_id"] == "camera_color_optical_frame"
+    np.testing.assert_allclose(summary["camera"]["position"], mug.T_world_camera[:3, 3], atol=1e-6)
     attachment = received[POSE_KEY][-1].attachment.to_bytes()
     assert len(attachment) == 33 and int.from_bytes(attachment[:8], "little") >= 1
     # the cloud: the mug's points in panda_link0 with the human-grasp heat as a field
