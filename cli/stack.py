@@ -174,6 +174,15 @@ async def health_of(bus, services: tuple[str, ...]) -> dict[str, str]:
 # ---- commands ---------------------------------------------------------------------------------------
 
 
+def stack_services(ros2: bool = False) -> tuple[str, ...]:
+    """The five services, and the ROS 2 role when asked or ``AFT_ROS2_ENABLED`` is set."""
+    if not ros2:
+        from services.ros2_bridge.service import Ros2Settings
+
+        ros2 = load_settings(Ros2Settings).enabled
+    return (*SERVICES, "ros2-bridge") if ros2 else SERVICES
+
+
 def _recorded(endpoint: str) -> dict | None:
     """The state ``up --detach`` left for ``endpoint`` if any of its processes still runs, else ``None``."""
     path = state_file(endpoint)
@@ -192,7 +201,7 @@ def cmd_up(args: argparse.Namespace) -> int:
               f"`aft-handover down --endpoint {args.endpoint}`", file=sys.stderr)
         return 1
     path = state_file(args.endpoint)
-    stack = LocalStack(endpoint=args.endpoint, robot=args.robot,
+    stack = LocalStack(endpoint=args.endpoint, robot=args.robot, services=stack_services(args.ros2),
                        log_dir=path.with_suffix("") if args.detach else None)
     stop = {"now": False}
 
@@ -312,12 +321,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     def bus_flags(p: argparse.ArgumentParser) -> None:
         p.add_argument("--endpoint", default=os.environ.get("AFT_ENDPOINT", LOCAL_ENDPOINT),
                        help=f"router endpoint of the stack (AFT_ENDPOINT, default {LOCAL_ENDPOINT})")
-        p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
+        p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"),
+                       help="robot name in the bus keys (AFT_ROBOT, default r1)")
 
     p = sub.add_parser("up", help="start the router and the five services on loopback, wait until healthy")
     bus_flags(p)
     p.add_argument("--timeout", type=float, default=180.0, help="seconds to wait for health")
     p.add_argument("--detach", action="store_true", help="leave the stack running in the background")
+    p.add_argument("--ros2", action="store_true",
+                   help="also start the ROS 2 role over rmw_zenoh (AFT_ROS2_ENABLED=1; needs the ros2 extra)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("down", help="stop the stack `up --detach` started on an endpoint (only that one)")
@@ -330,9 +342,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"router endpoint (AFT_ENDPOINT; default {LOCAL_ENDPOINT}, or the --config file's)")
     p.add_argument("--config", "-c", default=os.environ.get("AFT_ZENOH_CONFIG"),
                    help="zenoh JSON5 client config, e.g. deploy/onboard-tls.json5 (AFT_ZENOH_CONFIG)")
-    p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"))
-    p.add_argument("--timeout", type=float, default=1.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--robot", default=os.environ.get("AFT_ROBOT", "r1"),
+                   help="robot name in the bus keys (AFT_ROBOT, default r1)")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to collect liveliness tokens (default 1)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("router", help="a zenoh router from zenoh-python (for sites without zenohd)")
@@ -342,5 +355,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("channels", help="print the channel registry as a Markdown table")
-    p.add_argument("--robot", default="<robot>")
+    p.add_argument("--robot", default="<robot>", help="robot name to print in the keys (default <robot>)")
     p.set_defaults(func=cmd_channels)

@@ -490,6 +490,8 @@ class Bus:
             err = validate_body(ErrorReply, body, meta)
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
+        if err.code == ErrorCode.DEADLINE_EXCEEDED:  # the server enforced the caller's own deadline first
+            return RpcTimeout(f"{key}: {err.message}")
         return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
 
     # ---- RPC server ---------------------------------------------------------------------------------
