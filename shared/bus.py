@@ -168,6 +168,11 @@ class RemoteError(BusError):
     """The service answered with a coded error."""
 
 
+class RemoteTimeout(RemoteError, RpcTimeout):
+    """The service enforced the caller's deadline and said so: a coded remote error and a timeout both
+    (whichever of the two deadlines fires first on a loaded host, the caller sees an :class:`RpcTimeout`)."""
+
+
 class BadReply(BusError):
     """The answer could not be decoded as the expected reply."""
 
@@ -491,7 +496,7 @@ class Bus:
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
         if err.code == ErrorCode.DEADLINE_EXCEEDED:  # the server enforced the caller's own deadline first
-            return RpcTimeout(f"{key}: {err.message}")
+            return RemoteTimeout(err.message, code=err.code, retryable=err.retryable, details=err.details)
         return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
 
     # ---- RPC server ---------------------------------------------------------------------------------
