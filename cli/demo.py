@@ -115,13 +115,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the main job on the embedded default (bundled scenes, sim handover)")
+    from cli.progress import add_progress_arguments
     from cli.rerun_view import add_view_arguments
 
     p.add_argument("--out", default="demo_out", help="where the pictures go (default ./demo_out)")
     p.add_argument("--pairs", type=int, default=len(DEMO_PAIRS), help="how many object-task pairs")
     add_view_arguments(p)
-    p.add_argument("--progress", dest="quiet", action="store_false",
-                   help="print each pipeline stage as it starts and ends (default: one line per pair)")
+    add_progress_arguments(p, default=False)
     p.add_argument("--no-handover", dest="handover", action="store_false", help="skip the sim handover")
     p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
     p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the stack and each handover")

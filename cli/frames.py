@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from shared.geometry import BASE_FRAME, CAMERA_OPTICAL_FRAME
@@ -27,28 +26,29 @@ def add_input_arguments(p: argparse.ArgumentParser, *, required: bool = True) ->
 
 
 def scene_from_args(args: argparse.Namespace):
-    """The :class:`Scene` the flags name; exits with a one-line error (code 2) when it is bad."""
+    """The :class:`Scene` the flags name (a bag's frame, a scene file or a bundled scene's name);
+    raises :class:`shared.scene.SceneError` saying what is wrong (the commands print it in one line)."""
+    from shared.channels import rpc
     from shared.scene import SceneError, load_scene
 
-    try:
-        if getattr(args, "bag", None):
-            from shared.rosbag_input import BagTopics, read_bag_scene
+    if getattr(args, "bag", None):
+        from shared.rosbag_input import BagTopics, read_bag_scene
 
-            return read_bag_scene(args.bag, BagTopics(args.rgb_topic, args.depth_topic, args.info_topic),
-                                  at_s=args.at, base_frame=args.base_frame)
-        path = Path(args.scene)
-        if not path.suffix and not path.exists():
-            from database.scenes import bundled_scene
+        return read_bag_scene(args.bag, BagTopics(args.rgb_topic, args.depth_topic, args.info_topic),
+                              at_s=args.at, base_frame=args.base_frame)
+    path = Path(args.scene)
+    if not path.suffix and not path.exists():
+        from database.scenes import bundled_scene
 
+        try:
             path = bundled_scene(args.scene)[0]
-        return load_scene(path)
-    except (SceneError, KeyError) as exc:
-        print(f"error: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+        except KeyError as exc:
+            raise SceneError(exc.args[0]) from None
+    return load_scene(path, max_frame_bytes=rpc("perception", "segment").max_request_bytes)
 
 
 def frame_from_args(args: argparse.Namespace):
-    """The wire :class:`Frame` the flags name (see :func:`scene_from_args`)."""
+    """The wire :class:`Frame` the flags name (see :func:`scene_from_args`), named by its optical frame."""
     from shared.scene import scene_to_frame
 
     scene = scene_from_args(args)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 import time
 
 import numpy as np
@@ -49,11 +50,10 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 
 def cmd_handover(args: argparse.Namespace) -> int:
     from cli.frames import frame_from_args
-    from cli.plan import stack_bus
+    from cli.plan import failure_line, stack_bus
     from cli.rerun_view import close_recording, log_event, open_frame_view
 
-    frame = frame_from_args(args)
-    view = open_frame_view(args, frame)
+    view = None
 
     def show(event) -> None:
         if view is not None:
@@ -66,9 +66,19 @@ def cmd_handover(args: argparse.Namespace) -> int:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
                                       timeout_s=args.timeout, on_event=show)
 
-    outcome = asyncio.run(run())
-    if view is not None:
-        close_recording(view)
+    try:
+        frame = frame_from_args(args)
+        view = open_frame_view(args, frame)
+        outcome = asyncio.run(run())
+    except Exception as exc:
+        line = failure_line("handover", exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return 2
+    finally:
+        if view is not None:
+            close_recording(view)
     if args.json:
         print(json.dumps(outcome))
     else:
