@@ -68,6 +68,4 @@ def test_scenes_import_writes_a_scene_file(bag, scenes, tmp_path):
     out = tmp_path / "imported.npz"
     assert main(["scenes", "import", "--bag", str(path), "--at", "0.5", "--out", str(out)]) == 0
     np.testing.assert_array_equal(load_scene(out).rgb, scenes[1].rgb)
-    with pytest.raises(SystemExit) as refused:  # a one-line error, exit code 2
-        main(["scenes", "import", "--bag", str(path), "--rgb-topic", "/none", "--out", str(out)])
-    assert refused.value.code == 2
+    assert main(["scenes", "import", "--bag", str(path), "--rgb-topic", "/none", "--out", str(out)]) == 2
