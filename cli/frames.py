@@ -26,8 +26,9 @@ def add_input_arguments(p: argparse.ArgumentParser, *, required: bool = True) ->
 
 
 def scene_from_args(args: argparse.Namespace):
-    """The :class:`Scene` the flags name (a bag's frame, a scene file or a bundled scene's name);
-    raises :class:`shared.scene.SceneError` saying what is wrong (the commands print it in one line)."""
+    """The :class:`Scene` the flags name; a bad file raises :class:`shared.scene.SceneError` (the
+    command turns it into one line, rc 2). A scene file too large for a ``segment`` request is refused
+    from its header, before it is loaded."""
     from shared.channels import rpc
     from shared.scene import SceneError, load_scene
 
@@ -48,7 +49,7 @@ def scene_from_args(args: argparse.Namespace):
 
 
 def frame_from_args(args: argparse.Namespace):
-    """The wire :class:`Frame` the flags name (see :func:`scene_from_args`), named by its optical frame."""
+    """The wire :class:`Frame` the flags name (see :func:`scene_from_args`)."""
     from shared.scene import scene_to_frame
 
     scene = scene_from_args(args)

@@ -143,10 +143,10 @@ StageProgress = Callable[[str, str, float | None], None]
 
 class Pipeline:
     """Runs the stages over ``bus``; ``timeouts_s`` overrides a channel's default per method;
-    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off. The three
-    reasoner stages (task, then localise and match) share one budget of ``reasoner_budget_s``
-    (default: the ``task`` channel's timeout), so a stalled provider costs it once, not three times.
-    ``progress`` (a :data:`StageProgress`) hears each stage start and end."""
+    ``area_source`` (one of :data:`AREA_SOURCES`) says what the planner keeps the hand off;
+    ``progress`` (a :data:`StageProgress`) hears each stage start and end. The three reasoner stages
+    (task, then localise and match) share one budget of ``reasoner_budget_s`` (default: the ``task``
+    channel's timeout), so a stalled provider costs it once, not three times."""
 
     def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
                  max_points: int = 3000, area_source: str = "transfer+regions",
@@ -168,15 +168,15 @@ class Pipeline:
         t0 = time.perf_counter()
         channel = rpc(service, method)
         timeout_s = self.timeouts_s.get(method, channel.timeout_s)
-        if deadline is not None:
-            if deadline - time.monotonic() <= 0:
-                raise PipelineError(stage, "DEADLINE_EXCEEDED", f"the reasoner's budget of "
-                                    f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
-            timeout_s = min(timeout_s, deadline - time.monotonic())
         outcome = "failed"
         if self.progress:
             self.progress(stage, "start", None)
         try:
+            if deadline is not None:
+                if deadline - time.monotonic() <= 0:
+                    raise PipelineError(stage, "DEADLINE_EXCEEDED", f"the reasoner's budget of "
+                                        f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
+                timeout_s = min(timeout_s, deadline - time.monotonic())
             reply = await self.bus.call(channel, request, timeout_s=timeout_s)
             outcome = "done"
             return reply
