@@ -211,6 +211,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from cli.frames import add_input_arguments
+    from cli.progress import add_progress_arguments
     from cli.rerun_view import add_view_arguments
     from cli.stack import LOCAL_ENDPOINT
 
@@ -221,7 +222,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the result object on stdout")
     p.add_argument("--out", help="write result.json, cloud.npz and result.png here")
     add_view_arguments(p)
-    p.add_argument("--quiet", "-q", action="store_true", help="no stage-by-stage progress on stderr")
+    add_progress_arguments(p)
     p.add_argument("--endpoint", default=LOCAL_ENDPOINT,
                    help=f"router of a running stack (default {LOCAL_ENDPOINT}; a local one is started when none "
                         "is healthy there)")

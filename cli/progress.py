@@ -34,6 +34,17 @@ class StagePrinter:
         print(f"[{t:6.1f} s] {line}", file=self.out, flush=True)
 
 
+def add_progress_arguments(p, *, default: bool | None = None) -> None:
+    """``--progress`` / ``--quiet``; neither: progress when stderr is a terminal (``default=None``)."""
+    when = {None: "when stderr is a terminal", True: "on", False: "off"}[default]
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--progress", dest="progress", action="store_true", default=default,
+                   help=f"print each pipeline stage on stderr as it starts and ends (default: {when})")
+    g.add_argument("--quiet", "-q", dest="progress", action="store_false", help="no stage-by-stage progress")
+
+
 def stage_printer(args) -> StagePrinter | None:
-    """A printer unless ``--quiet``."""
-    return None if getattr(args, "quiet", False) else StagePrinter()
+    """A printer when ``--progress`` (or neither flag and stderr is a terminal), else ``None``: a
+    pipe or a log keeps one line per failure."""
+    show = getattr(args, "progress", None)
+    return StagePrinter() if (sys.stderr.isatty() if show is None else show) else None

@@ -103,9 +103,13 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 def cmd_import(args: argparse.Namespace) -> int:
     from cli.frames import scene_from_args
-    from shared.scene import save_scene
+    from shared.scene import SceneError, save_scene
 
-    scene = scene_from_args(args)
+    try:
+        scene = scene_from_args(args)
+    except SceneError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     _describe(scene, args.bag or args.scene)
     print(f"wrote {save_scene(args.out, scene)}")
     if args.png is not None:

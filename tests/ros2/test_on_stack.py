@@ -60,7 +60,7 @@ def test_plan_on_a_bag_gives_the_grasp_of_the_scene_and_rerun_reads_the_recordin
     hammer = load_scene(bundled_scene("hammer_table")[0])
     frames = [(0.0, hammer), (0.5, mug), (1.0, hammer)]
     scene_path = bundled_scene("mug_table")[0]
-    on_scene = _plan(stack, tmp_path, "scene", "--scene", str(scene_path))
+    on_scene = _plan(stack, tmp_path, "scene", "--scene", str(scene_path), "--progress")
     # each stage printed as it starts and as it ends, in pipeline order
     progress = [line.split("] ", 1)[1] for line in capfd.readouterr().err.splitlines() if line.startswith("[")]
     starts = [line.split(":")[0] for line in progress if line.endswith("...")]
