@@ -224,7 +224,6 @@ class _Endpoint:
     handler: Handler
     key: str
     semaphore: asyncio.Semaphore
-    priority: zenoh.Priority
     stats: EndpointStats = field(default_factory=EndpointStats)
     queryable: Any = None
     instance_queryable: Any = None
@@ -260,7 +259,7 @@ class Subscription:
 
     def _offer(self, payload: bytes) -> None:
         """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
-        if len(payload) < OFFLOAD_BYTES and not self._undecoded:
+        if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
             return
         if len(self._undecoded) >= self.queue.maxsize:
@@ -504,8 +503,7 @@ class Bus:
     def serve(self, channel: RpcChannel, handler: Handler, *, robot: str | None = None) -> EndpointStats:
         """Answer ``channel`` with ``handler(request, ctx) -> reply`` (async). Returns live counters."""
         key = channel.key(robot or self.robot)
-        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency),
-                       getattr(zenoh.Priority, channel.priority))
+        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
 
         def queryable(reply_key: str) -> Any:
             def on_query(query: zenoh.Query) -> None:
@@ -566,7 +564,7 @@ class Bus:
                     reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
             if not isinstance(reply, ep.channel.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
-            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING, priority=ep.priority)
+            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
             stats.served += 1
         except CodecError as exc:
             self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))

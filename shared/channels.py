@@ -62,8 +62,8 @@ class RpcChannel:
     max_pending: int = 64
     #: Array elements + map entries a request or reply may hold in all (numpy arrays count as one).
     max_items: int = DEFAULT_MAX_ITEMS
-    #: zenoh priority of the request and its reply (a ``zenoh.Priority`` name): a higher one overtakes
-    #: the fragments of a large message of a lower one on the same link.
+    #: zenoh priority of the query (a ``zenoh.Priority`` name; zenoh sends the reply at the query's):
+    #: a higher one overtakes the fragments of a large message of a lower one on the same link.
     priority: str = "DATA"
 
     def key(self, robot: str) -> str:
