@@ -112,7 +112,7 @@ class Reasoner:
             from database.knowledge import load_knowledge
         except ImportError:
             return []
-        table, _ = load_knowledge(self.settings.knowledge)
+        table, _ = load_knowledge(self.settings.knowledge, exclude_classes=self.settings.exclude_classes)
         resolved = table.resolve_object(object_name)
         if resolved is None:
             return []

@@ -143,3 +143,11 @@ async def test_the_server_streams_only_when_asked(serve):
                                                                   "messages": [{"role": "user", "content": "hi"}]})
     assert resp.headers["content-type"] == "text/event-stream"
     assert resp.text.rstrip().endswith("data: [DONE]")
+
+
+async def test_a_class_left_out_lends_no_parts_to_the_check(serve, make_reasoner):
+    """Leave-one-class-out: the reasoner may not know the left-out class's parts, so it cannot hold
+    the answer to them either."""
+    url, log = serve("vllm", [("hammer a nail", FLUX)])
+    reply = await make_reasoner(url, exclude_classes=["screwdriver"]).task(TASK)
+    assert reply.human_parts == ["flux capacitor"] and len(requests_of(log)) == 1
