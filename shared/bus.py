@@ -549,7 +549,10 @@ class Bus:
             ch = ep.channel
             size = 0 if zbytes is None else len(zbytes)
             check_size(size, ch.max_request_bytes)  # before copying it out
-            payload = zbytes.to_bytes() if zbytes is not None else b""
+            if zbytes is None:
+                payload = b""
+            else:  # a large payload is copied out off the loop too
+                payload = zbytes.to_bytes() if size < OFFLOAD_BYTES else await asyncio.to_thread(zbytes.to_bytes)
             request, meta = await decode_bounded(payload, ch.request, max_bytes=ch.max_request_bytes,
                                                  max_items=ch.max_items)
             remaining = meta.remaining_s()
