@@ -197,10 +197,12 @@ async def test_plan_and_handover_failures_are_one_line_rc_2_and_start_no_second_
         done = dict(zip(runs, pool.map(lambda a: _run(*a), runs.values()), strict=True))
     print(f"\n{len(done)} runs in {time.perf_counter() - t0:.1f} s")
     for name, proc in done.items():
-        lines = proc.stderr.strip().splitlines()
+        # besides the stage-by-stage progress ("[   1.2 s] perception: ..."), one line: the failure
+        lines = [line for line in proc.stderr.strip().splitlines() if not line.startswith("[")]
         print(f"  {name}: rc {proc.returncode}: {lines}")
         assert proc.returncode == 2, (name, proc.stderr)
         assert len(lines) == 1 and not proc.stdout.strip(), (name, proc.stderr)
+        assert proc.stderr.strip().splitlines()[-1] == lines[0]
         assert "starting a local stack" not in proc.stderr
     assert "pixels" in done["20000x20000 depth"].stderr and "MiB" in done["frame over the bus limit"].stderr
     assert "meta_json" in done["meta not an object"].stderr and "T_world_camera" in done["string pose"].stderr
