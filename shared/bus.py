@@ -115,7 +115,7 @@ def _recycle_payload_buffers() -> None:
 
 #: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
 #: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
-#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +108 MB with
+#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
 #: it; what is left is about the largest message received, held by zenoh's receive path).
 _TRIM_AFTER_BYTES = 8 << 20
 

@@ -40,7 +40,7 @@ CLI = [sys.executable, "-m", "cli.main"]
 HEALTH_MEDIAN_S = 0.1
 HEALTH_WORST_S = 1.0
 #: The issue's target for the RSS growth after the bombs (it measured 67 -> 283 MB on the bridge).
-#: Measured here: the bridge +42 to +108 MB over six runs of this test at load 15-24 (+38 to +48 MB
+#: Measured here: the bridge +42 to +115 MB over seven runs of this test at load 15-28 (+38 to +48 MB
 #: for the bridge alone); a bare zenoh-python queryable that decodes nothing keeps +50 to +82 MB
 #: after the same queries (+20 MB with ``malloc_trim``), so most of what is left is zenoh's receive
 #: path, not decoding. Asserted: no service grows by more than 128 MB (the unbounded unpacker builds
