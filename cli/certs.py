@@ -1,4 +1,5 @@
-"""``certs``: a development certificate authority and X.509 v3 leaf certificates for the TLS bus.
+"""``certs``: a development certificate authority and X.509 v3 leaf certificates for the TLS bus, and
+the Ed25519 signing keys of motion authority (:mod:`shared.signing`).
 
 Made with the ``openssl`` command-line tool (no Python crypto dependency). One leaf per *role*
 of the access-control policy (``deploy/zenoh/access-control.json5``): its common name is what the
@@ -14,6 +15,13 @@ The same recipe by hand, for one leaf (``ext.cnf`` holds the lines of :func:`lea
     openssl req -new -key onboard.key -subj "/CN=aft-onboard" -out onboard.csr
     openssl x509 -req -in onboard.csr -CA ca.pem -CAkey ca.key -set_serial 0x$(openssl rand -hex 16) \\
         -days 825 -sha256 -extfile ext.cnf -out onboard.pem
+
+Signing keys (:data:`SIGNING_KEYS`, written with ``cryptography``; by hand:
+``openssl genpkey -algorithm ed25519 -out planner-ed25519.key && openssl pkey -in
+planner-ed25519.key -pubout -out planner-ed25519.pub``): the planner signs trajectories and
+heartbeats with ``planner-ed25519.key`` and the bridge verifies them with ``planner-ed25519.pub``;
+the bridge signs its events with ``bridge-ed25519.key`` and clients verify them with
+``bridge-ed25519.pub``. :func:`signing_env` says which process gets which file.
 """
 
 from __future__ import annotations
@@ -47,6 +55,28 @@ LEAVES: tuple[Leaf, ...] = (
     Leaf("offboard", "aft-offboard"),
     Leaf("planner", "aft-planner"),
 )
+
+#: The signing key pairs of a deployment: ``<stem>.key`` (private, 0600) and ``<stem>.pub``.
+SIGNING_KEYS: tuple[str, ...] = ("planner-ed25519", "bridge-ed25519")
+
+
+def make_signing_keys(out: Path) -> dict[str, Path]:
+    """New Ed25519 pairs for the planner and the bridge in ``out``: ``{stem: private key path}``."""
+    from shared.signing import write_keypair
+
+    return {stem: write_keypair(out, stem)[0] for stem in SIGNING_KEYS}
+
+
+def signing_env(keys: Path) -> dict[str, str]:
+    """The variables that hand the key files in ``keys`` to the processes: the planner's private key
+    (``AFT_GRASP_SIGNING_KEY``), the planner's public key to the bridge (``AFT_BRIDGE_PLANNER_KEY``),
+    the bridge's private key (``AFT_BRIDGE_SIGNING_KEY``) and its public key to clients such as
+    ``handover`` (``AFT_HANDOVER_BRIDGE_KEY``)."""
+    return {"AFT_GRASP_SIGNING_KEY": str(keys / "planner-ed25519.key"),
+            "AFT_BRIDGE_PLANNER_KEY": str(keys / "planner-ed25519.pub"),
+            "AFT_BRIDGE_SIGNING_KEY": str(keys / "bridge-ed25519.key"),
+            "AFT_HANDOVER_BRIDGE_KEY": str(keys / "bridge-ed25519.pub")}
+
 
 #: Names the router answers to by default: loopback and the compose service name.
 DEFAULT_ROUTER_SANS: tuple[str, ...] = ("localhost", "127.0.0.1", "router")
@@ -161,11 +191,15 @@ def cmd_certs(args: argparse.Namespace) -> int:
     for name, cert in issued.items():
         print(f"{name:<9} {cert}  CN={common_names.get(name, CA_COMMON_NAME)}")
     print(f"router names: {', '.join(sans)}. Development only: keep ca.key off the robot.")
+    for key in make_signing_keys(out).values():
+        print(f"signing   {key} + {key.with_suffix('.pub').name}  Ed25519")
+    print("signing keys: " + ", ".join(f"{var}={path}" for var, path in signing_env(out).items()))
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("certs", help="development CA + X.509 v3 leaves (router, onboard, offboard, planner)")
+    p = sub.add_parser("certs", help="development CA + X.509 v3 leaves (router, onboard, offboard, planner) "
+                                     "and the Ed25519 signing keys of the planner and the bridge")
     p.add_argument("--out", required=True, help="directory to write ca.pem and <role>.pem/.key into")
     p.add_argument("--router-name", action="append",
                    help="extra host name or IP the router is dialled at (repeatable; subjectAltName)")

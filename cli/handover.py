@@ -5,20 +5,38 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import time
 
 import numpy as np
 
 
+def bridge_verifier(bus, key: str | None = None):
+    """A verifier of the bridge's events: the public key ``key`` (a PEM file), else that of the local
+    stack the bus dialled (:func:`cli.stack.stack_keys_dir`); with neither, one that refuses them all."""
+    from cli.stack import stack_keys_dir
+    from shared.signing import Verifier
+
+    if key is None:
+        local = [stack_keys_dir(e) / "bridge-ed25519.pub" for e in (bus.settings.connect or [])]
+        key = next((str(p) for p in local if p.is_file()), None)
+    return Verifier.from_files([key] if key else [])
+
+
 async def run_handover(bus, frame, object_name: str, task: str, *, person: list[float] | None = None,
-                       timeout_s: float = 300.0, on_event=None) -> dict:
+                       timeout_s: float = 300.0, on_event=None, verifier=None) -> dict:
     """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
 
-    Returns ``{"state", "reason", "handover_id", "events": [...], "duration_s"}``.
+    Events count only when signed by the bridge (``verifier``, default :func:`bridge_verifier`); the
+    others are listed in ``rejected_events`` with the reason. Returns ``{"state", "reason",
+    "handover_id", "events": [...], "rejected_events": [...], "duration_s"}``.
     """
     from shared.channels import rpc, stream
+    from shared.signing import SignatureError
     from shared.wire.bridge import BridgeStatusRequest, HandoverRequest
+
+    verifier = verifier or bridge_verifier(bus)
 
     events = bus.subscribe(stream("robot-bridge", "events"), queue_size=4096)
     await asyncio.sleep(0.2)  # let the subscription reach the bridge
@@ -27,14 +45,23 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
         object_name=object_name, task=task, frame=frame,
         person_position_world=None if person is None else np.asarray(person, dtype=np.float64)))
     seen: list[dict] = []
+    rejected: list[dict] = []
     status = None
     while time.monotonic() - t0 < timeout_s:
         while not events.queue.empty():
-            event, _ = events.queue.get_nowait()
-            if event.handover_id in ("", reply.handover_id):
-                seen.append(event.model_dump(mode="json"))
+            event, meta = events.queue.get_nowait()
+            try:
+                verifier.verify(event)
+            except SignatureError as exc:
+                rejected.append({"seq": event.seq, "kind": event.kind, "status": event.status, "src": meta.src,
+                                 "code": str(exc.code), "reason": exc.message})
                 if on_event:
-                    on_event(event)
+                    on_event(event, exc)
+                continue
+            if event.handover_id in ("", reply.handover_id):
+                seen.append(event.model_dump(mode="json", exclude={"signature"}))
+                if on_event:
+                    on_event(event, None)
         status = await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=reply.handover_id))
         if status.state in ("succeeded", "aborted"):
             break
@@ -45,7 +72,7 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     else:
         reason = status.reason
     return {"handover_id": reply.handover_id, "state": state, "reason": reason,
-            "duration_s": round(time.monotonic() - t0, 2), "events": seen}
+            "duration_s": round(time.monotonic() - t0, 2), "events": seen, "rejected_events": rejected}
 
 
 def cmd_handover(args: argparse.Namespace) -> int:
@@ -55,16 +82,21 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
     view = None
 
-    def show(event) -> None:
-        if view is not None:
+    def show(event, refused) -> None:
+        if refused is None and view is not None:
             log_event(view, event)
-        if not args.json:
+        if args.json:
+            return
+        if refused is not None:
+            print(f"  [rejected {event.kind} event {event.status!r}: {refused.code}: {refused.message}]", flush=True)
+        else:
             print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
 
     async def run() -> dict:
         async with stack_bus(args.endpoint, args.robot) as bus:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
-                                      timeout_s=args.timeout, on_event=show)
+                                      timeout_s=args.timeout, on_event=show,
+                                      verifier=bridge_verifier(bus, args.bridge_key))
 
     try:
         frame = frame_from_args(args)
@@ -100,6 +132,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="where the person stands, in panda_link0 (m)")
     p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the outcome (default 300)")
     p.add_argument("--json", action="store_true", help="print the outcome and its events as JSON")
+    p.add_argument("--bridge-key", default=os.environ.get("AFT_HANDOVER_BRIDGE_KEY"),
+                   help="the bridge's public key (PEM) its events are verified with (AFT_HANDOVER_BRIDGE_KEY; "
+                        "default: the local stack's)")
     add_view_arguments(p)
     p.add_argument("--endpoint", default=LOCAL_ENDPOINT, help=f"router of a running stack (default {LOCAL_ENDPOINT})")
     p.add_argument("--robot", default="r1", help="robot name in the bus keys (default r1)")

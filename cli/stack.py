@@ -9,6 +9,7 @@ import json
 import logging
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -52,9 +53,18 @@ def _started_at(pid: int) -> float | None:
         return None
 
 
+def stack_keys_dir(endpoint: str) -> Path:
+    """Where the local stack at ``endpoint`` keeps its signing keys (under ``AFT_STATE_DIR``)."""
+    return state_dir() / "keys" / re.sub(r"[^A-Za-z0-9]+", "_", endpoint).strip("_")
+
+
 @dataclass
 class LocalStack:
-    """The router and the five services as child processes on loopback (peers, multicast off)."""
+    """The router and the five services as child processes on loopback (peers, multicast off).
+
+    Each start makes the stack's own signing keys (:func:`stack_keys_dir`, private keys 0600) and
+    hands them to the planner and the bridge, so that on the local default too only the planner can
+    move the arm; keys already given in the environment (a deployment's) are kept."""
 
     endpoint: str = LOCAL_ENDPOINT
     robot: str = "r1"
@@ -66,9 +76,11 @@ class LocalStack:
     def __post_init__(self) -> None:
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
         self.commands: dict[str, list[str]] = {}
+        self.keys_dir = stack_keys_dir(self.endpoint)
+        self.key_env: dict[str, str] = {}
 
     def _spawn(self, name: str, cmd: list[str]) -> None:
-        env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
+        env = {**self.key_env, **os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
         env.setdefault("AFT_LOG_LEVEL", "WARNING")
         self.commands[name] = cmd
         if self.log_dir is not None:
@@ -81,6 +93,10 @@ class LocalStack:
         self.processes[name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=quiet)
 
     def start(self) -> None:
+        from cli.certs import make_signing_keys, signing_env
+
+        make_signing_keys(self.keys_dir)
+        self.key_env = signing_env(self.keys_dir)
         py = sys.executable
         self._spawn("router", [py, "-m", "cli.main", "router", "--listen", self.endpoint])
         time.sleep(0.3)
@@ -136,6 +152,7 @@ class LocalStack:
                 log.warning("%s did not stop in %g s, killing it", name, timeout_s)
                 proc.kill()
                 proc.wait(5)
+        shutil.rmtree(self.keys_dir, ignore_errors=True)
 
 
 async def open_client(endpoint: str | None, robot: str = "r1", *, wait_s: float = 0.0, config: str | None = None):

@@ -6,6 +6,7 @@ import asyncio
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
@@ -28,7 +29,8 @@ from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext, ServiceError
 from shared.service import Service, handles
-from shared.settings import EnvSettings
+from shared.settings import BusSettings, EnvSettings
+from shared.signing import Signer
 from shared.wire.common import JointTrajectory
 from shared.wire.planner import (
     GraspCounts,
@@ -56,6 +58,9 @@ class GraspPlannerSettings(EnvSettings):
     handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION.tolist(),
                                            min_length=3, max_length=3)
     person_axis: list[float] = Field(default_factory=lambda: DEFAULT_PERSON_AXIS.tolist(), min_length=3, max_length=3)
+    #: The planner's private key, PEM, mode 0600 (``AFT_GRASP_SIGNING_KEY``): it signs every trajectory;
+    #: the robot bridge runs only trajectories signed by it.
+    signing_key: Path | None = None
 
 
 def _warm_up() -> None:
@@ -100,6 +105,11 @@ class GraspPlannerService(Service):
     settings_model = GraspPlannerSettings
     scorer: GraspScorer | None = None
 
+    def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:
+        super().__init__(bus_settings, settings)
+        key = self.planner_settings.signing_key
+        self.signer = Signer.from_file(key) if key else None
+
     @property
     def planner_settings(self) -> GraspPlannerSettings:
         assert isinstance(self.settings, GraspPlannerSettings)
@@ -115,7 +125,8 @@ class GraspPlannerService(Service):
         await asyncio.to_thread(_warm_up)
 
     def health_details(self) -> dict[str, str]:
-        return {"scorer": self.scorer.name if self.scorer else "none"}
+        return {"scorer": self.scorer.name if self.scorer else "none",
+                "signing_key": self.signer.key_id if self.signer else "none: trajectories unsigned"}
 
     @staticmethod
     async def _run(fn: Callable[..., R], *args: object, **kwargs: object) -> R:
@@ -164,6 +175,9 @@ class GraspPlannerService(Service):
                                      qd=plan.qd, qdd=plan.qdd,
                                      valid_until_ns=time.time_ns() + int(request.valid_for_s * 1e9),
                                      gripper_width_m=request.gripper_width_m, label=request.label)
+        if self.signer is not None:  # signed as the answer to this request: the bridge runs it only on its plans
+            trajectory = self.signer.signed(trajectory, valid_until_ns=trajectory.valid_until_ns,
+                                            request_id=ctx.meta.id[:64])
         return PlanTrajectoryReply(trajectory=trajectory, waypoint_labels=plan.labels,
                                    waypoint_t_s=plan.waypoint_t_s, waypoint_q=plan.waypoint_q,
                                    timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})

@@ -10,6 +10,7 @@ from services.robot_bridge.drivers.base import ArmDriver, ArmState
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.safety import GateCode, GateConfig, Verdict, authorize, check_trajectory
 from services.robot_bridge.watchdog import ServiceWatch, Watchdog
+from shared.signing import Verifier
 from shared.wire.common import JointTrajectory
 
 
@@ -25,32 +26,40 @@ class MotionConfig:
 
 
 class MotionController:
-    """Submits trajectories to the arm through every check and supervises them while they run."""
+    """Submits trajectories to the arm through every check and supervises them while they run.
+    ``verifier`` holds the planner's public key (without one, no trajectory is accepted)."""
 
     def __init__(self, arm: ArmDriver, robot: str, events: EventLog, watch: ServiceWatch,
-                 config: MotionConfig | None = None) -> None:
+                 config: MotionConfig | None = None, verifier: Verifier | None = None) -> None:
         self.arm = arm
         self.robot = robot
         self.events = events
         self.watch = watch
         self.config = config or MotionConfig()
+        self.verifier = verifier or Verifier()
         self.watchdog = Watchdog(self.config.command_timeout_s)
         self._reported: tuple[str, str] | None = None
         self._label = ""
 
     def submit(self, traj: JointTrajectory, *, key: str, source: str, commander: str) -> Verdict:
-        """Start ``traj`` if ``source`` on ``key`` may command motion, no watched service is gone and the
-        gate passes it; a refusal is reported as a ``safety`` event and nothing moves."""
-        verdict = authorize(key, source, self.robot)
+        """Start ``traj`` if it came on ``key`` signed by the planner and not started before, no watched
+        service is gone and the gate passes it; a refusal is reported as a ``safety`` event and nothing
+        moves. ``source`` (who the envelope says sent it) is only reported."""
+        verdict = authorize(traj, key, self.robot, self.verifier, use=False)
         if verdict.ok and self.watch.gone:
             verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
         if verdict.ok:
-            verdict = check_trajectory(traj, self.arm.state().q, self.config.gate)
+            state = self.arm.state()
+            verdict = check_trajectory(traj, state.q, self.config.gate, qd_now=state.qd,
+                                       interpolation=self.arm.interpolation,
+                                       control_period_s=self.arm.control_period_s)
         if not verdict.ok:
             self.events.emit("safety", f"ignored: {verdict.reason}", node=traj.label or traj.plan_id,
                              status=verdict.code,
                              details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})
             return verdict
+        assert traj.signature is not None
+        self.verifier.use(traj.signature)  # checked unused just above, with no await in between
         self.arm.execute(traj, self.arm.now_s() + self.config.keepalive_s)
         self.watchdog.arm(commander)
         self._reported, self._label = None, traj.label

@@ -31,7 +31,9 @@ from shared.channels import stream
 from shared.messages import ErrorCode
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
+from shared.signing import Signer, Verifier
 from shared.wire.bridge import (
+    BridgeEvent,
     BridgeStatusReply,
     BridgeStatusRequest,
     ExecuteReply,
@@ -64,6 +66,14 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     command_timeout_s: float = 0.5
     keepalive_s: float = 0.25
     max_start_error_rad: float = 0.05
+    #: The grasp planner's public key(s), PEM (comma-separated): motion is taken only when signed by one.
+    planner_key: list[Path] = []
+    #: The bridge's private key, PEM, mode 0600: its events are signed with it (none: unsigned).
+    signing_key: Path | None = None
+    #: How far a signer's clock may run ahead of the bridge's, s.
+    signature_max_skew_s: float = 2.0
+    #: How long a published event's signature stays valid, s.
+    event_valid_for_s: float = 30.0
     # sim driver
     sim_scene: str | None = None
     sim_hand_world: list[float] | None = [0.5, 0.45, 0.45]
@@ -106,8 +116,12 @@ class RobotBridgeService(Service):
         self.drivers = self.make_drivers()
         self.events = EventLog()
         self.watch = ServiceWatch(s.watch_services)
+        self.verifier = Verifier.from_files(s.planner_key, max_skew_s=s.signature_max_skew_s)
+        self.event_signer = Signer.from_file(s.signing_key) if s.signing_key else None
+        if not s.planner_key:
+            log.warning("no planner key (AFT_BRIDGE_PLANNER_KEY): every motion command will be refused")
         self.motion = MotionController(self.drivers.arm, self.bus_settings.robot, self.events, self.watch,
-                                       s.motion_config())
+                                       s.motion_config(), self.verifier)
         self.plan_source: PlanSource | None = None
         self.plan_source_error = ""
         self.runs: dict[str, tuple[HandoverContext, HandoverRun]] = {}
@@ -150,7 +164,9 @@ class RobotBridgeService(Service):
 
     def health_details(self) -> dict[str, str]:
         return {"driver": self.drivers.name, "plan_source": self.plan_source_error or self.settings.plan_source,
-                "outage": ",".join(self.watch.gone), "handover": self.active_id if self.busy else ""}
+                "outage": ",".join(self.watch.gone), "handover": self.active_id if self.busy else "",
+                "planner_keys": ",".join(self.verifier.keys) or "none: motion refused",
+                "events_key": self.event_signer.key_id if self.event_signer else "none: unsigned"}
 
     @property
     def busy(self) -> bool:
@@ -158,13 +174,18 @@ class RobotBridgeService(Service):
 
     # ---- background ---------------------------------------------------------------------------------
 
+    def _signed(self, event: BridgeEvent) -> BridgeEvent:
+        if self.event_signer is None:
+            return event
+        return self.event_signer.signed(event, valid_for_s=self.settings.event_valid_for_s)
+
     async def _publish_events(self) -> None:
         channel = stream("robot-bridge", "events")
         while True:
             event = await self.events.queue.get()
             try:
                 assert self.bus is not None
-                await self.bus.publish(channel, event)
+                await self.bus.publish(channel, self._signed(event))
             except Exception:
                 log.exception("could not publish event %d", event.seq)
 
@@ -172,17 +193,17 @@ class RobotBridgeService(Service):
         assert self.bus is not None
         channel = stream("robot-bridge", "events")
         while not self.events.queue.empty():
-            await self.bus.publish(channel, self.events.queue.get_nowait())
+            await self.bus.publish(channel, self._signed(self.events.queue.get_nowait()))
 
     async def _take_heartbeats(self) -> None:
         assert self.bus is not None
         channel = stream("robot-bridge", "heartbeat")
         key = channel.key(self.bus.robot)
         async for beat, meta in self.bus.subscribe(channel):
-            verdict = authorize(key, meta.src, self.bus.robot)
+            verdict = authorize(beat, key, self.bus.robot, self.verifier)
             if not verdict.ok:
                 self.events.emit("safety", f"heartbeat ignored: {verdict.reason}", status=verdict.code,
-                                 details={**verdict.details, "plan_id": beat.plan_id})
+                                 details={**verdict.details, "plan_id": beat.plan_id, "source": meta.src})
                 continue
             self.motion.feed(f"planner:{beat.plan_id}")
 
@@ -255,8 +276,7 @@ class RobotBridgeService(Service):
     @handles("execute")
     async def execute(self, request: ExecuteRequest, ctx: RequestContext) -> ExecuteReply:
         traj = request.trajectory
-        assert self.bus is not None
-        if self.busy and authorize(ctx.key, ctx.meta.src, self.bus.robot).ok:
+        if self.busy and authorize(traj, ctx.key, self.bus_settings.robot, self.verifier, use=False).ok:
             raise ServiceError(ErrorCode.FAILED_PRECONDITION, f"handover {self.active_id} commands the arm",
                                details={"handover_id": self.active_id})
         # authority, outage and gate; a refusal is reported as a safety event

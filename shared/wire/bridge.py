@@ -9,6 +9,7 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
+from shared.signing import Signature
 from shared.wire.common import Frame, JointTrajectory, Transform
 
 #: A point in the world (robot base) frame, (3,) float64 metres.
@@ -81,9 +82,11 @@ class ExecuteReply(WireModel):
 
 
 class MotionHeartbeat(WireModel):
-    """Sent by the commander of an executing trajectory; motion stops when heartbeats go stale."""
+    """Sent by the commander of an executing trajectory; motion stops when heartbeats go stale.
+    Counts only with the planner's ``signature`` (:mod:`shared.signing`), each one used once."""
 
     plan_id: str
+    signature: Signature | None = None
 
 
 class BridgeEvent(WireModel):
@@ -91,7 +94,8 @@ class BridgeEvent(WireModel):
 
     ``kind``: ``node`` (a tree node changed ``status``), ``handover`` (accepted / finished),
     ``motion`` (started / finished / stopped), ``safety`` (refused by the gate or the authority,
-    watchdog stop), ``outage`` (a watched service left or returned).
+    watchdog stop), ``outage`` (a watched service left or returned). ``signature``: the bridge's
+    (:mod:`shared.signing`), so that a client can tell its events from forged ones.
     """
 
     seq: int = Field(ge=0)
@@ -102,6 +106,7 @@ class BridgeEvent(WireModel):
     status: str = ""
     message: str = ""
     details: dict[str, str] = {}
+    signature: Signature | None = None
 
 
 class PlanRequest(WireModel):

@@ -8,6 +8,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from shared.messages import Array, WireModel
+from shared.signing import Signature
 
 #: A rigid transform, (4, 4) float64, finite.
 Transform = Annotated[np.ndarray, Array("float64", (4, 4))]
@@ -49,6 +50,7 @@ class JointTrajectory(WireModel):
     ``t_s`` (N,) float64 from 0, strictly increasing; ``q``/``qd``/``qdd`` (N, J) float64 in rad,
     rad/s, rad/s^2 for ``joint_names`` (J). ``valid_until_ns`` (unix ns): the robot bridge refuses
     it afterwards. ``gripper_width_m`` is the opening to command at the end (``None`` = leave as is).
+    ``signature``: the planner's (:mod:`shared.signing`); the bridge runs nothing unsigned.
     """
 
     plan_id: str
@@ -60,6 +62,7 @@ class JointTrajectory(WireModel):
     valid_until_ns: int
     gripper_width_m: float | None = Field(default=None, ge=0.0, le=0.2)
     label: str = ""
+    signature: Signature | None = None
 
 
 class Frame(WireModel):

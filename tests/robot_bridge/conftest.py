@@ -15,7 +15,7 @@ from services.robot_bridge.motion import MotionConfig, MotionController
 from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun, PlanSource, TreeConfig
 from services.robot_bridge.watchdog import ServiceWatch
 from shared.wire.common import Frame
-from tests.robot_bridge.scripted import HAND_WORLD
+from tests.robot_bridge.scripted import HAND_WORLD, planner_verifier
 
 #: Short timeouts so that failure paths finish quickly.
 FAST_TREE = TreeConfig(tick_period_s=0.01, plan_backoff_s=0.01, hand_timeout_s=1.5, hand_attempts=2,
@@ -61,7 +61,8 @@ async def bench_factory() -> AsyncIterator[Callable[..., Bench]]:
         events = EventLog()
         service_watch = ServiceWatch(watch)
         # a generous keepalive: a loaded test machine must not stop the arm by loop lag alone
-        controller = MotionController(drivers.arm, "r1", events, service_watch, motion or MotionConfig(keepalive_s=1.0))
+        controller = MotionController(drivers.arm, "r1", events, service_watch, motion or MotionConfig(keepalive_s=1.0),
+                                      planner_verifier())
         tasks.append(asyncio.create_task(controller.supervise()))
         return Bench(drivers, events, service_watch, controller)
 

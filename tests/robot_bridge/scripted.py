@@ -1,18 +1,42 @@
 """A scripted plan source for the bridge's tests: minimum-jerk trajectories between fixed
-configurations, failures on demand. It stands where the pipeline client stands in production."""
+configurations, signed with a test planner key, failures on demand. It stands where the pipeline
+client stands in production."""
 
 from __future__ import annotations
 
+import atexit
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
 from services.robot_bridge.tree import PlanFailed
-from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
+from shared.signing import Signer, Verifier, write_keypair
+from shared.wire.bridge import HandoverMotion, HandoverPlan, MotionHeartbeat, PlannedMotion, PlanRequest
 from shared.wire.common import JointTrajectory
+
+#: This test session's key pairs of the planner and the bridge (files as a deployment has them).
+KEYS_DIR = Path(tempfile.mkdtemp(prefix="aft-test-keys-"))
+atexit.register(shutil.rmtree, KEYS_DIR, True)
+PLANNER_SIGNING_KEY, PLANNER_PUBLIC_KEY = write_keypair(KEYS_DIR, "planner-ed25519")
+BRIDGE_SIGNING_KEY, BRIDGE_PUBLIC_KEY = write_keypair(KEYS_DIR, "bridge-ed25519")
+PLANNER_SIGNER = Signer.from_file(PLANNER_SIGNING_KEY)
+
+
+def planner_verifier() -> Verifier:
+    """What the bridge verifies motion with: the test planner's public key, a fresh replay memory."""
+    return Verifier.from_files([PLANNER_PUBLIC_KEY])
+
+
+def heartbeat(plan_id: str, signer: Signer | None = PLANNER_SIGNER) -> MotionHeartbeat:
+    """A heartbeat of ``plan_id`` signed by ``signer`` (default the planner's), valid for 1 s."""
+    beat = MotionHeartbeat(plan_id=plan_id)
+    return beat if signer is None else signer.signed(beat, valid_for_s=1.0)
 
 PLANNER_SOURCE = "grasp-planner/test"
 PLANNER_KEY = "aft/r1/grasp-planner/rpc/plan_trajectory"
@@ -27,8 +51,9 @@ HAND_WORLD = panda_tcp_pose(Q_PRESENT)[:3, 3] + np.array([0.0, 0.1, 0.0])
 
 
 def min_jerk(q0: np.ndarray, q1: np.ndarray, duration_s: float = 0.2, n: int = 21, *, plan_id: str = "p",
-             label: str = "", valid_for_s: float = 30.0) -> JointTrajectory:
-    """A rest-to-rest minimum-jerk trajectory, slowed down as needed to stay within the Panda limits."""
+             label: str = "", valid_for_s: float = 30.0, signer: Signer | None = PLANNER_SIGNER) -> JointTrajectory:
+    """A rest-to-rest minimum-jerk trajectory, slowed down as needed to stay within the Panda limits,
+    signed by ``signer`` (default the test planner; ``None``: unsigned)."""
     dq = np.asarray(q1, dtype=np.float64) - np.asarray(q0, dtype=np.float64)
     a = np.abs(dq)
     duration_s = max(duration_s, float((1.875 * a / PANDA_LIMITS.qd_max).max()) * 1.05,
@@ -38,9 +63,10 @@ def min_jerk(q0: np.ndarray, q1: np.ndarray, duration_s: float = 0.2, n: int = 2
     pos = 10 * s**3 - 15 * s**4 + 6 * s**5
     vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s
     acc = (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2
-    return JointTrajectory(plan_id=plan_id, joint_names=list(PANDA_JOINT_NAMES), t_s=t,
+    traj = JointTrajectory(plan_id=plan_id, joint_names=list(PANDA_JOINT_NAMES), t_s=t,
                            q=q0 + pos[:, None] * dq, qd=vel[:, None] * dq, qdd=acc[:, None] * dq,
                            valid_until_ns=time.time_ns() + int(valid_for_s * 1e9), label=label)
+    return traj if signer is None else signer.signed(traj, valid_until_ns=traj.valid_until_ns)
 
 
 @dataclass
@@ -56,6 +82,7 @@ class ScriptedPlanSource:
     source: str = PLANNER_SOURCE
     key: str = PLANNER_KEY
     duration_s: float = 0.2
+    signer: Signer | None = PLANNER_SIGNER
     plan_calls: int = 0
     handover_calls: int = 0
     motion_calls: int = 0
@@ -67,24 +94,28 @@ class ScriptedPlanSource:
         if self.always_fail or self.plan_calls <= self.fail_plans:
             raise PlanFailed("UNAVAILABLE", f"scripted failure {self.plan_calls}", retryable=self.retryable)
         pid = f"plan-{self.plan_calls}"
-        d, v = self.duration_s, self.valid_for_s
+        d, v, signer = self.duration_s, self.valid_for_s, self.signer
+
+        def leg(q0: np.ndarray, q1: np.ndarray, label: str) -> JointTrajectory:
+            return min_jerk(q0, q1, d, plan_id=pid, label=label, valid_for_s=v, signer=signer)
+
         return HandoverPlan(
             plan_id=pid, T_world_grasp=panda_tcp_pose(Q_GRASP), width_m=0.03,
             T_world_handover=panda_tcp_pose(Q_PERSON),
-            approach=min_jerk(request.q_start, Q_PREGRASP, d, plan_id=pid, label="approach", valid_for_s=v),
-            grasp=min_jerk(Q_PREGRASP, Q_GRASP, d, plan_id=pid, label="grasp", valid_for_s=v),
-            lift=min_jerk(Q_GRASP, Q_LIFT, d, plan_id=pid, label="lift", valid_for_s=v),
-            to_person=min_jerk(Q_LIFT, Q_PERSON, d, plan_id=pid, label="to_person", valid_for_s=v),
+            approach=leg(request.q_start, Q_PREGRASP, "approach"), grasp=leg(Q_PREGRASP, Q_GRASP, "grasp"),
+            lift=leg(Q_GRASP, Q_LIFT, "lift"), to_person=leg(Q_LIFT, Q_PERSON, "to_person"),
             source=self.source, key=self.key)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         self.handover_calls += 1
         d = self.duration_s
-        return HandoverMotion(present=min_jerk(q_start, Q_PRESENT, d, plan_id=plan.plan_id, label="present"),
-                              retreat=min_jerk(Q_PRESENT, Q_PERSON, d, plan_id=plan.plan_id, label="retreat"),
+        return HandoverMotion(present=min_jerk(q_start, Q_PRESENT, d, plan_id=plan.plan_id, label="present",
+                                              signer=self.signer),
+                              retreat=min_jerk(Q_PRESENT, Q_PERSON, d, plan_id=plan.plan_id, label="retreat",
+                                              signer=self.signer),
                               T_world_handover=panda_tcp_pose(Q_PRESENT), source=self.source, key=self.key)
 
     async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
         self.motion_calls += 1
         return PlannedMotion(trajectory=min_jerk(q_start, q_goal, self.duration_s, plan_id=f"rest-{self.motion_calls}",
-                                                 label=label), source=self.source, key=self.key)
+                                                 label=label, signer=self.signer), source=self.source, key=self.key)

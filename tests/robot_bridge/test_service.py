@@ -1,5 +1,6 @@
-"""The bridge service over a real zenoh router: handover command -> tree in sim -> events; the motion
-key refuses senders other than the planner; stale commands and offboard outages stop motion."""
+"""The bridge service over a real zenoh router: handover command -> tree in sim -> signed events; the
+motion key refuses what the planner's key did not sign, and paths outside the limits; stale commands
+and offboard outages stop motion."""
 
 from __future__ import annotations
 
@@ -11,17 +12,30 @@ from collections.abc import AsyncIterator
 import numpy as np
 import pytest
 
+from services.robot_bridge.safety import LIMIT_CODES
 from services.robot_bridge.service import BridgeSettings, RobotBridgeService
 from services.robot_bridge.tree import PlanSource
 from shared.bus import Bus, RemoteError, Subscription
 from shared.channels import health, rpc, stream
 from shared.messages import ErrorCode
 from shared.scene import load_scene
+from shared.signing import Signer, Verifier
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.common import HealthRequest
 from tests.helpers import REPO, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.robot_bridge.conftest import tiny_frame
-from tests.robot_bridge.scripted import HAND_WORLD, Q_PERSON, ScriptedPlanSource, min_jerk
+from tests.robot_bridge.scripted import (
+    BRIDGE_PUBLIC_KEY,
+    BRIDGE_SIGNING_KEY,
+    HAND_WORLD,
+    PLANNER_PUBLIC_KEY,
+    PLANNER_SIGNER,
+    Q_PERSON,
+    ScriptedPlanSource,
+    heartbeat,
+    min_jerk,
+)
+from tests.robot_bridge.test_safety import between_samples
 
 
 class ScriptedBridge(RobotBridgeService):
@@ -36,7 +50,8 @@ class ScriptedBridge(RobotBridgeService):
 def settings(**kw: object) -> BridgeSettings:
     fast = {"sim_hand_world": HAND_WORLD.tolist(), "sim_appear_after_s": 0.1, "sim_pull_after_s": 0.1,
             "sim_gripper_speed_m_s": 0.5, "tick_period_s": 0.01, "plan_backoff_s": 0.01,
-            "watch_services": ["grasp-planner"], "keepalive_s": 1.0}
+            "watch_services": ["grasp-planner"], "keepalive_s": 1.0,
+            "planner_key": [PLANNER_PUBLIC_KEY], "signing_key": BRIDGE_SIGNING_KEY}
     return BridgeSettings(**{**fast, **kw})
 
 
@@ -80,6 +95,8 @@ async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(ro
         first = await wait_event(events, kind="handover", status="accepted")
         done = await wait_event(events, kind="handover", handover_id=reply.handover_id, status="succeeded")
         assert first.handover_id == reply.handover_id and done.seq > first.seq
+        events_key = Verifier.from_files([BRIDGE_PUBLIC_KEY])
+        assert events_key.verify(first).key_id == events_key.verify(done).key_id  # signed by the bridge
         final = await status(cli, reply.handover_id)
         assert (final.state, final.holding, final.motion) == ("succeeded", False, "finished")
         assert np.allclose(final.q, Q_PERSON)
@@ -114,15 +131,52 @@ async def test_an_aborted_handover_is_reported_and_a_held_object_blocks_the_next
         assert refused.value.code == ErrorCode.FAILED_PRECONDITION and "holds" in refused.value.message
 
 
-async def test_motion_from_anyone_but_the_planner_is_ignored_and_reported(router_endpoint: str) -> None:
-    async with bridge(router_endpoint) as (_, cli, events):
-        traj = min_jerk((await status(cli)).q, Q_PERSON, 0.5, plan_id="intruder")
-        with pytest.raises(RemoteError) as refused:
-            await cli.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
-        assert refused.value.code == ErrorCode.PERMISSION_DENIED
-        event = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
-        assert event.details["source"] == cli.src
+async def test_motion_not_signed_by_the_planner_is_ignored_and_reported(router_endpoint: str) -> None:
+    async with bridge(router_endpoint) as (_, cli, events), \
+            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as impostor:
+        q0 = (await status(cli)).q
+        answer = PLANNER_SIGNER.signed(min_jerk(q0, Q_PERSON, 0.5, signer=None), valid_for_s=30, request_id="r1")
+        forged = {"SIGNATURE_MISSING": min_jerk(q0, Q_PERSON, 0.5, signer=None),
+                  "SIGNATURE_UNKNOWN_KEY": min_jerk(q0, Q_PERSON, 0.5, signer=Signer.generate()),
+                  "SIGNATURE_INVALID": min_jerk(q0, Q_PERSON, 0.5).model_copy(update={"label": "altered"}),
+                  "SIGNATURE_NOT_A_COMMAND": answer}  # planned for somebody's request, passed off as a command
+        for signature_code, traj in forged.items():  # the impostor calls itself grasp-planner: it counts for nothing
+            with pytest.raises(RemoteError) as refused:
+                await impostor.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
+            assert refused.value.code == ErrorCode.PERMISSION_DENIED
+            assert refused.value.details["signature"] == signature_code
+            event = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
+            assert event.details["source"] == impostor.src and event.details["signature"] == signature_code
         assert (await status(cli)).motion == "idle"
+        # what the planner's key signed moves the arm, whoever forwards it, once
+        signed = min_jerk(q0, Q_PERSON, 0.5, plan_id="p1")
+        assert (await cli.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=signed))).accepted
+        await wait_event(events, kind="motion", status="started")
+        with pytest.raises(RemoteError) as replayed:
+            await impostor.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=signed))
+        assert replayed.value.details["signature"] == "SIGNATURE_REPLAYED"
+        beat = heartbeat("p1")
+        for _ in range(2):  # a captured heartbeat sent again keeps nothing alive
+            await impostor.publish(stream("robot-bridge", "heartbeat"), beat)
+            await asyncio.sleep(0.1)  # a latest-only stream: one at a time
+        ignored = await wait_event(events, kind="safety", status="NOT_THE_PLANNER", node="")  # not execute's
+        assert ignored.details["signature"] == "SIGNATURE_REPLAYED" and "heartbeat ignored" in ignored.message
+
+
+@pytest.mark.parametrize("name", list(between_samples()))
+async def test_paths_outside_the_limits_between_samples_are_refused_and_nothing_moves(
+        router_endpoint: str, name: str) -> None:
+    async with bridge(router_endpoint) as (_, cli, events), \
+            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner:
+        before = await status(cli)
+        with pytest.raises(RemoteError) as refused:
+            await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=between_samples()[name]))
+        assert refused.value.code in LIMIT_CODES, refused.value
+        event = await wait_event(events, kind="safety")
+        assert event.status == refused.value.code
+        await asyncio.sleep(0.2)
+        after = await status(cli)
+        assert after.motion == "idle" and np.array_equal(after.q, before.q)
 
 
 async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str) -> None:
@@ -133,7 +187,7 @@ async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str)
         reply = await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
         assert reply.accepted and reply.plan_id == "p1"
         await wait_event(events, kind="motion", status="started")
-        await cli.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p1"))  # not the planner's
+        await cli.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p1"))  # unsigned
         ignored = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
         assert ignored.details["plan_id"] == "p1" and "heartbeat ignored" in ignored.message
         stop = await wait_event(events, kind="safety", status="stopped")  # no heartbeat of the planner came
@@ -145,7 +199,7 @@ async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str)
 
         async def beat() -> None:
             while True:
-                await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p2"))
+                await planner.publish(stream("robot-bridge", "heartbeat"), heartbeat("p2"))
                 await asyncio.sleep(0.05)
 
         beating = asyncio.create_task(beat())
@@ -173,7 +227,7 @@ async def test_an_offboard_outage_stops_motion_and_the_bridge_resumes_when_it_re
 
             async def beat() -> None:
                 while True:
-                    await planner.publish(stream("robot-bridge", "heartbeat"), MotionHeartbeat(plan_id="p1"))
+                    await planner.publish(stream("robot-bridge", "heartbeat"), heartbeat("p1"))
                     await asyncio.sleep(0.05)
 
             beating = asyncio.create_task(beat())

@@ -13,8 +13,8 @@ from services.robot_bridge.drivers.sim import (
     SimArm,
     SimGripper,
     panda_tcp_pose,
-    sample_trajectory,
 )
+from services.robot_bridge.interpolation import cubic_hermite
 from shared.scene import SceneError
 from tests.robot_bridge.scripted import Q_PERSON, min_jerk
 
@@ -53,16 +53,26 @@ def test_fk_matches_the_panda_urdf() -> None:
         assert np.allclose(panda_tcp_pose(q), data.oMf[tcp].homogeneous, atol=1e-6)
 
 
-def test_hermite_sampling_reproduces_the_samples_and_a_cubic() -> None:
-    t = np.array([0.0, 1.0, 2.0])
+def test_the_interpolation_reproduces_the_samples_and_a_cubic() -> None:
+    t = np.array([0.0, 1.0, 2.5])
     f = lambda x: x**3 - 2 * x  # noqa: E731  (a cubic is reproduced exactly)
     df = lambda x: 3 * x**2 - 2  # noqa: E731
-    q, qd = f(t)[:, None], df(t)[:, None]
-    for x in (0.0, 0.3, 1.0, 1.7, 2.0):
-        pos, vel = sample_trajectory(t, q, qd, x)
-        assert pos[0] == pytest.approx(f(x)) and (x == 2.0 or vel[0] == pytest.approx(df(x)))
-    pos, vel = sample_trajectory(t, q, qd, 5.0)
-    assert pos[0] == pytest.approx(f(2.0)) and vel[0] == 0.0
+    ddf = lambda x: 6 * x  # noqa: E731
+    q, qd = np.stack([f(t), -f(t)], 1), np.stack([df(t), -df(t)], 1)
+    x = np.array([0.0, 0.3, 1.0, 1.7, 2.5])
+    pos, vel, acc = cubic_hermite(t, q, qd, x)
+    assert pos.shape == vel.shape == acc.shape == (5, 2)
+    assert np.allclose(pos[:, 0], f(x)) and np.allclose(vel[:, 0], df(x)) and np.allclose(acc[:, 0], ddf(x))
+    assert np.allclose(pos[:, 1], -f(x))
+    pos, _, _ = cubic_hermite(t, q, qd, np.array([-1.0, 5.0]))  # clamped to the ends
+    assert np.allclose(pos[:, 0], [f(0.0), f(2.5)])
+
+
+def test_the_interpolation_is_the_issue_s_overshoot() -> None:
+    # issue 16: equal ends, qd +2.1 then -2.1 over 8 s: the path peaks h qd / 4 = 4.2 rad past the samples
+    t, q = np.array([0.0, 8.0]), np.zeros((2, 1))
+    pos, _, _ = cubic_hermite(t, q, np.array([[2.1], [-2.1]]), np.linspace(0, 8, 801))
+    assert pos.max() == pytest.approx(4.2)
 
 
 def test_the_arm_follows_the_trajectory_in_time_and_stops_at_its_deadline() -> None:
@@ -80,7 +90,7 @@ def test_the_arm_follows_the_trajectory_in_time_and_stops_at_its_deadline() -> N
     clock.t = 25.0
     state = arm.state()
     assert state.motion == "stopped" and state.stop_reason == "keepalive deadline passed"
-    assert np.allclose(state.q, sample_trajectory(back.t_s, back.q, back.qd, 0.3)[0])  # where the deadline hit
+    assert np.allclose(state.q, cubic_hermite(back.t_s, back.q, back.qd, np.array([0.3]))[0][0])  # at the deadline
 
 
 def test_the_gripper_moves_at_its_speed_and_can_be_scripted_to_miss() -> None:

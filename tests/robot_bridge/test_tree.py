@@ -6,9 +6,11 @@ import asyncio
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.tree import HandoverRun
+from shared.signing import Signer
 from tests.robot_bridge.conftest import FAST_TREE, Bench
 from tests.robot_bridge.scripted import Q_PERSON, ScriptedPlanSource
 
@@ -85,13 +87,17 @@ async def test_hand_detection_times_out_and_the_robot_stops_holding_the_object(b
     assert state.motion != "moving" and np.allclose(state.q, Q_PERSON)
 
 
-async def test_trajectories_not_from_the_planner_are_ignored_and_reported(bench: Bench) -> None:
-    source = ScriptedPlanSource(source="cli/intruder")
+@pytest.mark.parametrize(("signer", "signature_code"), [(Signer.generate(), "SIGNATURE_UNKNOWN_KEY"),
+                                                        (None, "SIGNATURE_MISSING")], ids=["other key", "unsigned"])
+async def test_trajectories_not_signed_by_the_planner_are_ignored_and_reported(
+        bench: Bench, signer: Signer | None, signature_code: str) -> None:
+    source = ScriptedPlanSource(signer=signer)  # says it is the planner (source, key): only the signature counts
     ctx = await bench.run(source)
     assert ctx.outcome == "aborted"
     assert "NOT_THE_PLANNER" in ctx.reason
     refusals = bench.events_of("safety", status="NOT_THE_PLANNER")
-    assert refusals and refusals[0].details["source"] == "cli/intruder"
+    assert refusals and refusals[0].details["signature"] == signature_code
+    assert refusals[0].details["source"] == source.source
     assert bench.drivers.arm.state().motion == "idle"
     assert np.allclose(bench.drivers.arm.state().q, PANDA_READY_Q)
 

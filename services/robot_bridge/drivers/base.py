@@ -8,8 +8,10 @@ executor and only exchanges state with these methods under a lock).
 Arm (:class:`ArmDriver`)
     ``execute(traj, hold_until_s)`` starts following a time-parameterised joint trajectory now,
     replacing any motion in progress; the trajectory has already passed the safety gate. The driver
-    interpolates it at its own control rate (libfranka: 1 kHz joint position or velocity callback;
-    ROS 2: a ``FollowJointTrajectory`` goal to ``joint_trajectory_controller``).
+    interpolates it with ``interpolation`` (:mod:`..interpolation`) every ``control_period_s``
+    (libfranka: 1 kHz joint position or velocity callback; ROS 2: a ``FollowJointTrajectory`` goal to
+    ``joint_trajectory_controller``): the gate checks exactly that path, so a driver that follows a
+    trajectory any other way must name its own interpolation here.
     ``keepalive(hold_until_s)`` moves the deadline: past ``hold_until_s`` (driver clock) the driver
     stops **by itself**, so a stalled bridge stops the robot (libfranka: stop commanding and let the
     motion finish at zero velocity; ROS 2: cancel the goal / ``cmd_timeout``).
@@ -35,6 +37,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from services.robot_bridge.interpolation import Interpolation
 from shared.wire.common import Frame, JointTrajectory
 
 MotionStatus = Literal["idle", "moving", "finished", "stopped"]
@@ -66,6 +69,8 @@ class ArmDriver(Protocol):
     """A position-controlled arm following time-parameterised joint trajectories."""
 
     joint_names: tuple[str, ...]
+    control_period_s: float
+    interpolation: Interpolation
 
     def now_s(self) -> float:
         """The driver's monotonic clock, s."""

@@ -1,7 +1,8 @@
 """The ``sim`` driver set: a kinematic Panda-like 7-DoF arm, a gripper, a camera serving scene files,
 and a scripted person. Deterministic, real time, numpy only.
 
-The arm follows a trajectory exactly (cubic Hermite through its samples of ``q`` and ``qd``) and stops
+The arm follows a trajectory exactly (:func:`~services.robot_bridge.interpolation.cubic_hermite`
+through its samples of ``q`` and ``qd``, the interpolation the safety gate checks) and stops
 dead where it is told to or where its keepalive deadline passes; the gripper moves at a fixed speed;
 the person shows a hand some seconds after the robot starts looking, and pulls once the robot has
 held still within reach of it.
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
+from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.safety import PANDA_JOINT_NAMES
 from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
@@ -47,22 +49,10 @@ def panda_tcp_pose(q: np.ndarray) -> np.ndarray:
     return T
 
 
-def sample_trajectory(t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Cubic Hermite interpolation of a trajectory: ``t_s`` (N,), ``q``/``qd`` (N, J) -> ``q``, ``qd`` (J,)
-    at time ``t`` (clamped to ``[t_s[0], t_s[-1]]``; zero velocity outside)."""
-    if t <= t_s[0]:
-        return q[0].copy(), np.zeros(q.shape[1]) if t < t_s[0] else qd[0].copy()
-    if t >= t_s[-1]:
-        return q[-1].copy(), np.zeros(q.shape[1])
-    i = int(np.searchsorted(t_s, t, side="right")) - 1
-    h = t_s[i + 1] - t_s[i]
-    s = (t - t_s[i]) / h
-    s2, s3 = s * s, s * s * s
-    pos = ((2 * s3 - 3 * s2 + 1) * q[i] + (s3 - 2 * s2 + s) * h * qd[i]
-           + (-2 * s3 + 3 * s2) * q[i + 1] + (s3 - s2) * h * qd[i + 1])
-    vel = ((6 * s2 - 6 * s) * (q[i] - q[i + 1]) / h + (3 * s2 - 4 * s + 1) * qd[i]
-           + (3 * s2 - 2 * s) * qd[i + 1])
-    return pos, vel
+def _follow(traj: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the arm is, and how fast it moves, ``t`` s into ``traj``: (J,) rad and rad/s."""
+    pos, vel, _ = cubic_hermite(traj.t_s, traj.q, traj.qd, np.array([t]))
+    return pos[0], vel[0]
 
 
 Clock = Callable[[], float]
@@ -80,6 +70,9 @@ class SimArm:
     when its keepalive deadline passes."""
 
     joint_names = PANDA_JOINT_NAMES
+    #: The sim evaluates the path at any time; the gate checks it at libfranka's 1 kHz.
+    control_period_s = 1e-3
+    interpolation = staticmethod(cubic_hermite)
 
     def __init__(self, q0: np.ndarray | None = None, clock: Clock = time.monotonic) -> None:
         self._clock = clock
@@ -113,7 +106,7 @@ class SimArm:
             return ArmState(now, self._q.copy(), np.zeros(len(self._q)), last.motion if last else "idle",
                             last.plan_id if last else "", last.stop_reason if last else "")
         m = self._motion
-        q, qd = sample_trajectory(m.traj.t_s, m.traj.q, m.traj.qd, now - m.t0_s)
+        q, qd = _follow(m.traj, now - m.t0_s)
         return ArmState(now, q, qd, "moving", m.traj.plan_id)
 
     def _settle(self, now: float) -> None:
@@ -132,7 +125,7 @@ class SimArm:
     def _freeze(self, t: float, reason: str) -> None:
         m = self._motion
         assert m is not None
-        self._q, _ = sample_trajectory(m.traj.t_s, m.traj.q, m.traj.qd, t - m.t0_s)
+        self._q, _ = _follow(m.traj, t - m.t0_s)
         self._status = ArmState(t, self._q.copy(), np.zeros(len(self._q)), "stopped", m.traj.plan_id, reason)
         self._motion = None
 
