@@ -62,6 +62,9 @@ services:
       AFT_ZENOH_CONFIG: /app/deploy/onboard-tls.json5
       AFT_CONNECT: tls/router:7447
       AFT_BRIDGE_DRIVER: ${AFT_BRIDGE_DRIVER:-sim}
+      # motion only when signed by the planner's key; events signed with the bridge's own
+      AFT_BRIDGE_PLANNER_KEY: /etc/aft-handover/certs/planner-ed25519.pub
+      AFT_BRIDGE_SIGNING_KEY: /etc/aft-handover/certs/bridge-ed25519.key
     healthcheck:
       <<: *health
       test: ["CMD", "aft-handover", "health", "robot-bridge"]
@@ -116,6 +119,7 @@ services:
       AFT_ROBOT: ${AFT_ROBOT:-r1}
       AFT_ZENOH_CONFIG: /app/deploy/planner-tls.json5
       AFT_CONNECT: tls/router:7447
+      AFT_GRASP_SIGNING_KEY: /etc/aft-handover/certs/planner-ed25519.key
     healthcheck:
       <<: *health
       test: ["CMD", "aft-handover", "health", "grasp-planner"]

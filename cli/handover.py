@@ -11,6 +11,9 @@ import time
 
 import numpy as np
 
+#: How long the bridge's signed outcome event may trail its ``status`` reply, s.
+CONFIRM_TIMEOUT_S = 3.0
+
 
 def bridge_verifier(bus, key: str | None = None):
     """A verifier of the bridge's events: the public key ``key`` (a PEM file), else that of the local
@@ -29,8 +32,10 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
 
     Events count only when signed by the bridge (``verifier``, default :func:`bridge_verifier`); the
-    others are listed in ``rejected_events`` with the reason. Returns ``{"state", "reason",
-    "handover_id", "events": [...], "rejected_events": [...], "duration_s"}``.
+    others are listed in ``rejected_events`` with the reason. The outcome the bridge's ``status``
+    reports must be confirmed by its signed ``handover`` event, else the state is ``unconfirmed``.
+    Returns ``{"state", "reason", "handover_id", "events": [...], "rejected_events": [...],
+    "duration_s"}``.
     """
     from shared.channels import rpc, stream
     from shared.signing import SignatureError
@@ -46,8 +51,8 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
         person_position_world=None if person is None else np.asarray(person, dtype=np.float64)))
     seen: list[dict] = []
     rejected: list[dict] = []
-    status = None
-    while time.monotonic() - t0 < timeout_s:
+
+    def drain() -> None:
         while not events.queue.empty():
             event, meta = events.queue.get_nowait()
             try:
@@ -62,6 +67,14 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
                 seen.append(event.model_dump(mode="json", exclude={"signature"}))
                 if on_event:
                     on_event(event, None)
+
+    def confirmed(state: str) -> bool:  # the bridge's own signed word on the outcome
+        return any(e["kind"] == "handover" and e["status"] == state and e["handover_id"] == reply.handover_id
+                   for e in seen)
+
+    status = None
+    while time.monotonic() - t0 < timeout_s:
+        drain()
         status = await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=reply.handover_id))
         if status.state in ("succeeded", "aborted"):
             break
@@ -71,6 +84,13 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
         state, reason = "timeout", f"no outcome after {timeout_s:g} s"
     else:
         reason = status.reason
+        deadline = time.monotonic() + CONFIRM_TIMEOUT_S
+        while not confirmed(state) and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+            drain()
+        if not confirmed(state):
+            state, reason = "unconfirmed", (f"the bridge reported {state!r} but no event signed by it says so "
+                                            f"within {CONFIRM_TIMEOUT_S:g} s")
     return {"handover_id": reply.handover_id, "state": state, "reason": reason,
             "duration_s": round(time.monotonic() - t0, 2), "events": seen, "rejected_events": rejected}
 

@@ -68,7 +68,8 @@ class BridgeStatusReply(WireModel):
 
 
 class ExecuteRequest(WireModel):
-    """A trajectory to execute now. Only the grasp planner may send it (see the bridge's safety)."""
+    """A trajectory to execute now: it runs only if the grasp planner's key signed it as a command
+    (see the bridge's safety), whoever sends it."""
 
     trajectory: JointTrajectory
 

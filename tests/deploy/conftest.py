@@ -4,19 +4,21 @@ from pathlib import Path
 
 import pytest
 
-from cli.certs import CertError, make_dev_pki, openssl_path
+from cli.certs import CertError, make_dev_pki, make_signing_keys, openssl_path
 from tests.deploy.split import render_configs
 
 
 @pytest.fixture(scope="session")
 def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A development CA and the role certificates of ``aft-handover certs`` (needs openssl)."""
+    """A development CA, the role certificates and the signing keys of ``aft-handover certs`` (needs
+    openssl)."""
     try:
         openssl_path()
     except CertError as exc:
         pytest.skip(str(exc))
     out = tmp_path_factory.mktemp("certs")
     make_dev_pki(out)
+    make_signing_keys(out)
     return out
 
 

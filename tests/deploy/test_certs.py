@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from cli.certs import LEAVES, describe, leaf_extensions, openssl_path, san_entry
+from cli.certs import LEAVES, SIGNING_KEYS, describe, leaf_extensions, openssl_path, san_entry
 from tests.helpers import REPO
 
 
@@ -48,10 +48,27 @@ def test_the_command_writes_the_pki_and_refuses_to_replace_a_ca(tmp_path):
     first = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert first.returncode == 0, first.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        ["ca.pem", "ca.key", *(f"{leaf.name}{ext}" for leaf in LEAVES for ext in (".pem", ".key"))])
+        ["ca.pem", "ca.key", *(f"{leaf.name}{ext}" for leaf in LEAVES for ext in (".pem", ".key")),
+         *(f"{stem}{ext}" for stem in SIGNING_KEYS for ext in (".key", ".pub"))])
+    assert all((tmp_path / f"{stem}.key").stat().st_mode & 0o077 == 0 for stem in SIGNING_KEYS)
     router = describe(tmp_path / "router.pem")
     assert "IP Address:10.0.0.5" in router and "DNS:offboard.lab" in router
     ca_before = (tmp_path / "ca.pem").read_bytes()
     again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert again.returncode == 1 and "--force" in again.stderr
     assert (tmp_path / "ca.pem").read_bytes() == ca_before
+
+
+def test_the_signing_keys_go_each_to_its_process(tmp_path):
+    from cli.certs import make_signing_keys, signing_env
+    from shared.signing import Signer, Verifier
+    from shared.wire.bridge import MotionHeartbeat
+
+    make_signing_keys(tmp_path)
+    env = signing_env(tmp_path)
+    planner = Signer.from_file(env["AFT_GRASP_SIGNING_KEY"])
+    bridge = Signer.from_file(env["AFT_BRIDGE_SIGNING_KEY"])
+    beat = MotionHeartbeat(plan_id="p")
+    assert Verifier.from_files([env["AFT_BRIDGE_PLANNER_KEY"]]).verify(planner.signed(beat, valid_for_s=1))
+    assert Verifier.from_files([env["AFT_HANDOVER_BRIDGE_KEY"]]).verify(bridge.signed(beat, valid_for_s=1))
+    assert planner.key_id != bridge.key_id

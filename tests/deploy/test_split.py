@@ -23,12 +23,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from cli.certs import LEAVES, Leaf, issue_leaf, make_ca
+from cli.certs import LEAVES, Leaf, issue_leaf, make_ca, signing_env
 from cli.deploy import health_settings, probe
 from shared.bus import Bus, BusError, NoResponder, RemoteError
 from shared.channels import SERVICES, health, rpc, stream
 from shared.pipeline import Pipeline
 from shared.settings import free_port
+from shared.signing import Signer
 from shared.wire.bridge import (
     BridgeStatusReply,
     BridgeStatusRequest,
@@ -69,12 +70,15 @@ async def all_ok(bus: Bus) -> dict[str, HealthReply] | None:
 
 
 @pytest.fixture(scope="module")
-def split(configs: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Split]:
+def split(configs: Path, pki: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Split]:
     endpoint = f"tls/127.0.0.1:{free_port()}"
     logs = tmp_path_factory.mktemp("logs")
     router = RouterProcess(configs, endpoint)
     router.start()
+    keys = signing_env(pki)  # each process gets only its own key files
     env = {"llm-reasoner": {"AFT_LLM_API_KEY": API_KEY},
+           "grasp-planner": {"AFT_GRASP_SIGNING_KEY": keys["AFT_GRASP_SIGNING_KEY"]},
+           "robot-bridge": {k: keys[k] for k in ("AFT_BRIDGE_PLANNER_KEY", "AFT_BRIDGE_SIGNING_KEY")},
            # the transport is under test here, not the network: the lookup that needs no weights
            "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1"}}
     services = {s: spawn_service(configs, s, endpoint, logs / f"{s}.log", env.get(s)) for s in SERVICES}
@@ -203,7 +207,12 @@ async def test_clients_without_a_valid_certificate_are_refused(split, pki, tmp_p
     assert refused.returncode == 2 and "no answer" in refused.stderr, (refused.stdout, refused.stderr)
 
 
-async def test_only_the_planner_reaches_the_motion_keys(split):
+async def test_only_the_planner_reaches_the_motion_keys(split, pki):
+    signer = Signer.from_file(pki / "planner-ed25519.key")  # the planner's own: its heartbeats are not ignored
+
+    def beat(plan_id: str) -> MotionHeartbeat:
+        return signer.signed(MotionHeartbeat(plan_id=plan_id), valid_for_s=2.0)
+
     heartbeat = stream("robot-bridge", "heartbeat")
     execute = rpc("robot-bridge", "execute")
     async with contextlib.AsyncExitStack() as stack:
@@ -217,7 +226,7 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
         beats = listener.subscribe(heartbeat, queue_size=64)
 
         async def subscribed() -> bool:  # the subscription has reached the router
-            await planner.publish(heartbeat, MotionHeartbeat(plan_id="warm-up"))
+            await planner.publish(heartbeat, beat("warm-up"))
             return await _has(beats, 1)
 
         await eventually(subscribed, 20.0)
@@ -226,7 +235,7 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
         for round_ in range(5):
             for role, bus in intruders.items():
                 await bus.publish(heartbeat, MotionHeartbeat(plan_id=f"{role}-{round_}"))
-            await planner.publish(heartbeat, MotionHeartbeat(plan_id=f"planner-{round_}"))
+            await planner.publish(heartbeat, beat(f"planner-{round_}"))
         await eventually(lambda: _has(beats, 5), 5.0)
         await asyncio.sleep(0.3)
         received = {msg.plan_id for msg, _ in _drain(beats)} - {"warm-up"}
@@ -235,7 +244,7 @@ async def test_only_the_planner_reaches_the_motion_keys(split):
         # execute: an intruder's query never reaches the bridge; the planner's does (and the bridge's
         # gate answers it: this trajectory expired)
         status = await planner.call(rpc("robot-bridge", "status"), BridgeStatusRequest())
-        stale = min_jerk(status.q, status.q, valid_for_s=-1.0, plan_id="stale")
+        stale = min_jerk(status.q, status.q, valid_for_s=-1.0, plan_id="stale", signer=signer)
         for bus in intruders.values():
             with pytest.raises(NoResponder):
                 await bus.call(execute, ExecuteRequest(trajectory=stale), timeout_s=2.0)

@@ -19,7 +19,7 @@ from services.robot_bridge.safety import (
     check_consistency,
     check_trajectory,
 )
-from shared.signing import Signer
+from shared.signing import Signer, Verifier
 from shared.wire.bridge import MotionHeartbeat
 from shared.wire.common import JointTrajectory
 from tests.robot_bridge.scripted import PLANNER_SIGNER, Q_PERSON, heartbeat, min_jerk, planner_verifier
@@ -123,6 +123,11 @@ def test_only_the_planner_s_signature_on_its_keys_may_command_motion(good: Joint
     # a signature is the planner's only for what it signed: moved onto another trajectory, it fails
     assert authorize(min_jerk(PANDA_READY_Q, Q_PERSON).model_copy(update={"signature": good.signature}),
                      execute, "r1", planner_verifier()).details["signature"] == "SIGNATURE_INVALID"
+
+
+def test_a_bridge_without_the_planner_s_key_refuses_all_motion(good: JointTrajectory) -> None:
+    verdict = authorize(good, "aft/r1/robot-bridge/rpc/execute", "r1", Verifier())
+    assert (verdict.code, verdict.details["signature"]) == (GateCode.NOT_THE_PLANNER, "SIGNATURE_NO_TRUSTED_KEY")
 
 
 def test_an_expired_signature_is_refused_as_an_expired_trajectory() -> None:

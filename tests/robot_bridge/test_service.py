@@ -12,7 +12,7 @@ from collections.abc import AsyncIterator
 import numpy as np
 import pytest
 
-from services.robot_bridge.safety import LIMIT_CODES
+from services.robot_bridge.safety import LIMIT_CODES, GateCode
 from services.robot_bridge.service import BridgeSettings, RobotBridgeService
 from services.robot_bridge.tree import PlanSource
 from shared.bus import Bus, RemoteError, Subscription
@@ -21,7 +21,7 @@ from shared.messages import ErrorCode
 from shared.scene import load_scene
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
-from shared.wire.common import HealthRequest
+from shared.wire.common import HealthRequest, JointTrajectory
 from tests.helpers import REPO, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.robot_bridge.conftest import tiny_frame
 from tests.robot_bridge.scripted import (
@@ -136,17 +136,30 @@ async def test_motion_not_signed_by_the_planner_is_ignored_and_reported(router_e
             await Bus.open(peer_settings(router_endpoint), "grasp-planner") as impostor:
         q0 = (await status(cli)).q
         answer = PLANNER_SIGNER.signed(min_jerk(q0, Q_PERSON, 0.5, signer=None), valid_for_s=30, request_id="r1")
+        good = min_jerk(q0, Q_PERSON, 0.5)
+        assert good.signature is not None
+
+        def with_sig(**change: object) -> JointTrajectory:
+            return good.model_copy(update={"signature": good.signature.model_copy(update=change)})
+
         forged = {"SIGNATURE_MISSING": min_jerk(q0, Q_PERSON, 0.5, signer=None),
+                  "SIGNATURE_MALFORMED": with_sig(sig=b"\0" * 10),
+                  "SIGNATURE_EXPIRED": with_sig(valid_until_ns=1),
                   "SIGNATURE_UNKNOWN_KEY": min_jerk(q0, Q_PERSON, 0.5, signer=Signer.generate()),
                   "SIGNATURE_INVALID": min_jerk(q0, Q_PERSON, 0.5).model_copy(update={"label": "altered"}),
                   "SIGNATURE_NOT_A_COMMAND": answer}  # planned for somebody's request, passed off as a command
         for signature_code, traj in forged.items():  # the impostor calls itself grasp-planner: it counts for nothing
             with pytest.raises(RemoteError) as refused:
                 await impostor.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
-            assert refused.value.code == ErrorCode.PERMISSION_DENIED
+            expired = signature_code == "SIGNATURE_EXPIRED"  # whoever signed it: refused as expired
+            assert refused.value.code == (GateCode.EXPIRED if expired else ErrorCode.PERMISSION_DENIED)
             assert refused.value.details["signature"] == signature_code
-            event = await wait_event(events, kind="safety", status="NOT_THE_PLANNER")
+            event = await wait_event(events, kind="safety", status=GateCode.EXPIRED if expired else "NOT_THE_PLANNER")
             assert event.details["source"] == impostor.src and event.details["signature"] == signature_code
+        for oversize in (with_sig(sig=b"\0" * 2_000_000), with_sig(key_id="k" * 100_000)):
+            with pytest.raises(RemoteError) as refused:  # refused when decoded, before the bridge sees it
+                await impostor.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=oversize))
+            assert refused.value.code in (ErrorCode.INVALID_ARGUMENT, ErrorCode.PAYLOAD_TOO_LARGE)
         assert (await status(cli)).motion == "idle"
         # what the planner's key signed moves the arm, whoever forwards it, once
         signed = min_jerk(q0, Q_PERSON, 0.5, plan_id="p1")
