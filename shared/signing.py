@@ -74,6 +74,8 @@ class SignatureCode(StrEnum):
     TOO_LONG = "SIGNATURE_VALID_TOO_LONG"
     REPLAYED = "SIGNATURE_REPLAYED"
     REPLAY_FULL = "SIGNATURE_REPLAY_CACHE_FULL"
+    #: Valid, but made as the answer to a request where a command is required (a receiver's rule).
+    NOT_A_COMMAND = "SIGNATURE_NOT_A_COMMAND"
 
 
 class SignatureError(Exception):

@@ -128,14 +128,14 @@ def authorize(command: WireModel, key: str, robot: str, verifier: Verifier, *, u
     try:
         signature = verifier.verify(command, use=use)
     except SignatureError as exc:
-        # past its time, whoever signed it: refused like an expired trajectory (the tree plans afresh)
-        code = GateCode.EXPIRED if exc.code == SignatureCode.EXPIRED else GateCode.NOT_THE_PLANNER
-        return Verdict.refuse(code, f"not signed by {MOTION_SOURCE_SERVICE}: {exc.message}" if
-                              code == GateCode.NOT_THE_PLANNER else f"signature {exc.message}", key=key,
-                              signature=exc.code)
+        if exc.code == SignatureCode.EXPIRED:  # past its time, whoever signed it: the tree plans afresh
+            return Verdict.refuse(GateCode.EXPIRED, f"signature {exc.message}", key=key, signature=exc.code)
+        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"not signed by {MOTION_SOURCE_SERVICE}: {exc.message}",
+                              key=key, signature=exc.code)
     if signature.request_id and not key.startswith(prefixes[2]):
         return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"signed by {MOTION_SOURCE_SERVICE} as the answer to request "
-                              f"{signature.request_id}, not as a command", key=key, signature="SIGNATURE_NOT_A_COMMAND")
+                              f"{signature.request_id}, not as a command", key=key,
+                              signature=SignatureCode.NOT_A_COMMAND)
     return Verdict(True, details={"key_id": signature.key_id})
 
 
