@@ -89,8 +89,9 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
             await asyncio.sleep(0.05)
             drain()
         if not confirmed(state):
+            why = "" if verifier.keys else " (no bridge key to verify events with: --bridge-key)"
             state, reason = "unconfirmed", (f"the bridge reported {state!r} but no event signed by it says so "
-                                            f"within {CONFIRM_TIMEOUT_S:g} s")
+                                            f"within {CONFIRM_TIMEOUT_S:g} s{why}")
     return {"handover_id": reply.handover_id, "state": state, "reason": reason,
             "duration_s": round(time.monotonic() - t0, 2), "events": seen, "rejected_events": rejected}
 
@@ -99,6 +100,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
     from cli.frames import frame_from_args
     from cli.plan import failure_line, stack_bus
     from cli.rerun_view import close_recording, log_event, open_frame_view
+    from shared.signing import SignatureCode
 
     view = None
 
@@ -108,7 +110,9 @@ def cmd_handover(args: argparse.Namespace) -> int:
         if args.json:
             return
         if refused is not None:
-            print(f"  [rejected {event.kind} event {event.status!r}: {refused.code}: {refused.message}]", flush=True)
+            if refused.code != SignatureCode.NO_TRUSTED_KEY:  # that one is said once, in the outcome
+                print(f"  [rejected {event.kind} event {event.status!r}: {refused.code}: {refused.message}]",
+                      flush=True)
         else:
             print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
 
