@@ -25,7 +25,7 @@ from shared.settings import free_port
 from shared.signing import Signer
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.planner import PlanTrajectoryRequest, Waypoint
-from tests.helpers import peer_settings
+from tests.helpers import peer_settings, wait_healthy
 from tests.robot_bridge.scripted import min_jerk
 
 
@@ -80,6 +80,8 @@ async def test_without_the_planner_s_key_a_process_moves_nothing_and_its_events_
     await stack.wait_healthy(180)
     async with await open_client(stack.endpoint) as bus, \
             await Bus.open(peer_settings(stack.endpoint), "grasp-planner") as impostor:  # src "grasp-planner/..."
+        for service in ("grasp-planner", "robot-bridge"):  # the impostor's new session knows the routes
+            await wait_healthy(impostor, service, 60)
         before = await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest())
         q_goal = before.q + np.array([0.3, 0.1, 0, 0, 0, 0, 0])
         # the planner answers anyone's plan_trajectory (no access control here): signed, as an answer
