@@ -34,7 +34,7 @@ import msgpack
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
-from pydantic import Field
+from pydantic import ConfigDict, Field
 
 from shared.messages import WireModel, new_id
 
@@ -53,6 +53,7 @@ class Signature(WireModel):
     own initiative), so that an answer cannot be passed off as a command."""
 
     SCHEMA: ClassVar[str] = "aft.Signature"
+    model_config = ConfigDict(ser_json_bytes="base64", val_json_bytes="base64")  # JSON dumps (events as JSON)
     key_id: str = Field(min_length=1, max_length=64)
     id: str = Field(min_length=1, max_length=64)
     t_ns: int = Field(ge=0, lt=2**63)

@@ -127,3 +127,11 @@ def test_key_files(tmp_path) -> None:
             load_public_key(tmp_path / bad)
     with pytest.raises(KeyFileError):
         load_public_key(key)  # a private key where a public one is expected
+
+
+def test_a_signed_message_dumps_to_json_and_back() -> None:
+    # the ROS 2 bridge republishes events as JSON: the signature's bytes travel as base64
+    event = SIGNER.signed(BridgeEvent(seq=3, t_ns=1, kind="motion", message="m"), valid_for_s=5)
+    again = BridgeEvent.model_validate_json(event.model_dump_json())
+    assert isinstance(event.model_dump(mode="json")["signature"]["sig"], str)
+    assert Verifier([SIGNER.public_key]).verify(again).key_id == SIGNER.key_id
