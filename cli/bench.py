@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cli.bench_stream import bench_stream, cmd_stream_sink
 from shared.settings import BusSettings, free_port, load_settings
 
 log = logging.getLogger(__name__)
@@ -190,67 +191,102 @@ PIPELINE_SERVICES = ("perception", "llm-reasoner", "transfer", "grasp-planner")
 
 def _stats(samples: list[float]) -> dict[str, float]:
     a = np.asarray(samples)
-    return {"p50": round(float(np.median(a)), 1), "p90": round(float(np.percentile(a, 90)), 1)}
+    return {"p50": round(float(np.median(a)), 1), "p90": round(float(np.percentile(a, 90)), 1),
+            "min": round(float(a.min()), 1), "max": round(float(a.max()), 1)}
 
 
 def _per_stage(runs: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     return {stage: _stats([r[stage] for r in runs if stage in r]) for stage in runs[0]}
 
 
-async def _plan_runs(pipeline, frame, object_name: str, task: str, repeats: int) -> list[dict[str, float]]:
-    await pipeline.plan(frame, object_name, task)  # warm-up
-    runs = []
-    for _ in range(repeats):
-        runs.append(dict((await pipeline.plan(frame, object_name, task)).timings_ms))
-    return runs
+async def _plan(pipeline, frame, object_name: str, task: str) -> dict[str, dict[str, float]]:
+    """One plan: the pipeline's stage timings and the transfer service's own parts (ms)."""
+    result = await pipeline.plan(frame, object_name, task)
+    return {"stages": dict(result.timings_ms), "transfer_parts": dict(result.transfer.timings_ms)}
+
+
+async def _in_process_services(private) -> dict[str, object]:
+    """The pipeline's services as objects of this process, set up as their processes set them up."""
+    import importlib
+
+    from shared.settings import BusSettings
+
+    services = {}
+    for name in PIPELINE_SERVICES:
+        module = importlib.import_module(f"services.{name.replace('-', '_')}.service")
+        cls = next(v for v in vars(module).values()
+                   if isinstance(v, type) and getattr(v, "name", None) == name and v.__module__ == module.__name__)
+        svc = cls(BusSettings(mode="peer", connect=[], listen=[]))
+        svc.bus = private
+        services[name] = svc
+        await svc.setup()
+    return services
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int) -> dict:
-    """The pipeline on a warm local stack over the bus, then in-process, same scene, same run."""
-    import importlib
-
+    """The pipeline on a local stack right after ``up`` (the first plan), then warm plans over the bus
+    and in-process alternating plan by plan (ABBA order), same scene, same run; the ratio per pair."""
     from cli.plan import frame_of
     from cli.stack import LocalStack, open_client
     from shared.bus import Bus
+    from shared.channels import health
     from shared.pipeline import Pipeline
     from shared.settings import BusSettings
+    from shared.threads import thread_budget, usable_cores
+    from shared.wire.common import HealthRequest
 
     frame = frame_of(scene)
+    load_start = _load()
     stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
+    services: dict[str, object] = {}
+    private = await Bus.open(BusSettings(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"]), "bench-inproc")
+    t_up = time.perf_counter()
     stack.start()
     try:
         await stack.wait_healthy()
+        up_s = time.perf_counter() - t_up
         async with await open_client(stack.endpoint) as bus:
-            over_bus = await _plan_runs(Pipeline(bus), frame, object_name, task, repeats)
-            memory = {}
-            from shared.channels import health
-            from shared.wire.common import HealthRequest
-
-            for service in stack.services:
-                memory[service] = round((await bus.call(health(service), HealthRequest())).rss_mb, 1)
-    finally:
-        stack.stop()
-    services = {}
-    private = await Bus.open(BusSettings(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"]), "bench-inproc")
-    try:
-        for name in PIPELINE_SERVICES:
-            module = importlib.import_module(f"services.{name.replace('-', '_')}.service")
-            cls = next(v for v in vars(module).values()
-                       if isinstance(v, type) and getattr(v, "name", None) == name and v.__module__ == module.__name__)
-            svc = cls(BusSettings(mode="peer", connect=[], listen=[]))
-            svc.bus = private
-            await svc.setup()
-            services[name] = svc
-        in_process = await _plan_runs(Pipeline(InProcessBus(services)), frame, object_name, task, repeats)
+            over_bus = Pipeline(bus)
+            first_bus = await _plan(over_bus, frame, object_name, task)
+            services = await _in_process_services(private)
+            in_process = Pipeline(InProcessBus(services))
+            first_local = await _plan(in_process, frame, object_name, task)
+            runs: dict[str, list[dict]] = {"bus": [], "in_process": []}
+            for i in range(repeats):
+                order = ("bus", "in_process") if i % 2 == 0 else ("in_process", "bus")
+                for path in order:
+                    runs[path].append(await _plan(over_bus if path == "bus" else in_process, frame, object_name,
+                                                  task))
+            memory = {s: round((await bus.call(health(s), HealthRequest())).rss_mb, 1) for s in stack.services}
     finally:
         for svc in services.values():
             await svc.teardown()
         await private.close()
-    bus_stats, local_stats = _per_stage(over_bus), _per_stage(in_process)
+        stack.stop()
+    ratios = [b["stages"]["total"] / p["stages"]["total"] for b, p in zip(runs["bus"], runs["in_process"], strict=True)]
+    bus_stats = _per_stage([r["stages"] for r in runs["bus"]])
+    local_stats = _per_stage([r["stages"] for r in runs["in_process"]])
+    warm = bus_stats["total"]["p50"]
     return {"scene": scene.name, "object": object_name, "task": task, "repeats": repeats,
+            "up_s": round(up_s, 2),
+            "first_plan_ms": {"bus": round(first_bus["stages"]["total"], 1),
+                              "in_process": round(first_local["stages"]["total"], 1)},
+            "first_over_warm": round(first_bus["stages"]["total"] / warm, 3),
+            "first_plan_stages_ms": {k: round(v, 1) for k, v in first_bus["stages"].items()},
             "over_bus_ms": bus_stats, "in_process_ms": local_stats,
-            "bus_overhead_ratio_p50": round(bus_stats["total"]["p50"] / local_stats["total"]["p50"], 3),
-            "service_rss_mb": memory}
+            "transfer_parts_ms": {"bus": _per_stage([r["transfer_parts"] for r in runs["bus"]]),
+                                  "in_process": _per_stage([r["transfer_parts"] for r in runs["in_process"]])},
+            "bus_over_in_process": {"per_pair": [round(r, 3) for r in ratios],
+                                    "p50": round(float(np.median(ratios)), 3),
+                                    "min": round(min(ratios), 3), "max": round(max(ratios), 3)},
+            "bus_overhead_ratio_p50": round(float(np.median(ratios)), 3),
+            "service_rss_mb": memory,
+            "threads": {"usable_cores": usable_cores(), "per_service": thread_budget()},
+            "load_average": {"start": load_start, "end": _load()}}
 
 
 def bench_stages(repeats: int) -> dict:
@@ -264,29 +300,69 @@ def bench_stages(repeats: int) -> dict:
             "grasp_planner_3000_points": bench_plan_grasp(n_points=3000, repeats=repeats)}
 
 
+def summary(pipeline: dict) -> dict:
+    """The figures issue 19's targets name, from :func:`bench_pipeline`'s report."""
+    parts = pipeline["transfer_parts_ms"]["bus"]
+    return {"warm_ms_p50": pipeline["over_bus_ms"]["total"]["p50"],
+            "first_over_warm": pipeline["first_over_warm"],
+            "bus_over_in_process_p50": pipeline["bus_over_in_process"]["p50"],
+            "transfer_stage_ms_p50": pipeline["over_bus_ms"]["transfer"]["p50"],
+            "transfer_parts_ms_p50": {k: v["p50"] for k, v in parts.items()},
+            "load_average": pipeline["load_average"]}
+
+
 def cmd_bench_all(args: argparse.Namespace) -> int:
     from database.scenes import bundled_scene
 
     scene, object_name, task = bundled_scene(args.scene)
-    report = {"stages": bench_stages(args.repeats),
-              "pipeline": asyncio.run(bench_pipeline(scene, object_name, args.task or task, args.repeats)),
-              "bus": bench_bus([1024, 240 * 1024], 200)}
+    pipeline = asyncio.run(bench_pipeline(scene, object_name, args.task or task, args.repeats))
+    report = {"summary": summary(pipeline), "pipeline": pipeline, "stages": bench_stages(args.repeats),
+              "bus": bench_bus([1024, 240 * 1024], 200), "load_average_end": _load()}
     if args.json:
         print(json.dumps(report))
         return 0
     p = report["pipeline"]
-    print(f"pipeline on {p['scene']} ({p['object']} / {p['task']}), {p['repeats']} warm runs, median / p90 ms:")
-    print(f"{'stage':<20} {'over the bus':>16} {'in-process':>16}")
+    print(f"pipeline on {p['scene']} ({p['object']} / {p['task']}), {p['repeats']} warm runs each path, "
+          f"alternating; load average {p['load_average']['start']} -> {p['load_average']['end']}")
+    print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus (x{p['first_over_warm']:.2f} "
+          f"the warm median), {p['first_plan_ms']['in_process']:.1f} ms in-process; up took {p['up_s']} s")
+    print(f"{'stage':<20} {'over the bus p50 [min-max]':>28} {'in-process p50 [min-max]':>28}")
     for stage, b in p["over_bus_ms"].items():
-        local = p["in_process_ms"].get(stage, {"p50": float("nan"), "p90": float("nan")})
-        print(f"{stage:<20} {b['p50']:>8.1f} / {b['p90']:<6.1f} {local['p50']:>8.1f} / {local['p90']:<6.1f}")
-    print(f"bus overhead (end to end, p50): x{p['bus_overhead_ratio_p50']:.3f}")
+        local = p["in_process_ms"].get(stage)
+        right = f"{local['p50']:>8.1f} [{local['min']:.0f}-{local['max']:.0f}]" if local else ""
+        print(f"{stage:<20} {b['p50']:>16.1f} [{b['min']:.0f}-{b['max']:.0f}] {right:>27}")
+    print("transfer service parts (over the bus), p50 ms: "
+          + ", ".join(f"{k} {v['p50']}" for k, v in p["transfer_parts_ms"]["bus"].items()))
+    r = p["bus_over_in_process"]
+    print(f"bus over in-process, per pair: p50 x{r['p50']:.3f} [x{r['min']:.3f}-x{r['max']:.3f}]")
     print("service memory (RSS MB): " + ", ".join(f"{k} {v}" for k, v in p["service_rss_mb"].items()))
+    print(f"threads: {p['threads']['per_service']} per service on {p['threads']['usable_cores']} usable cores")
     for name, figures in report["stages"].items():
         print(f"stage {name}: " + ", ".join(f"{k} {v}" for k, v in figures.items()))
     for row in report["bus"]["payloads"]:
         print(f"bus {row['bytes']} B: rpc p50 {row['rpc_ms']['p50']} ms vs zenoh {row['zenoh_ms']['p50']} ms "
               f"(x{row['ratio_p50']})")
+    print(f"load average at the end: {report['load_average_end']}")
+    return 0
+
+
+def cmd_bench_stream(args: argparse.Namespace) -> int:
+    report = bench_stream(rate_hz=args.rate, duration_s=args.duration, chunks=args.chunks)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    f = report["frame"]
+    print(f"{f['width']}x{f['height']} RGB-D ({f['bytes'] / 2**20:.2f} MiB) at {report['rate_hz']:g} Hz, "
+          f"{report['duration_s_per_path']:g} s per path in {report['chunks_per_path']} chunks each, alternating; "
+          f"load average {report['load_average']['before']} -> {report['load_average']['after']}")
+    print(f"{'path':<8} {'sent':>5} {'recv':>5} {'frames/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'pub CPU %':>10} "
+          f"{'sub CPU %':>10}")
+    for path, row in report["paths"].items():
+        lat = row["latency_ms"]
+        print(f"{path:<8} {row['sent']:>5} {row['received']:>5} {row['frames_per_s']:>9.2f} {lat['p50'] or 0:>8.2f} "
+              f"{lat['p99'] or 0:>8.2f} {row['cpu_percent']['publisher_s']:>10.1f} "
+              f"{row['cpu_percent']['subscriber_s']:>10.1f}")
+    print(f"latency ours / bare zenoh (p50): x{report['latency_ratio_p50']}; target met: {report['meets_target']}")
     return 0
 
 
@@ -305,6 +381,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_bus)
 
+    p = bsub.add_parser("stream", help="640x480 RGB-D frames on perception's frames stream vs bare zenoh")
+    p.add_argument("--rate", type=float, default=30.0, help="frames per second (default 30)")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds per path (default 20)")
+    p.add_argument("--chunks", type=int, default=4, help="chunks per path, alternated (default 4)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench_stream)
+
     p = bsub.add_parser("echo-server")  # internal: no help, so --help does not list it
     p.add_argument("--listen", required=True)
     p.set_defaults(func=cmd_echo_server)
+
+    p = bsub.add_parser("stream-sink")  # internal, like echo-server
+    p.add_argument("--connect", required=True)
+    p.set_defaults(func=cmd_stream_sink)

@@ -70,6 +70,7 @@ class LocalStack:
     def _spawn(self, name: str, cmd: list[str]) -> None:
         env = {**os.environ, "AFT_ROBOT": self.robot, **(self.env or {})}
         env.setdefault("AFT_LOG_LEVEL", "WARNING")
+        env.setdefault("AFT_REPLICAS", str(max(1, self.services.count(name.split("#")[0]))))  # thread budget
         self.commands[name] = cmd
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)

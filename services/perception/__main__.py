@@ -1,5 +1,9 @@
-from services.perception.service import PerceptionService
-from shared.service import run_service
+from shared.threads import limit_threads
+
+limit_threads()  # before numpy, scipy and torch start their thread pools
+
+from services.perception.service import PerceptionService  # noqa: E402
+from shared.service import run_service  # noqa: E402
 
 if __name__ == "__main__":
     run_service(PerceptionService)

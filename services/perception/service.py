@@ -7,6 +7,8 @@ import contextlib
 import logging
 import time
 
+import numpy as np
+
 from services.perception.errors import PerceptionError
 from services.perception.pipeline import segment_frame
 from services.perception.segmenters import Segmenter, create, names
@@ -19,6 +21,30 @@ from shared.wire.common import Frame
 from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
 
 log = logging.getLogger(__name__)
+
+
+def warm_up_frame(width: int = 640, height: int = 480) -> Frame:
+    """A camera 0.8 m above a grey table looking straight down at a red 10 cm box, 10 cm tall."""
+    f = 600.0
+    K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+    u, v = np.meshgrid(np.arange(width) - width / 2, np.arange(height) - height / 2)
+    box = (np.abs(u) * 0.7 / f < 0.05) & (np.abs(v) * 0.7 / f < 0.05)
+    depth = np.where(box, 0.7, 0.8).astype(np.float32)
+    rgb = np.where(box[..., None], np.array([200, 30, 30], np.uint8), np.array([128, 128, 128], np.uint8))
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = 0.8
+    return Frame(rgb=rgb.astype(np.uint8), depth=depth, K=K, T_world_camera=T)
+
+
+def _warm_up(segmenter: Segmenter, settings: PerceptionSettings) -> None:
+    frame = warm_up_frame()
+    try:
+        segment_frame(frame, SegmentRequest(frame=frame, object_name="box"), segmenter, settings)
+    except PerceptionError as exc:  # the imports and most steps ran; the service still serves
+        log.info("warm-up frame not segmented (%s); continuing", exc.code)
+    except Exception:  # a warm-up must never keep the service from serving
+        log.warning("warm-up failed; the first request will be slower", exc_info=True)
 
 
 class PerceptionService(Service):
@@ -37,9 +63,11 @@ class PerceptionService(Service):
         self._frames_task: asyncio.Task[None] | None = None
 
     async def setup(self) -> None:
-        """Build the default segmenter (a misconfigured one stops the service here) and follow the
-        frame stream."""
-        await self._segmenter(self.settings.segmenter)
+        """Build the default segmenter (a misconfigured one stops the service here), segment one
+        synthetic frame with it (so the first request finds open3d loaded and every step's code
+        run once) and follow the frame stream."""
+        segmenter = await self._segmenter(self.settings.segmenter)
+        await asyncio.to_thread(_warm_up, segmenter, self.settings)
         assert self.bus is not None
         frames = self.bus.subscribe(stream(self.name, "frames"))
         self._frames_task = asyncio.create_task(self._follow(frames))

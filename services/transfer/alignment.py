@@ -27,6 +27,14 @@ N_ROLL = 24
 ICP_STEPS = 4
 #: Query points used in the roll search.
 SEARCH_POINTS = 512
+#: Translation-ICP steps after which clearly worse roll candidates stop (see ``_fit_translations``).
+PRUNE_AFTER = 2
+#: A candidate stops when its chamfer exceeds this multiple of the best one's ...
+PRUNE_RATIO = 1.5
+#: ... unless it is among this many best.
+KEEP_AT_LEAST = 6
+#: Only the best coarse turn is refined when its chamfer is below this fraction of the runner-up's.
+CLEAR_RATIO = 0.7
 
 
 @dataclass(frozen=True)
@@ -121,17 +129,13 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     rng = np.random.default_rng(0)
     sample = q[rng.choice(len(q), SEARCH_POINTS, replace=False)] if len(q) > SEARCH_POINTS else q
 
-    def fit(R: np.ndarray, scale: float) -> tuple[float, np.ndarray]:
-        """Chamfer and translation of the rotated, scaled sample after translation-only ICP."""
-        y = scale * sample @ R.T
+    def start(y: np.ndarray, axes: np.ndarray) -> np.ndarray:
+        """(C, 3) translations putting each turned sample ``y`` (C, S, 3) mid-extent on the exemplar's
+        axis, on the exemplar's centroid across it."""
         py = y @ axis_e
-        centre = y.mean(axis=0)
-        t = (mid_e - 0.5 * (py.min() + py.max())) * axis_e + perp_e - (centre - (centre @ axis_e) * axis_e)
-        for _ in range(ICP_STEPS):
-            _, idx = tree.query(y + t)
-            t = t + np.mean(x[idx] - (y + t), axis=0)
-        d, _ = tree.query(y + t)
-        return float(d.mean()), t
+        centre = y.mean(axis=1)
+        return ((mid_e - 0.5 * (py.min(axis=1) + py.max(axis=1)))[:, None] * axis_e + perp_e
+                - (centre - (centre @ axis_e)[:, None] * axis_e))
 
     poses = []
     for sign in signs:
@@ -139,7 +143,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         proj_q = q @ aq
         scale = float(proj_e.max() - proj_e.min()) / max(float(proj_q.max() - proj_q.min()), 1e-9)
         poses.append((axis_e, rotation_between(aq, axis_e), scale))
-    score, roll, R, scale, t = _search_turns(poses, lambda R, scale, axis: fit(R, scale), n_roll)
+    score, roll, R, scale, t = _search_turns(poses, start, sample, x, tree, n_roll)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     result = AlignmentResult(Similarity(R, t, scale), method, float(np.degrees(roll)) % 360.0, score, used)
     if used or up is None:
@@ -169,44 +173,74 @@ def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarr
 
     centre_x = x.mean(axis=0)
 
-    def fit(R: np.ndarray, scale: float, up_e: np.ndarray) -> tuple[float, np.ndarray]:
-        """Chamfer and translation of the turned, scaled sample standing on the exemplar's foot."""
-        y = scale * sample @ R.T
-        t = centre_x - y.mean(axis=0)
-        t = t - (t @ up_e) * up_e + float((x @ up_e).min() - (y @ up_e).min()) * up_e
-        for _ in range(ICP_STEPS):
-            _, idx = tree.query(y + t)
-            t = t + np.mean(x[idx] - (y + t), axis=0)
-        d, _ = tree.query(y + t)
-        return float(d.mean()), t
+    def start(y: np.ndarray, up_e: np.ndarray) -> np.ndarray:
+        """(C, 3) translations standing each turned sample ``y`` (C, S, 3) on the exemplar's foot
+        along its ``up_e`` (C, 3), centred on the exemplar across it."""
+        t = centre_x - y.mean(axis=1)
+        height = np.einsum("csk,ck->cs", y, up_e).min(axis=1)
+        foot = (x @ up_e.T).min(axis=0)
+        return t - (np.einsum("ck,ck->c", t, up_e) - foot + height)[:, None] * up_e
 
-    score, yaw, R, scale, t = _search_turns(poses, fit, n_yaw)
+    score, yaw, R, scale, t = _search_turns(poses, start, sample, x, tree, n_yaw)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     return AlignmentResult(Similarity(R, t, scale), "upright", float(np.degrees(yaw)) % 360.0, score, [])
 
 
+def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree,
+                      steps: int = ICP_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """Translation-only ICP of every candidate at once: ``y`` (C, S, 3) turned, scaled samples from
+    translations ``t`` (C, 3); one nearest-neighbour query per step for all candidates. After
+    :data:`PRUNE_AFTER` steps, candidates whose chamfer is more than :data:`PRUNE_RATIO` times the
+    best's stop early (at least :data:`KEEP_AT_LEAST` go on). Returns ``(chamfer (C,), t (C, 3))``,
+    the chamfer (mean distance to the exemplar) of each at its last translation."""
+    n_c, n_s, _ = y.shape
+    chamfer = np.full(n_c, np.inf)
+    live = np.arange(n_c)
+    t = np.array(t, dtype=np.float64)
+    for step in range(steps + 1):
+        moved = y[live] + t[live, None, :]
+        d, idx = tree.query(moved.reshape(-1, 3))
+        chamfer[live] = d.reshape(len(live), n_s).mean(axis=1)
+        if step == steps:
+            break
+        t[live] += (x[idx].reshape(len(live), n_s, 3) - moved).mean(axis=1)
+        if step + 1 == PRUNE_AFTER and len(live) > KEEP_AT_LEAST:
+            c = chamfer[live]
+            rank = np.argsort(np.argsort(c))
+            live = live[(c <= PRUNE_RATIO * c.min()) | (rank < KEEP_AT_LEAST)]
+    return chamfer, t
+
+
 def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]],
-                  fit: Callable[[np.ndarray, float, np.ndarray], tuple[float, np.ndarray]],
-                  n: int) -> tuple[float, float, np.ndarray, float, np.ndarray]:
+                  start: Callable[[np.ndarray, np.ndarray], np.ndarray], sample: np.ndarray, x: np.ndarray,
+                  tree: cKDTree, n: int) -> tuple[float, float, np.ndarray, float, np.ndarray]:
     """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
-    ``axis_angle(axis, a) @ R0``), score each by ``fit(R, scale, axis) -> (chamfer, t)``, refine the
-    two best over half a step either side; the best ``(chamfer, angle, R, scale, t)``."""
+    ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: ``start(y, axes)`` gives
+    each turned, scaled sample ``y`` (C, S, 3) its first translation (C, 3), translation-only ICP
+    (:func:`_fit_translations`) its chamfer. The two best are refined over half a step either side
+    (only the best when its chamfer is below :data:`CLEAR_RATIO` times the runner-up's); returns the
+    best ``(chamfer, angle, R, scale, t)``."""
     step = 2 * np.pi / n
-    coarse = []
-    for k, (axis, R0, scale) in enumerate(poses):
-        for a in np.arange(n) * step:
-            coarse.append((fit(axis_angle(axis, a) @ R0, scale, axis)[0], a, k))
-    coarse.sort(key=lambda c: c[0])
-    best: tuple[float, float, np.ndarray, float, np.ndarray] | None = None
-    for _, a0, k in coarse[:2]:
-        axis, R0, scale = poses[k]
-        for a in a0 + np.linspace(-step / 2, step / 2, 15):
-            R = axis_angle(axis, a) @ R0
-            score, t = fit(R, scale, axis)
-            if best is None or score < best[0]:
-                best = (score, float(a), R, scale, t)
-    assert best is not None
-    return best
+
+    def score(k: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        axes = np.stack([poses[i][0] for i in k])
+        R = np.stack([axis_angle(poses[i][0], angle) @ poses[i][1] for i, angle in zip(k, a, strict=True)])
+        scales = np.array([poses[i][2] for i in k])
+        y = scales[:, None, None] * np.einsum("sj,cij->csi", sample, R)
+        chamfer, t = _fit_translations(y, start(y, axes), x, tree)
+        return chamfer, t, R
+
+    k = np.repeat(np.arange(len(poses)), n)
+    a = np.tile(np.arange(n) * step, len(poses))
+    coarse = score(k, a)[0]
+    top = np.argsort(coarse, kind="stable")[:2]
+    if len(top) == 2 and coarse[top[0]] < CLEAR_RATIO * coarse[top[1]]:
+        top = top[:1]
+    offsets = np.linspace(-step / 2, step / 2, 15)
+    k_fine, a_fine = np.repeat(k[top], len(offsets)), (a[top][:, None] + offsets).reshape(-1)
+    chamfer, t, R = score(k_fine, a_fine)
+    best = int(np.argmin(chamfer))
+    return float(chamfer[best]), float(a_fine[best]), R[best], poses[k_fine[best]][2], t[best]
 
 
 def _refine(q: np.ndarray, x: np.ndarray, tree: cKDTree, R: np.ndarray, t: np.ndarray, scale: float,

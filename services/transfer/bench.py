@@ -11,7 +11,7 @@ from services.transfer.service import MODELS_DIR
 
 
 def bench_transfer(n_points: int = 3000, repeats: int = 3, weights: Path | None = None,
-                   device: str = "cpu", threads: int = 2, cache_root: Path | None = None) -> dict:
+                   device: str = "cpu", threads: int | None = None, cache_root: Path | None = None) -> dict:
     """Median milliseconds per step over ``repeats`` transfers of a ``n_points`` partial view of a
     procedural hammer onto another hammer (exemplar descriptors computed once, outside the timing)."""
     import torch
@@ -20,8 +20,9 @@ def bench_transfer(n_points: int = 3000, repeats: int = 3, weights: Path | None 
     from services.transfer.evaluation import EXEMPLAR_SEED, TEST_SEED, human_part, part_mapping, render_partial
     from services.transfer.pipeline import Transferer
     from services.transfer.training import generated_shape
+    from shared.threads import thread_budget
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(thread_budget(threads=threads))
     weights = weights or MODELS_DIR / "transfer_xyz.pt"
     exemplar = generated_shape("hammer", EXEMPLAR_SEED, cache_root)
     query = generated_shape("hammer", TEST_SEED, cache_root)

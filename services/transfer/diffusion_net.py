@@ -8,6 +8,7 @@ residual. Inputs are batched ``(B, V, C)`` (or unbatched ``(V, C)``) with the op
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -22,10 +23,17 @@ INPUT_CHANNELS: dict[str, int] = {"xyz": 3, "hks": 16, "wks": 128}
 
 
 def _sparse(m) -> torch.Tensor:
-    coo = m.tocoo()
-    idx = torch.from_numpy(np.vstack([coo.row, coo.col]).astype(np.int64))
-    return torch.sparse_coo_tensor(idx, torch.from_numpy(coo.data.astype(np.float32)), coo.shape,
-                                   check_invariants=False).coalesce()
+    """A scipy sparse (V, V) matrix as a torch CSR tensor, float32 (no COO round trip, no coalescing)."""
+    csr = m.tocsr()
+    if not csr.has_canonical_format:  # sorted, no duplicates; on a copy, the operators stay as they are
+        csr = csr.copy()
+        csr.sum_duplicates()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(torch.from_numpy(csr.indptr.astype(np.int64)),
+                                       torch.from_numpy(csr.indices.astype(np.int64)),
+                                       torch.from_numpy(csr.data.astype(np.float32)), csr.shape,
+                                       check_invariants=False)
 
 
 @dataclass

@@ -152,8 +152,9 @@ def point_cloud_laplacian(points: np.ndarray, n_neighbours: int = N_NEIGHBOURS) 
 def eigenpairs(L: sp.spmatrix, mass: np.ndarray, k: int, retries: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` smallest generalised eigenpairs of ``L phi = lambda diag(mass) phi``.
 
-    Shift-invert Lanczos around 0; on failure retries with a growing diagonal shift (1e-8 * 10^i),
-    then falls back to a dense solve. ``k`` is capped at V - 1. Returns ``(evals (k,), evecs (V, k))``
+    Shift-invert Lanczos around 0 from a fixed start vector (the same cloud gives the same basis on
+    every call); on failure retries with a growing diagonal shift (1e-8 * 10^i), then falls back to a
+    dense solve. ``k`` is capped at V - 1. Returns ``(evals (k,), evecs (V, k))``
     float64 with ``evecs.T @ diag(mass) @ evecs = I`` and ``evals >= 0`` ascending.
     """
     n = L.shape[0]
@@ -163,10 +164,11 @@ def eigenpairs(L: sp.spmatrix, mass: np.ndarray, k: int, retries: int = 4) -> tu
     evals = evecs = None
     if n > DENSE_EIG_MAX_V and k < n // 3:
         eps = 1e-8
+        start = np.random.default_rng(0).uniform(0.5, 1.5, n)  # not the constant null vector: no breakdown
         for i in range(retries):
             shift = eps * 10**i
             try:
-                evals, evecs = sla.eigsh(L + shift * sp.identity(n), k=k, M=M, sigma=eps)
+                evals, evecs = sla.eigsh(L + shift * sp.identity(n), k=k, M=M, sigma=eps, v0=start)
                 evals = evals - shift
                 break
             except (RuntimeError, sla.ArpackError, sla.ArpackNoConvergence) as exc:

@@ -34,8 +34,9 @@ log = logging.getLogger(__name__)
 
 #: Lookup methods: descriptor nearest neighbour, or xyz nearest neighbour after alignment (no network).
 METHODS = ("diffusion_net", "xyz_nearest")
-#: Queries larger than this are subsampled for the operators; labels reach the rest by xyz NN.
-MAX_QUERY_POINTS = 4000
+#: Queries larger than this are subsampled for the operators and the network; labels reach the rest
+#: by xyz nearest neighbour (1,500: eigenpairs, Laplacian and network cost about half of 3,000).
+MAX_QUERY_POINTS = 1500
 
 
 @dataclass

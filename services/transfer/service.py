@@ -41,7 +41,21 @@ class TransferSettings(EnvSettings):
     #: The exemplar library folder (default: ``database/exemplars``).
     library_dir: Path | None = None
     method: Literal["diffusion_net", "xyz_nearest"] = "diffusion_net"
-    threads: int = 2
+    #: Torch intra-op threads; default: the process's thread budget (``shared.threads``).
+    threads: int | None = None
+
+
+def warm_up(transferer, method: str, n_points: int = 1500) -> None:
+    """One transfer of ``n_points`` of the first exemplar's own vertices, turned and moved (the
+    upright search included), its result discarded."""
+    from shared.geometry import axis_angle
+
+    ex = next(iter(transferer.exemplars.values()))
+    rng = np.random.default_rng(0)
+    points = ex.vertices[rng.choice(len(ex.vertices), min(n_points, len(ex.vertices)), replace=False)]
+    points = points @ axis_angle(np.array([0.0, 0.0, 1.0]), 0.5).T + np.array([0.5, 0.0, 0.7])
+    transferer.transfer(points, ex.id, camera_position=np.array([0.0, 0.0, 1.5]), method=method,
+                        up=np.array([0.0, 0.0, 1.0]))
 
 
 def _pairs(pairs: list[PartPair]) -> list[tuple[str, str]]:
@@ -70,13 +84,16 @@ class TransferService(Service):
         await asyncio.get_running_loop().run_in_executor(self.worker, self._load)
 
     def _load(self) -> None:
-        """On the worker thread: torch threads, the network, every exemplar's descriptors."""
+        """On the worker thread: torch threads, the network, every exemplar's descriptors, and one
+        transfer of a sample of an exemplar's surface, so the first request finds every code path
+        (ARPACK, the robust Laplacian, torch's first forward) initialised."""
         import torch
 
         from database.exemplars import load_library
         from services.transfer.pipeline import Transferer
+        from shared.threads import thread_budget
 
-        torch.set_num_threads(self.cfg.threads)
+        torch.set_num_threads(thread_budget(threads=self.cfg.threads))
         self.device = ("cuda" if torch.cuda.is_available() else "cpu") if self.cfg.device == "auto" else self.cfg.device
         weights = self.cfg.weights if self.cfg.method == "diffusion_net" else None
         transferer = Transferer(weights, device=self.device, cache_dir=self.cfg.cache_dir)
@@ -89,9 +106,14 @@ class TransferService(Service):
         missing = wanted - transferer.exemplars.keys()
         if missing:
             raise RuntimeError(f"exemplars not in the library: {sorted(missing)}")
+        if transferer.exemplars:
+            try:
+                warm_up(transferer, self.cfg.method)
+            except Exception:  # a warm-up must never keep the service from serving
+                log.warning("warm-up failed; the first request will be slower", exc_info=True)
         self.transferer = transferer
-        log.info("transfer ready: %d exemplars, model %s on %s", len(transferer.exemplars),
-                 transferer.model_name, self.device)
+        log.info("transfer ready: %d exemplars, model %s on %s, %d torch threads", len(transferer.exemplars),
+                 transferer.model_name, self.device, torch.get_num_threads())
 
     async def teardown(self) -> None:
         if self.worker is not None:

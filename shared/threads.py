@@ -1,0 +1,52 @@
+"""Thread budgets that fit the host: how many BLAS/OpenMP and torch intra-op threads a process uses.
+
+A service process gets the cores it may run on (``os.sched_getaffinity``) divided by the replicas
+that share them (``AFT_REPLICAS``, default 1), at least one; ``AFT_THREADS`` sets the number
+outright. :func:`limit_threads` writes the budget into the variables the native thread pools read
+when they load (OpenBLAS, MKL, OpenMP, numexpr), so it must run before numpy, scipy or torch are
+imported: a service's ``__main__`` calls it first. OpenMP threads also wait passively
+(``OMP_WAIT_POLICY=PASSIVE``) so that a spinning idle thread does not steal the core another
+process needs. The transfer service then hands the same budget to ``torch.set_num_threads``.
+
+No numpy or torch here: this module is imported before them, on the robot too.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: The variables native thread pools read at load time.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` where that is unknown)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def thread_budget(replicas: int | None = None, threads: int | None = None) -> int:
+    """Threads for one process: ``threads`` (or ``AFT_THREADS``) when given, else the usable cores
+    divided by ``replicas`` (or ``AFT_REPLICAS``, default 1), at least 1."""
+    if threads is None and os.environ.get("AFT_THREADS"):
+        threads = int(os.environ["AFT_THREADS"])
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"threads must be at least 1, got {threads}")
+        return threads
+    if replicas is None:
+        replicas = int(os.environ.get("AFT_REPLICAS") or 1)
+    return max(1, usable_cores() // max(1, replicas))
+
+
+def limit_threads(replicas: int | None = None, threads: int | None = None) -> int:
+    """Set the native thread pools' variables to :func:`thread_budget` (before numpy/torch load) and
+    return it; variables the user set already are left alone."""
+    n = thread_budget(replicas, threads)
+    for name in THREAD_VARIABLES:
+        os.environ.setdefault(name, str(n))
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    return n

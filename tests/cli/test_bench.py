@@ -1,0 +1,30 @@
+"""``aft-handover bench --help`` and ``bench stream`` as a user runs them."""
+
+from __future__ import annotations
+
+import json
+
+from tests.cli.test_stack import run_cli
+
+
+def test_bench_help_lists_what_it_can_run_and_hides_the_helper_processes():
+    out = run_cli("bench", "--help")
+    assert out.returncode == 0, out.stderr
+    assert "SUPPRESS" not in out.stdout
+    assert "stream" in out.stdout and "bus" in out.stdout
+    assert "echo-server" not in out.stdout and "stream-sink" not in out.stdout
+
+
+def test_bench_stream_sends_frames_on_both_paths_and_compares_their_latency():
+    out = run_cli("bench", "stream", "--json", "--rate", "10", "--duration", "1", "--chunks", "1", timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["frame"] == {"width": 640, "height": 480, "bytes": 640 * 480 * 3 + 640 * 480 * 4}
+    for path in ("ours", "zenoh"):
+        row = report["paths"][path]
+        assert row["sent"] == 10
+        assert 0 < row["received"] <= row["sent"]
+        assert 0 < row["latency_ms"]["p50"] <= row["latency_ms"]["p99"]
+        assert row["cpu_percent"]["publisher_s"] > 0
+    assert report["latency_ratio_p50"] > 0
+    assert len(report["load_average"]["before"]) == 3
