@@ -313,6 +313,9 @@ def summary(pipeline: dict) -> dict:
 
 def cmd_bench_all(args: argparse.Namespace) -> int:
     from database.scenes import bundled_scene
+    from shared.threads import limit_threads
+
+    limit_threads()  # the in-process services get the thread pools the service processes get (before torch)
 
     scene, object_name, task = bundled_scene(args.scene)
     pipeline = asyncio.run(bench_pipeline(scene, object_name, args.task or task, args.repeats))

@@ -67,7 +67,7 @@ async def running(service_cls: type[Service], bus_settings: BusSettings,
     stop = asyncio.Event()
     task = asyncio.create_task(svc.run(stop))
     try:
-        for _ in range(200):
+        for _ in range(1200):  # 60 s: setup warms the first request's code paths up (slow on a loaded machine)
             if svc.status == "ok" or task.done():
                 break
             await asyncio.sleep(0.05)

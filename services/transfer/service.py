@@ -45,17 +45,16 @@ class TransferSettings(EnvSettings):
     threads: int | None = None
 
 
-def warm_up(transferer, method: str, n_points: int = 1500) -> None:
-    """One transfer of ``n_points`` of the first exemplar's own vertices, turned and moved (the
-    upright search included), its result discarded."""
+def warm_up(transferer, method: str, n_points: int = 600) -> None:
+    """One transfer of ``n_points`` of the first exemplar's own vertices, turned and moved, its result
+    discarded (more than ``DENSE_EIG_MAX_V`` points, so the sparse eigensolver is the one that runs)."""
     from shared.geometry import axis_angle
 
     ex = next(iter(transferer.exemplars.values()))
     rng = np.random.default_rng(0)
     points = ex.vertices[rng.choice(len(ex.vertices), min(n_points, len(ex.vertices)), replace=False)]
     points = points @ axis_angle(np.array([0.0, 0.0, 1.0]), 0.5).T + np.array([0.5, 0.0, 0.7])
-    transferer.transfer(points, ex.id, camera_position=np.array([0.0, 0.0, 1.5]), method=method,
-                        up=np.array([0.0, 0.0, 1.0]))
+    transferer.transfer(points, ex.id, camera_position=np.array([0.0, 0.0, 1.5]), method=method)
 
 
 def _pairs(pairs: list[PartPair]) -> list[tuple[str, str]]:
