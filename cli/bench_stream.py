@@ -42,12 +42,14 @@ def _latency_stats(latencies_ms: list[float]) -> dict[str, float | None]:
 
 
 def cmd_stream_sink(args: argparse.Namespace) -> int:
-    """Subscribe to both paths; on SIGTERM print ``{path: [[put ns, latency ms], ...]}`` as one JSON line."""
+    """Subscribe to both paths; on SIGTERM print ``{path: [[put ns, latency ms], ...], "replaced": [n]}``
+    as one JSON line."""
     from shared.bus import Bus
     from shared.channels import stream
 
     settings = load_settings(BusSettings, mode="peer", connect=[args.connect], listen=[])
     received: dict[str, list[tuple[int, float]]] = {p: [] for p in PATHS}
+    replaced: list[int] = []  # our frames a newer one replaced before perception took them (latest wins)
 
     async def run() -> None:
         stop = asyncio.Event()
@@ -75,9 +77,10 @@ def cmd_stream_sink(args: argparse.Namespace) -> int:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
             subscriber.undeclare()
+            replaced.append(frames.dropped)
 
     asyncio.run(run())
-    print(json.dumps(received), flush=True)
+    print(json.dumps({**received, "replaced": replaced}), flush=True)
     return 0
 
 
@@ -176,6 +179,9 @@ def bench_stream(rate_hz: float = 30.0, duration_s: float = 20.0, chunks: int = 
                               "latency_ms": _latency_stats(lat),
                               "cpu_percent": {k: round(100 * v / max(wall[path], 1e-9), 1)
                                               for k, v in cpu[path].items()}}
+            # ours only: frames a newer one replaced in the latest-only queue before the consumer took
+            # them (warm-up frames included)
+            rows["ours"]["replaced_before_taken"] = (received.get("replaced") or [None])[0]
             return rows
 
     rows = asyncio.run(run())

@@ -8,6 +8,11 @@ imported: a service's ``__main__`` calls it first. OpenMP threads also wait pass
 (``OMP_WAIT_POLICY=PASSIVE``) so that a spinning idle thread does not steal the core another
 process needs. The transfer service then hands the same budget to ``torch.set_num_threads``.
 
+Measured on the 2-core development machine under load 18-30, the transfer network's forward on
+1,500 points, separate processes alternated, medians of 3: 2 threads spinning (OpenMP's default)
+9,051 ms [7,508-13,125], 2 threads waiting passively 115 ms [69-2,085], 1 thread 1,273 ms
+[1,014-1,859].
+
 No numpy or torch here: this module is imported before them, on the robot too.
 """
 
