@@ -13,12 +13,23 @@ import asyncio
 import json
 import sys
 
+REASON_DESCRIPTION = """\
+Ask the reasoner how a person holds an object for what they will do next: which part they hold,
+which part must stay free for the task, and why. The task is read in everyday words ("dice the
+carrots", "lever the lid up with the end of the handle"); a task that names the part doing the work
+keeps that part free. Without a network the offline reasoner answers from its knowledge table;
+AFT_LLM_PROVIDER, AFT_LLM_MODEL and AFT_LLM_BASE_URL choose another. --match also picks the
+exemplar of the library the object is matched to.
+
+example: aft-handover reason --object "paring knife" --task "dice the carrots"
+"""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("reason", help="task reasoning (and exemplar matching) for an object and a task",
-                              description=__doc__.split("\n\n")[0].replace("``", "'"))
+    p = subparsers.add_parser("reason", help="which part a person holds an object by for a task",
+                              description=REASON_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--object", required=True, help='the object, e.g. "spoon"')
-    p.add_argument("--task", required=True, help='the task, e.g. "stir the soup"')
+    p.add_argument("--task", required=True, help='what the person will do with it, e.g. "stir the soup"')
     p.add_argument("--match", action="store_true", help="also match it against the exemplar library")
     p.add_argument("--parts", nargs="*", default=[], help="the object's part names for --match (default: known)")
     p.add_argument("--provider", help="offline | openai | ollama (default: AFT_LLM_PROVIDER or offline)")
@@ -44,6 +55,8 @@ def _print_task(reply) -> None:
     print(f"object:     {reply.object_name} -> {reply.object_class or '(unknown object)'}")
     print(f"holds:      {held}")
     print(f"keep free:  {free}")
+    if reply.task_function:
+        print(f"task reads: {reply.task_function} (what the free part does)")
     if reply.how_task_is_done:
         print(f"how:        {reply.how_task_is_done}")
     print(f"why:        {reply.rationale}")

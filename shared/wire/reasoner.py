@@ -80,6 +80,9 @@ class TaskAnswer(WireModel):
     free_parts: list[PartName]
     rationale: str = Field(max_length=2000)
     confidence: Confidence
+    #: What the task needs the object's working part to do (``"strike"``, ``"pry"``, ``"pour"``),
+    #: also when the object is unknown; ``None`` when the task was not understood.
+    task_function: str | None = Field(default=None, max_length=64)
 
     _clean = field_validator("human_parts", "free_parts")(_clean_parts)
 

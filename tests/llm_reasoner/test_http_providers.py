@@ -25,7 +25,7 @@ PROVIDERS = ["openai", "ollama"]
 TASK = TaskRequest(object_name="screwdriver", task_text="hammer a nail")
 TASK_ANSWER = {"object_class": "screwdriver", "how_task_is_done": "Grip the shaft and strike with the handle.",
                "human_parts": ["shaft"], "free_parts": ["handle"], "rationale": "The handle is the blunt end.",
-               "confidence": 0.8}
+               "confidence": 0.8, "task_function": "strike"}
 MakeReasoner = Callable[..., Reasoner]
 
 

@@ -48,9 +48,9 @@ def test_resolve_object(table, text, want):
     assert (got.key if got else None) == want
 
 
-@pytest.mark.parametrize(("text", "want"), [("stir the soup", "stir"), ("to hammer a nail", "hammer"),
-                                            ("tighten the screw", "screw"), ("tighten a bolt", "tighten"),
-                                            ("open the jar", "open jar"), ("brush my teeth", "brush teeth"),
+@pytest.mark.parametrize(("text", "want"), [("stir the soup", "stir"), ("to hammer a nail", "strike"),
+                                            ("tighten the screw", "drive"), ("tighten a bolt", "turn"),
+                                            ("open the jar", "pry"), ("brush my teeth", "brush"),
                                             ("fly a kite", None)])
 def test_resolve_task(table, text, want):
     got = table.resolve_task(text)
@@ -102,6 +102,6 @@ def test_the_generators_part_names_resolve_to_the_tables(table):
 
 
 def test_different_tasks_or_classes_never_count_as_the_same(table):
-    assert table.tasks["flip"].tags == table.tasks["cook"].tags
+    assert table.functions["flip"].tags == table.functions["cook"].tags
     assert table.task_similarity("flip", "cook") < 1.0 == table.task_similarity("cook", "cook")
     assert table.object_similarity("screwdriver", "wrench") < 1.0

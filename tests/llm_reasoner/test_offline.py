@@ -17,18 +17,15 @@ def table():
     return load_knowledge()[0]
 
 
-PAIRS = [  # object, task, held, free (paper Sec. 4.4-4.5)
+PAIRS = [  # object, task, held, free (paper Sec. 4.4-4.5): conventional uses the table lists
     ("spoon", "stir the soup", ["handle"], ["bowl"]),
     ("frying pan", "cook some eggs", ["handle"], ["body"]),
     ("screwdriver", "drive a screw", ["handle"], ["shaft"]),
-    ("screwdriver", "I want to hammer a nail", ["shaft"], ["handle"]),
     ("mug", "drink coffee", ["handle"], ["body"]),
     ("knife", "cut the bread", ["handle"], ["blade"]),
     ("scissors", "cut paper", ["handle"], ["blade"]),
     ("hammer", "hammer a nail", ["handle"], ["head"]),
     ("bottle", "pour water", ["body"], ["neck"]),
-    ("spoon", "open a jar", ["bowl"], ["handle"]),
-    ("toothbrush", "push a pin", ["head"], ["handle"]),
 ]
 
 
@@ -39,6 +36,22 @@ def test_task_reasoning_on_the_papers_pairs(table, obj, task, held, free):
     assert (answer.human_parts, answer.free_parts) == (held, free)
     assert answer.confidence >= 0.8
     assert answer.how_task_is_done and answer.rationale
+
+
+UNCONVENTIONAL = [  # derived from what the parts afford, at a derived use's confidence
+    ("screwdriver", "I want to hammer a nail", ["shaft"], ["handle"]),
+    ("spoon", "open a jar", ["bowl"], ["handle"]),
+    ("toothbrush", "push a pin", ["head"], ["handle"]),
+]
+
+
+@pytest.mark.parametrize(("obj", "task", "held", "free"), UNCONVENTIONAL)
+def test_unconventional_uses_are_derived_from_affordances(table, obj, task, held, free):
+    answer = reason_task(table, obj, task)
+    check_task(answer, TaskRequest(object_name=obj, task_text=task))
+    assert (answer.human_parts, answer.free_parts) == (held, free)
+    assert 0.35 <= answer.confidence <= 0.6
+    assert f"must stay free to {answer.task_function}" in answer.rationale
 
 
 def test_screwdriver_for_hammering_is_held_by_the_shaft(table):
@@ -52,16 +65,12 @@ def test_unlisted_task_is_derived_from_affordances(table):
     assert 0.3 < answer.confidence < 0.8
 
 
-@pytest.mark.parametrize(("obj", "task", "object_class"), [
-    ("flux capacitor", "stir the soup", None),      # unknown object
-    ("spoon", "fly a kite", "spoon"),               # unknown task
-])
-def test_unknown_inputs_are_refused_honestly(table, obj, task, object_class):
-    answer = reason_task(table, obj, task)
-    assert answer.object_class == object_class
+def test_an_unknown_object_is_refused_honestly(table):
+    answer = reason_task(table, "flux capacitor", "stir the soup")
+    assert answer.object_class is None
     assert answer.human_parts == [] and answer.free_parts == []
-    assert answer.confidence <= 0.1
-    assert "not" in answer.rationale or "No part" in answer.rationale
+    assert answer.confidence <= 0.1 and "not in the knowledge table" in answer.rationale
+    assert answer.task_function == "stir"
 
 
 @pytest.mark.parametrize(("obj", "task", "held", "free"), [
@@ -111,7 +120,8 @@ def test_match_of_an_unknown_object_uses_its_part_names_with_low_confidence(tabl
     assert answer.confidence < 0.5
 
 
-@pytest.mark.parametrize(("obj", "task", "parts"), [("gizmo", "hammer", []), ("spoon", "fly a kite", [])])
+@pytest.mark.parametrize(("obj", "task", "parts"), [("gizmo", "hammer", []),
+                                                    ("gizmo", "fly a kite", ["handle", "head"])])
 def test_match_refuses_what_it_cannot_reason_about(table, obj, task, parts):
     request = MatchRequest(object_name=obj, task_text=task, query_parts=parts, exemplars=LIBRARY)
     answer = match_exemplar(table, request)

@@ -44,6 +44,26 @@ PHRASINGS: tuple[tuple[str, str, str], ...] = (
 #: Of the 20, at least this many must come back with the held part (the issue's bar).
 MIN_ANSWERED = 17
 
+#: A second set, written after the lexicon and run once without changing it (15 of 15 then); the
+#: same bar, 85 %, applies.
+SECOND_SET: tuple[tuple[str, str, str], ...] = (
+    ("teaspoon", "stir sugar into my coffee", "handle"),
+    ("chef's knife", "slice the onions thinly", "handle"),
+    ("claw hammer", "pull out the old nails", "handle"),
+    ("water bottle", "fill up the dog's bowl", "body"),
+    ("phillips screwdriver", "take the cover plate off", "handle"),
+    ("soup spoon", "taste the sauce", "handle"),
+    ("frying pan", "make an omelette", "handle"),
+    ("pocket torch", "light the path to the shed", "body"),
+    ("nail scissors", "cut my fingernails", "handle"),
+    ("spatula", "scrape the batter out of the bowl", "handle"),
+    ("fork", "mash the banana with the back of the tines", "handle"),
+    ("wrench", "bash the stuck bolt loose with its head", "handle"),
+    ("mug", "scoop some flour out of the bag", "handle"),
+    ("screwdriver", "chip the old paint off with the tip", "handle"),
+    ("hammer", "crack the crab claws", "handle"),
+)
+
 
 @pytest.fixture
 def ask(capsys):
@@ -53,21 +73,23 @@ def ask(capsys):
     return _ask
 
 
-def test_the_phrasings_are_not_in_the_table():
+@pytest.mark.parametrize("phrasings", [PHRASINGS, SECOND_SET], ids=["first", "second"])
+def test_the_phrasings_are_not_in_the_table(phrasings):
     table = load_knowledge()[0]
     written = {tokens(p) for f in table.functions.values() for p in f.all_phrases()}
     written |= {tokens(n) for o in table.objects.values() for n in o.names}
-    for obj, task, _ in PHRASINGS:
+    for obj, task, _ in phrasings:
         assert tokens(task) not in written, task
         assert tokens(obj) not in written or len(tokens(obj)) == 1, obj
 
 
-def test_reason_answers_most_unseen_phrasings_with_the_held_part(ask):
+@pytest.mark.parametrize("phrasings", [PHRASINGS, SECOND_SET], ids=["first", "second"])
+def test_reason_answers_most_unseen_phrasings_with_the_held_part(ask, phrasings):
     misses = []
-    for obj, task, held in PHRASINGS:
+    for obj, task, held in phrasings:
         reply = ask(obj, task)
         if reply["human_parts"] != [held] or reply["confidence"] < 0.2:
             misses.append(f"{obj} / {task}: held {reply['human_parts']} ({reply['confidence']:.2f}), want {held}")
-    answered = len(PHRASINGS) - len(misses)
-    print(f"answered {answered} of {len(PHRASINGS)}; misses: {misses}")
-    assert answered >= MIN_ANSWERED, misses
+    answered = len(phrasings) - len(misses)
+    print(f"answered {answered} of {len(phrasings)}; misses: {misses}")
+    assert answered >= MIN_ANSWERED / 20 * len(phrasings), misses

@@ -1,11 +1,19 @@
 """The ``offline`` provider: reasons from the knowledge table, no network, no model weights.
 
-- task: the table's use of the object for the task; else a derivation from what the parts afford
-  (the part that affords the task's act stays free, a grippable other part is held); else, for a
-  task it knows that no part of the object is known to afford (a knife to open a jar), the
-  object's conventional use at low confidence: a person asked for a tool for an odd job holds it
-  as usual, so it is handed over that way; else (an unknown object or task) an honest "I do not
-  know" (empty parts, confidence <= 0.05).
+- task: the task is read (:meth:`KnowledgeTable.read_task`): the function it asks of the object
+  (from its verb, else from what it is done to) and the part it names as doing the work, if it
+  names one ("with the back of the handle"). Then, in order:
+  1. a named working part stays free and the person holds another part (a grippable one if any);
+  2. the object's conventional use for that function (the table's ``uses``);
+  3. a derivation from what the parts afford: the part that affords the function's acts stays
+     free, a grippable other part is held (else the other part: a toothbrush pushing a pin with
+     its handle end is held by the head);
+  4. a function no part is known to afford (a knife to open a jar): the conventional use at low
+     confidence: a person asked for a tool for an odd job holds it as usual;
+  5. a task whose verb the lexicon does not know: the conventional use at lower confidence still,
+     the rationale saying it is a fallback;
+  an unknown object: ``object_class`` None, no parts (the pipeline looks for an exemplar by shape),
+  but ``task_function`` and the rationale say what the task needs.
 - localise: chain segmentation of the regions against the parts' shape priors.
 - match: exemplars scored by task similarity, object similarity (tag overlap) and how well the
   query's held / free parts map onto the exemplar's held / other parts.
@@ -16,7 +24,7 @@ from __future__ import annotations
 import asyncio
 from dataclasses import dataclass
 
-from database.knowledge import KnowledgeTable, PartInfo, Resolved, jaccard, load_knowledge
+from database.knowledge import KnowledgeTable, PartInfo, Resolved, TaskReading, jaccard, load_knowledge
 from services.llm_reasoner.localisation import region_features, segment_regions
 from services.llm_reasoner.providers import Deadline, ProviderResult, register_provider
 from services.llm_reasoner.settings import ReasonerSettings
@@ -32,10 +40,14 @@ from shared.wire.reasoner import (
     TaskRequest,
 )
 
-#: Confidence of a use listed in the table, of one derived from affordances, of an honest refusal.
+#: Confidence of a conventional use, of one derived from affordances (or a named working part), of
+#: one where the person must hold a part not made for gripping, of the conventional use for a task
+#: no part affords, of the conventional use for a task not understood, of an honest refusal.
 LISTED_CONFIDENCE = 0.9
 DERIVED_CONFIDENCE = 0.6
+AWKWARD_HOLD_CONFIDENCE = 0.5
 CONVENTIONAL_CONFIDENCE = 0.3
+FALLBACK_CONFIDENCE = 0.25
 UNKNOWN_CONFIDENCE = 0.05
 #: Confidence factor when the object is unknown and only generic part knowledge applies.
 GENERIC_FACTOR = 0.6
@@ -64,64 +76,103 @@ def _join(names: list[str]) -> str:
     return " and ".join(names)
 
 
-def derive_use(table: KnowledgeTable, parts: dict[str, PartInfo], task: str, object_label: str) -> UseOfParts | None:
-    """From affordances: parts that afford the task's act stay free, grippable others are held."""
-    acts = set(table.tasks[task].acts)
+def _hold_other(parts: dict[str, PartInfo], free: list[str]) -> tuple[list[str], float]:
+    """The parts the person holds when ``free`` must stay free: the grippable others, else (a part
+    not made to be held) all the others at :data:`AWKWARD_HOLD_CONFIDENCE`."""
+    grippable = [n for n, p in parts.items() if "grip" in p.affords and n not in free]
+    if grippable:
+        return grippable, DERIVED_CONFIDENCE
+    return [n for n in parts if n not in free], AWKWARD_HOLD_CONFIDENCE
+
+
+def derive_use(table: KnowledgeTable, parts: dict[str, PartInfo], function: str,
+               object_label: str) -> UseOfParts | None:
+    """From affordances: parts that afford the function's acts stay free, the others are held."""
+    acts = set(table.functions[function].acts)
     free = [n for n, p in parts.items() if acts & set(p.affords)]
-    human = [n for n, p in parts.items() if "grip" in p.affords and n not in free]
+    human, confidence = _hold_other(parts, free)
     if not free or not human:
         return None
-    how = f"Hold the {object_label} by the {_join(human)} and use the {_join(free)} to {task}."
-    rationale = (f"The {_join(free)} {parts[free[0]].function} and must stay free for the task; "
-                 f"the {_join(human)} {parts[human[0]].function}.")
-    return UseOfParts(human, free, how, rationale, DERIVED_CONFIDENCE)
+    how = f"Hold the {object_label} by the {_join(human)} and use the {_join(free)} to {function}."
+    held_why = (parts[human[0]].function if confidence == DERIVED_CONFIDENCE else
+                "is not made to be held, but it is the part left when the other does the work")
+    rationale = (f"The {_join(free)} {parts[free[0]].function} and must stay free to {function}; "
+                 f"the {_join(human)} {held_why}.")
+    return UseOfParts(human, free, how, rationale, confidence)
 
 
-def use_of_parts(table: KnowledgeTable, obj: Resolved, task: Resolved) -> UseOfParts | None:
-    """The table's use of the object for the task, else a derivation from affordances, else the
-    object's conventional (first listed) use."""
+def working_part_use(parts: dict[str, PartInfo], working: str, task_text: str, object_label: str) -> UseOfParts | None:
+    """The task names the part doing the work: it stays free, the person holds another."""
+    human, confidence = _hold_other(parts, [working])
+    if not human:
+        return None
+    return UseOfParts(human, [working],
+                      f"Hold the {object_label} by the {_join(human)} and do the work with the {working}.",
+                      f"The task ({task_text!r}) names the {working} as the part doing the work, so it must "
+                      f"stay free; the person holds the {_join(human)}.", confidence)
+
+
+def conventional_use(table: KnowledgeTable, obj: Resolved, reading: TaskReading, task_text: str) -> UseOfParts | None:
+    """The object's usual use, for a task no part affords or a task not understood (a fallback)."""
     info = table.objects[obj.key]
-    use = info.use(task.key)
-    factor = obj.score * task.score
-    if use is not None:
-        return UseOfParts(list(use.human_parts), list(use.free_parts), use.how, use.rationale,
-                          LISTED_CONFIDENCE * factor)
-    derived = derive_use(table, {p.name: p for p in info.parts}, task.key, obj.key)
-    if derived is not None:
-        return UseOfParts(derived.human, derived.free, derived.how, derived.rationale, derived.confidence * factor)
     if not info.uses:
         return None
     usual = info.uses[0]
-    acts = ", ".join(table.tasks[task.key].acts)
-    return UseOfParts(list(usual.human_parts), list(usual.free_parts),
-                      f"Hold the {obj.key} as for {usual.task}: by the {_join(list(usual.human_parts))}.",
-                      f"No part of a {obj.key} is known to afford what {task.key!r} needs ({acts}); a person "
-                      f"asked for it anyway holds it as usual, by the {_join(list(usual.human_parts))}.",
-                      CONVENTIONAL_CONFIDENCE * factor)
+    held = _join(list(usual.human_parts))
+    how = f"Hold the {obj.key} as for its usual use ({usual.function}): by the {held}."
+    if reading.function is None:
+        return UseOfParts(list(usual.human_parts), list(usual.free_parts), how,
+                          f"Fallback: the offline reasoner does not know what {task_text!r} asks of a {obj.key}, "
+                          f"so it gives the conventional use: a {obj.key} is held by the {held}.",
+                          FALLBACK_CONFIDENCE * obj.score)
+    acts = ", ".join(table.functions[reading.function].acts)
+    return UseOfParts(list(usual.human_parts), list(usual.free_parts), how,
+                      f"No part of a {obj.key} is known to afford what {task_text!r} needs ({acts}); a person "
+                      f"asked for it anyway holds it as usual, by the {held}.",
+                      CONVENTIONAL_CONFIDENCE * obj.score * reading.score)
+
+
+def use_of_parts(table: KnowledgeTable, obj: Resolved, reading: TaskReading, task_text: str) -> UseOfParts | None:
+    """How the person holds the object for the task read as ``reading`` (see the module's list)."""
+    info = table.objects[obj.key]
+    parts = {p.name: p for p in info.parts}
+    factor = obj.score * (reading.score if reading.function else 1.0)
+    found: UseOfParts | None = None
+    if reading.working_part is not None:
+        found = working_part_use(parts, reading.working_part, task_text, obj.key)
+    elif reading.function is not None:
+        listed = info.use(reading.function)
+        found = (UseOfParts(list(listed.human_parts), list(listed.free_parts), listed.how, listed.rationale,
+                            LISTED_CONFIDENCE) if listed is not None
+                 else derive_use(table, parts, reading.function, obj.key))
+    if found is not None:
+        return UseOfParts(found.human, found.free, found.how, found.rationale, found.confidence * factor)
+    return conventional_use(table, obj, reading, task_text)
+
+
+def _needs(table: KnowledgeTable, reading: TaskReading) -> str:
+    if reading.function is None:
+        return "the offline reasoner does not know what the task asks of it"
+    acts = " or ".join(table.functions[reading.function].acts)
+    return f"the task asks for a part that can {acts} (read from {reading.cue})"
 
 
 def reason_task(table: KnowledgeTable, object_name: str, task_text: str) -> TaskAnswer:
     obj = table.resolve_object(object_name)
+    reading = table.read_task(task_text, obj.key if obj else None)
     if obj is None:
         return TaskAnswer(object_class=None, how_task_is_done="", human_parts=[], free_parts=[],
-                          confidence=0.0,
+                          confidence=0.0, task_function=reading.function,
                           rationale=f"{object_name!r} is not in the knowledge table; the offline reasoner "
-                                    "does not guess the parts of objects it does not know.")
-    task = table.resolve_task(task_text)
-    known = ", ".join(u.task for u in table.objects[obj.key].uses)
-    if task is None:
-        return TaskAnswer(object_class=obj.key, how_task_is_done="", human_parts=[], free_parts=[],
-                          confidence=UNKNOWN_CONFIDENCE,
-                          rationale=f"The offline reasoner does not know the task {task_text!r}; "
-                                    f"it knows a {obj.key} for: {known}.")
-    use = use_of_parts(table, obj, task)
+                                    f"does not guess the parts of objects it does not know; {_needs(table, reading)}.")
+    use = use_of_parts(table, obj, reading, task_text)
     if use is None:
         return TaskAnswer(object_class=obj.key, how_task_is_done="", human_parts=[], free_parts=[],
-                          confidence=UNKNOWN_CONFIDENCE,
-                          rationale=f"No part of a {obj.key} affords what {task.key!r} needs "
-                                    f"({', '.join(table.tasks[task.key].acts)}) and no use of it is known.")
+                          confidence=UNKNOWN_CONFIDENCE, task_function=reading.function,
+                          rationale=f"No use of a {obj.key} is known and {_needs(table, reading)}.")
     return TaskAnswer(object_class=obj.key, how_task_is_done=use.how, human_parts=use.human,
-                      free_parts=use.free, rationale=use.rationale, confidence=round(use.confidence, 3))
+                      free_parts=use.free, rationale=use.rationale, confidence=round(use.confidence, 3),
+                      task_function=reading.function)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -183,11 +234,11 @@ class _Candidate:
     detail: str
 
 
-def _score_exemplar(table: KnowledgeTable, obj_key: str | None, task_key: str, query: dict[str, PartInfo | None],
+def _score_exemplar(table: KnowledgeTable, obj_key: str | None, function: str, query: dict[str, PartInfo | None],
                     human: list[str], free: list[str], ex: ExemplarSummary) -> _Candidate:
     ex_obj = table.resolve_object(ex.object_class)
     ex_task = table.resolve_task(ex.task)
-    task_sim = table.task_similarity(task_key, ex_task.key) if ex_task else 0.0
+    task_sim = table.task_similarity(function, ex_task.key) if ex_task else 0.0
     obj_sim = table.object_similarity(obj_key, ex_obj.key) if obj_key and ex_obj else 0.0
     ex_infos = {n: table.part_info(ex_obj.key if ex_obj else None, n) for n in ex.part_names}
     ex_human = [n for n in ex.part_names if n in ex.human_parts]
@@ -211,7 +262,7 @@ def _score_exemplar(table: KnowledgeTable, obj_key: str | None, task_key: str, q
         other = next((p for p, k in zip(mapping, kinds, strict=True)
                       if k == "free" and p.exemplar_part != held.exemplar_part), None)
         alignment = [held, other] if other is not None else []
-    detail = (f"task {task_key!r} vs {ex.task!r} {task_sim:.2f}, object vs {ex.object_class!r} {obj_sim:.2f}, "
+    detail = (f"task {function!r} vs {ex.task!r} {task_sim:.2f}, object vs {ex.object_class!r} {obj_sim:.2f}, "
               f"part structure {structure:.2f}")
     return _Candidate(ex, score, mapping, alignment, detail)
 
@@ -219,11 +270,13 @@ def _score_exemplar(table: KnowledgeTable, obj_key: str | None, task_key: str, q
 def match_exemplar(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
     if not request.exemplars:
         return _no_match("The exemplar library is empty.")
-    task = table.resolve_task(request.task_text)
-    if task is None:
-        return _no_match(f"The offline reasoner does not know the task {request.task_text!r}.")
     obj = table.resolve_object(request.object_name)
     obj_key = obj.key if obj else None
+    reading = table.read_task(request.task_text, obj_key)
+    function = reading.function or (table.objects[obj_key].uses[0].function
+                                    if obj_key and table.objects[obj_key].uses else None)
+    if function is None:
+        return _no_match(f"The offline reasoner does not know the task {request.task_text!r}.")
     names = list(request.query_parts) or (table.objects[obj_key].part_names if obj_key else [])
     if not names:
         return _no_match(f"{request.object_name!r} is not in the knowledge table and no parts were given.")
@@ -231,7 +284,7 @@ def match_exemplar(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
     use = None
     if obj is not None:
         axial = table.objects[obj.key].part_names
-        table_use = use_of_parts(table, obj, task)
+        table_use = use_of_parts(table, obj, reading, request.task_text)
         if table_use is not None:
             as_query = {table.canonical_part(n, axial): n for n in names}
             human = [as_query[p] for p in table_use.human if p in as_query]
@@ -239,13 +292,13 @@ def match_exemplar(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
             use = (human, free, table_use.confidence) if human and free else None
     if use is None:
         known = {n: i for n, i in query.items() if i is not None}
-        derived = derive_use(table, known, task.key, request.object_name)
+        derived = derive_use(table, known, function, request.object_name)
         if derived is None:
             return _no_match(f"The offline reasoner cannot tell which part of {request.object_name!r} "
-                             f"is held to {task.key} and which must stay free.")
+                             f"is held to {function} and which must stay free.")
         use = (derived.human, derived.free, derived.confidence * (1.0 if obj else GENERIC_FACTOR))
     human, free, use_conf = use
-    candidates = [_score_exemplar(table, obj_key, task.key, query, human, free, ex)
+    candidates = [_score_exemplar(table, obj_key, function, query, human, free, ex)
                   for ex in sorted(request.exemplars, key=lambda e: e.id)]
     candidates = [c for c in candidates if len(c.alignment) == 2]
     if not candidates:
