@@ -21,7 +21,8 @@ FULL, FULL_DIGEST = load_knowledge()
 def test_a_left_out_class_resolves_under_none_of_its_names(left_out):
     table, digest = load_knowledge(exclude_classes=[left_out])
     assert left_out not in table.objects and digest != FULL_DIGEST
-    for name in [left_out, *FULL.objects[left_out].names]:
+    kinds = [n for n in FULL.nouns if FULL.resolve_object(n).key == left_out]
+    for name in [left_out, *FULL.objects[left_out].names, *kinds, f"old {left_out}"]:
         assert table.resolve_object(name) is None, (left_out, name, table.resolve_object(name))
     for other in set(FULL.objects) - {left_out}:
         assert table.resolve_object(other).key == other
