@@ -93,3 +93,12 @@ def test_reason_answers_most_unseen_phrasings_with_the_held_part(ask, phrasings)
     answered = len(phrasings) - len(misses)
     print(f"answered {answered} of {len(phrasings)}; misses: {misses}")
     assert answered >= MIN_ANSWERED / 20 * len(phrasings), misses
+
+
+def test_reason_prints_the_function_and_flags_a_fallback(capsys):
+    assert run(["--object", "potato masher", "--task", "mash the potatoes"]) == 0
+    out = capsys.readouterr().out
+    assert "(unknown object)" in out and "task reads: flatten" in out
+    assert run(["--object", "spoon", "--task", "fly a kite"]) == 0
+    out = capsys.readouterr().out
+    assert "holds:      handle" in out and "why:        Fallback:" in out and "task reads" not in out

@@ -3,8 +3,9 @@
 - task: the task is read (:meth:`KnowledgeTable.read_task`): the function it asks of the object
   (from its verb, else from what it is done to) and the part it names as doing the work, if it
   names one ("with the back of the handle"). Then, in order:
-  1. a named working part stays free and the person holds another part (a grippable one if any);
-  2. the object's conventional use for that function (the table's ``uses``);
+  1. the object's conventional use for that function (the table's ``uses``), unless the task
+     names another working part than that use keeps free;
+  2. a named working part stays free and the person holds another part (a grippable one if any);
   3. a derivation from what the parts afford: the part that affords the function's acts stays
      free, a grippable other part is held (else the other part: a toothbrush pushing a pin with
      its handle end is held by the head);
@@ -137,14 +138,17 @@ def use_of_parts(table: KnowledgeTable, obj: Resolved, reading: TaskReading, tas
     info = table.objects[obj.key]
     parts = {p.name: p for p in info.parts}
     factor = obj.score * (reading.score if reading.function else 1.0)
+    listed = info.use(reading.function) if reading.function else None
+    if listed is not None and reading.working_part not in (None, *listed.free_parts):
+        listed = None  # the task works with another part than the usual use does
     found: UseOfParts | None = None
-    if reading.working_part is not None:
+    if listed is not None:
+        found = UseOfParts(list(listed.human_parts), list(listed.free_parts), listed.how, listed.rationale,
+                           LISTED_CONFIDENCE)
+    elif reading.working_part is not None:
         found = working_part_use(parts, reading.working_part, task_text, obj.key)
     elif reading.function is not None:
-        listed = info.use(reading.function)
-        found = (UseOfParts(list(listed.human_parts), list(listed.free_parts), listed.how, listed.rationale,
-                            LISTED_CONFIDENCE) if listed is not None
-                 else derive_use(table, parts, reading.function, obj.key))
+        found = derive_use(table, parts, reading.function, obj.key)
     if found is not None:
         return UseOfParts(found.human, found.free, found.how, found.rationale, found.confidence * factor)
     return conventional_use(table, obj, reading, task_text)
