@@ -15,7 +15,7 @@ import hashlib
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -232,7 +232,7 @@ class KnowledgeTable(_Model):
     def read_task(self, text: str, object_class: str | None = None) -> TaskReading:
         """What ``text`` asks of the object (see :func:`database.lexicon.read_function`), and the
         part of ``object_class`` it names as doing the work ("with the end of the handle")."""
-        functions = self._function_words()
+        functions = self._function_words
         obj = self.objects.get(object_class) if object_class else None
         if obj is None:
             reading = read_function(functions, text)
@@ -252,6 +252,7 @@ class KnowledgeTable(_Model):
         reading = self.read_task(text)
         return Resolved(reading.function, reading.score) if reading.function else None
 
+    @cached_property
     def _function_words(self) -> list[FunctionWords]:
         return [FunctionWords(k, tuple(f.verbs), tuple(f.patients), tuple(f.acts)) for k, f in self.functions.items()]
 

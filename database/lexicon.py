@@ -139,6 +139,7 @@ def find_phrase(phrase: tuple[str, ...], text: Sequence[str], max_gap: int = 3) 
 # --------------------------------------------------------------------------------------------------
 
 
+@lru_cache(maxsize=8192)
 def name_tokens(name: str) -> tuple[str, ...]:
     """The stems of an object's name up to its head noun: "a pair of scissors" -> (scissor,),
     "paring knife with a wooden handle" -> (par, knife), "cup of tea" -> (cup,)."""
@@ -263,5 +264,7 @@ def read_function(functions: Iterable[FunctionWords], text: str, afforded: froze
 
 
 def _best_hit(phrases: Iterable[str], content: tuple[str, ...], key) -> tuple[Hit, str] | None:
-    hits = [(h, p) for p in phrases if (h := find_phrase(tokens(p), content)) is not None]
+    initials = {w[0] for w in content}  # a match, typo or not, keeps the first letter
+    hits = [(h, p) for p in phrases if (t := tokens(p)) and t[0][0] in initials
+            and (h := find_phrase(t, content)) is not None]
     return max(hits, key=lambda hp: key(hp[0])) if hits else None
