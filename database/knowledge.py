@@ -176,8 +176,9 @@ class KnowledgeTable(_Model):
                     raise ValueError(f"{name}/{use.function}: unknown parts {sorted(unknown)}")
                 if set(use.human_parts) & set(use.free_parts):
                     raise ValueError(f"{name}/{use.function}: a part cannot be held and free at once")
-        for noun in self.nouns:
-            self._hypernym_class(noun)  # raises on a cycle
+        for noun, hypernym in self.nouns.items():
+            if self._hypernym_class(noun) is None:  # (a cycle raises there)
+                raise ValueError(f"nouns: {noun!r} -> {hypernym!r} leads to no object class")
         return self
 
     # ---- leave-one-class-out ------------------------------------------------------------------------

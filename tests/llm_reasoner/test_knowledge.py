@@ -105,3 +105,14 @@ def test_different_tasks_or_classes_never_count_as_the_same(table):
     assert table.functions["flip"].tags == table.functions["cook"].tags
     assert table.task_similarity("flip", "cook") < 1.0 == table.task_similarity("cook", "cook")
     assert table.object_similarity("screwdriver", "wrench") < 1.0
+
+
+@pytest.mark.parametrize(("nouns", "error"), [({"cleaver": "chopper"}, "leads to no object class"),
+                                              ({"gadget": "widget", "widget": "gadget"}, "in a circle")])
+def test_a_noun_must_lead_to_a_class(tmp_path, nouns, error):
+    raw = json.loads(DEFAULT_PATH.read_text())
+    raw["nouns"] = {**raw["nouns"], **nouns}
+    bad = tmp_path / "k.json"
+    bad.write_text(json.dumps(raw))
+    with pytest.raises(ValidationError, match=error):
+        load_knowledge(bad)
