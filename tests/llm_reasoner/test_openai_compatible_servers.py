@@ -22,7 +22,7 @@ from tests.helpers import REPO, stop_process
 TASK = TaskRequest(object_name="screwdriver", task_text="hammer a nail")
 GOOD = {"object_class": "screwdriver", "how_task_is_done": "Grip the shaft and strike with the handle.",
         "human_parts": ["shaft"], "free_parts": ["handle"], "rationale": "The handle is the blunt end.",
-        "confidence": 0.8}
+        "confidence": 0.8, "task_function": "strike"}
 #: Well-formed, schema-valid and confident, but the screwdriver has no such part.
 FLUX = {**GOOD, "human_parts": ["flux capacitor"], "confidence": 0.9}
 REPAIR = "Your answer could not be used"
