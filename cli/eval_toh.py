@@ -17,7 +17,7 @@ def cmd_eval_toh(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from cli.evaluation.toh import QUICK, TohSettings, evaluate, markdown, save_chart
+    from cli.evaluation.toh import QUICK, TohSettings, evaluate, leave_out_classes, markdown, save_chart
     from shared.settings import default_data_dir
 
     torch.set_num_threads(2)
@@ -26,6 +26,10 @@ def cmd_eval_toh(args: argparse.Namespace) -> int:
                                    "pairs": tuple(args.pairs) if args.pairs else None}.items() if v is not None}
     if args.no_real:
         overrides["real"] = False
+    if args.leave_out:
+        overrides["leave_out"] = leave_out_classes(args.leave_out)
+        if args.quick:  # one shape and view of each class's pairs, no scans
+            overrides.setdefault("pairs", ())
     settings = dataclasses.replace(settings, **overrides)
     try:
         settings.selected()
@@ -63,4 +67,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="base seed of shapes' placement and viewpoints (default 0)")
     p.add_argument("--no-real", action="store_true", help="skip the real scans of ../shared/data")
     p.add_argument("--no-openai", action="store_true", help="leave out the OpenAI-compatible row even if configured")
+    p.add_argument("--leave-out", nargs="+", metavar="CLASS", help="leave-one-class-out: for each CLASS (or 'all'), "
+                   "remove it from the reasoner and the exemplar library and run its pairs under its own name")
     p.set_defaults(func=cmd_eval_toh)

@@ -156,6 +156,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"{args.object} / {args.task}: person holds {', '.join(summary['human_parts'])}; exemplar "
               f"{summary['exemplar']}; grasp width {summary['grasp']['width_m'] * 100:.1f} cm, "
               f"s_heat {t['s_heat']:.2f}, J {t['J']:.3f}; total {summary['timings_ms']['total']:.0f} ms")
+        choice = summary["exemplar_choice"]
+        if choice.get("how") == "by_shape":
+            print(f"exemplar chosen by shape: similarity {choice['similarity']:.2f}, confidence "
+                  f"{choice['confidence']:.2f}: {choice['reason']}")
         if args.out:
             print(f"wrote {args.out}/result.json, cloud.npz, result.png")
     return 0

@@ -87,6 +87,25 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval_retrieval(args: argparse.Namespace) -> int:
+    from services.transfer.evaluation import evaluate_retrieval
+    from shared.settings import default_data_dir
+
+    report = evaluate_retrieval(None if args.no_real else default_data_dir(), shapes_per_class=args.shapes,
+                                views=args.views, cache_root=CACHE_DIR)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"retrieval by shape ({report['signature']}):")
+    for dataset, d in report["datasets"].items():
+        print(f"  {dataset}: top-1 class accuracy {d['top1_accuracy']:.1f} % of {d['n']} views (similarity "
+              f"{d['mean_similarity']:.2f}; own class left out: {d['left_out_mean_similarity']:.2f})")
+        for cls, counts in sorted(d["left_out_retrieves"].items()):
+            ranked = sorted(counts.items(), key=lambda x: -x[1])
+            print(f"    {cls} left out -> " + ", ".join(f"{c} {n}" for c, n in ranked))
+    return 0
+
+
 #: ``services.transfer.training.CONFIGS`` keys (not imported here: that would load torch for every command).
 TRAIN_CONFIGS = ("small", "paper", "tiny")
 
@@ -116,3 +135,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--features", nargs="+", choices=["xyz", "hks", "wks"], help="only these trained models")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: see the training note)")
     p.set_defaults(func=cmd_eval)
+
+    p = command_group(sub, "eval", "evaluate components").add_parser(
+        "retrieval", help="exemplar retrieval by shape: top-1 class accuracy on held-out partial views")
+    p.add_argument("--json", action="store_true", help="print the JSON report (every view) instead of text")
+    p.add_argument("--shapes", type=int, default=2, help="procedural test shapes per class")
+    p.add_argument("--views", type=int, default=3, help="partial views per shape")
+    p.add_argument("--no-real", action="store_true", help="skip the real scans")
+    p.set_defaults(func=cmd_eval_retrieval)

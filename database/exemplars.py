@@ -329,11 +329,33 @@ DEFAULT_ENTRIES: tuple[tuple[str, str, str, tuple[str, ...], int, HeatSpec], ...
     ("hammer-hammer", "hammer", "hammer", ("handle",), 1, HeatSpec(grip_fraction=0.3)),
     ("pan-cook", "pan", "cook", ("handle",), 2, HeatSpec(grip_fraction=0.45)),
     ("bottle-drink", "bottle", "drink", ("body",), 4, HeatSpec(grip_fraction=0.55)),
+    # one entry per further generator class, so that a class left out still leaves similar shapes
+    ("knife-cut", "knife", "cut", ("handle",), 5, HeatSpec()),
+    ("screwdriver-screw", "screwdriver", "screw", ("handle",), 5, HeatSpec()),
+    ("scissors-cut", "scissors", "cut", ("handles",), 5, HeatSpec()),
+    ("spoon-stir", "spoon", "stir", ("handle",), 5, HeatSpec()),
+    ("flashlight-illuminate", "flashlight", "illuminate", ("body",), 5, HeatSpec()),
+    ("spatula-flip", "spatula", "flip", ("handle",), 5, HeatSpec()),
+    ("wrench-tighten", "wrench", "tighten", ("handle",), 5, HeatSpec()),
+    ("fork-eat", "fork", "eat", ("handle",), 5, HeatSpec()),
+    ("ladle-serve", "ladle", "serve", ("handle",), 5, HeatSpec()),
+    ("toothbrush-brush", "toothbrush", "brush teeth", ("handle",), 5, HeatSpec()),
 )
 
 
+def built_from(exemplar: Exemplar) -> str:
+    """The object class an entry was built from (its ``source.object_class``, else its own class)."""
+    return str(exemplar.info.get("source", {}).get("object_class") or exemplar.object_class)
+
+
+def without_classes(exemplars: list[Exemplar], classes: list[str] | tuple[str, ...]) -> list[Exemplar]:
+    """The entries neither of nor built from any of ``classes`` (leave-one-class-out)."""
+    drop = {c.strip().lower() for c in classes}
+    return [e for e in exemplars if e.object_class.lower() not in drop and built_from(e).lower() not in drop]
+
+
 def build_default_library(root: Path | str | None = None) -> list[Exemplar]:
-    """(Re)write the four default entries from the procedural generator (fixed seeds)."""
+    """(Re)write the default entries from the procedural generator (fixed seeds)."""
     from database.shapes import GENERATOR_VERSION, generate
 
     out = []

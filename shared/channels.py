@@ -38,7 +38,7 @@ from shared.wire.reasoner import (
     TaskReply,
     TaskRequest,
 )
-from shared.wire.transfer import TransferReply, TransferRequest
+from shared.wire.transfer import RetrieveReply, RetrieveRequest, TransferReply, TransferRequest
 
 #: The five services of the pipeline, in pipeline order (wire names).
 SERVICES: tuple[str, ...] = ("perception", "llm-reasoner", "transfer", "grasp-planner", "robot-bridge")
@@ -119,6 +119,10 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
                "align the query cloud on the exemplar and transfer its human-grasp affordance",
                timeout_s=30.0, max_request_bytes=32 * MiB, max_concurrency=4, max_pending=16),
+    RpcChannel("transfer", "retrieve", RetrieveRequest, RetrieveReply,
+               "partial cloud -> library exemplars ranked by shape similarity (objects the reasoner does not know)",
+               timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=256 * 1024, max_concurrency=4,
+               max_pending=16),
     # ---- grasp-planner ---------------------------------------------------------------------------
     RpcChannel("grasp-planner", "plan_grasp", PlanGraspRequest, PlanGraspReply,
                "object cloud + human-grasp affordance -> grasps ranked by Eq. 1, reachable, with IK",

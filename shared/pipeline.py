@@ -42,13 +42,16 @@ from shared.wire.reasoner import (
     TaskReply,
     TaskRequest,
 )
-from shared.wire.transfer import TransferReply, TransferRequest
+from shared.wire.transfer import RetrievedExemplar, RetrieveReply, RetrieveRequest, TransferReply, TransferRequest
 
 T = TypeVar("T", bound=WireModel)
 log = logging.getLogger(__name__)
 
 #: Below this confidence the pipeline does not trust the reasoner's answer.
 MIN_CONFIDENCE = 0.2
+#: Below this shape similarity (:mod:`services.transfer.retrieval`) an object the reasoner does not
+#: know is refused rather than planned with an exemplar it does not resemble.
+MIN_SHAPE_SIMILARITY = 0.25
 #: Where the planner's human area comes from: the transferred affordance alone, or with the coarse
 #: regions the reasoner labelled with a held part added (see :func:`planner_human_area`).
 AREA_SOURCES = ("transfer", "transfer+regions")
@@ -95,6 +98,9 @@ class PlanResult:
     #: What the planner avoided: (N,) heat in [0, 1] and (N,) bool area on the segment's points.
     human_heat: np.ndarray | None = None
     human_area: np.ndarray | None = None
+    #: How the exemplar was chosen: ``how`` (``by_name``: the reasoner's match; ``by_shape``:
+    #: retrieval for an object the reasoner does not know), ``similarity``, ``confidence``, ``reason``.
+    exemplar_choice: dict[str, Any] = field(default_factory=dict)
 
     @property
     def T_world_grasp(self) -> np.ndarray:
@@ -108,6 +114,7 @@ class PlanResult:
             "object": self.object_name,
             "task": self.task_text,
             "exemplar": self.match.exemplar_id,
+            "exemplar_choice": dict(self.exemplar_choice),
             "part_mapping": [{"query_part": p.query_part, "exemplar_part": p.exemplar_part}
                              for p in self.match.part_mapping],
             "human_parts": list(self.task.human_parts),
@@ -165,28 +172,34 @@ class Pipeline:
                                       n_regions=self.n_regions, max_points=self.max_points), timings),
             self._call("task_reasoning", "llm-reasoner", "task",
                        TaskRequest(object_name=object_name, task_text=task_text), timings))
-        if not task.human_parts or task.confidence < MIN_CONFIDENCE:
-            raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
-                                f"the reasoner does not know how a person holds a {object_name} to "
-                                f"{task_text} (confidence {task.confidence:.2f}): {task.rationale}")
-        parts = list(dict.fromkeys([*task.human_parts, *task.free_parts]))
-        localise, match = await _both(
-            self._call("part_localisation", "llm-reasoner", "localise",
-                       LocaliseRequest(object_name=object_name, task_text=task_text, regions=segment.regions,
-                                       object_length_m=max(segment.length_m, 1e-3), known_part_names=parts),
-                       timings),
-            self._call("part_matching", "llm-reasoner", "match",
-                       MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings))
-        if match.exemplar_id is None:
-            raise PipelineError("part_matching", "NO_EXEMPLAR",
-                                f"no exemplar of the database fits {object_name} / {task_text}: {match.rationale}")
-        transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
-            points=segment.points_world, normals=segment.normals_world,
-            camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
-            part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
-            alignment_parts=match.alignment_parts, up=table_normal(segment)), timings)
-        held = (held_region_mask(segment, localise, task.human_parts) if self.area_source == "transfer+regions"
-                else np.zeros(len(segment.points_world), dtype=bool))
+        if task.object_class is None:  # an object the reasoner does not know: an exemplar by shape
+            localise, match, transfer, choice = await self._by_shape(segment, object_name, task_text, timings)
+            held = np.zeros(len(segment.points_world), dtype=bool)
+        else:
+            if not task.human_parts or task.confidence < MIN_CONFIDENCE:
+                raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
+                                    f"the reasoner does not know how a person holds a {object_name} to "
+                                    f"{task_text} (confidence {task.confidence:.2f}): {task.rationale}")
+            parts = list(dict.fromkeys([*task.human_parts, *task.free_parts]))
+            localise, match = await _both(
+                self._call("part_localisation", "llm-reasoner", "localise",
+                           LocaliseRequest(object_name=object_name, task_text=task_text, regions=segment.regions,
+                                           object_length_m=max(segment.length_m, 1e-3), known_part_names=parts),
+                           timings),
+                self._call("part_matching", "llm-reasoner", "match",
+                           MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings))
+            if match.exemplar_id is None:
+                raise PipelineError("part_matching", "NO_EXEMPLAR",
+                                    f"no exemplar of the database fits {object_name} / {task_text}: {match.rationale}")
+            transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
+                points=segment.points_world, normals=segment.normals_world,
+                camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
+                part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
+                alignment_parts=match.alignment_parts, up=table_normal(segment)), timings)
+            held = (held_region_mask(segment, localise, task.human_parts) if self.area_source == "transfer+regions"
+                    else np.zeros(len(segment.points_world), dtype=bool))
+            choice = {"how": "by_name", "similarity": None, "confidence": match.confidence,
+                      "reason": match.rationale}
         heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
         grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp",
                                  grasp_request(segment, heat, area, spot), timings)
@@ -200,7 +213,46 @@ class Pipeline:
             q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
-                          heat, area)
+                          heat, area, choice)
+
+    async def _by_shape(self, segment: SegmentReply, object_name: str, task_text: str,
+                        timings: dict[str, float]) -> tuple[LocaliseReply, MatchReply, TransferReply, dict[str, Any]]:
+        """For an object the reasoner does not know: the library exemplar most similar in shape,
+        how a person holds *that* object for the task (the reasoner knows it), aligned without part
+        centres, its whole held part transferred as the human area (no held regions of our own).
+        A shape that resembles no exemplar is refused (``NO_SIMILAR_EXEMPLAR``)."""
+        retrieved: RetrieveReply = await self._call("retrieval", "transfer", "retrieve",
+                                                    RetrieveRequest(points=segment.points_world), timings)
+        best = retrieved.ranked[0] if retrieved.ranked else None
+        if best is None or best.similarity < MIN_SHAPE_SIMILARITY:
+            found = f"best {best.exemplar_id} ({best.object_class}) at {best.similarity:.2f}" if best else "none"
+            raise PipelineError("retrieval", "NO_SIMILAR_EXEMPLAR",
+                                f"the reasoner does not know {object_name!r} and no exemplar looks like it "
+                                f"({found}; at least {MIN_SHAPE_SIMILARITY} needed)")
+        as_exemplar: TaskReply = await self._call(
+            "task_reasoning_by_shape", "llm-reasoner", "task",
+            TaskRequest(object_name=best.object_class, task_text=task_text), timings)
+        held = exemplar_parts(as_exemplar.human_parts, best) if as_exemplar.confidence >= MIN_CONFIDENCE else []
+        how_held = (f"a person holds a {best.object_class} by the {', '.join(held)} to {task_text}" if held else
+                    f"held as a {best.object_class} usually is, by the {', '.join(best.human_parts)} (the reasoner "
+                    f"cannot say how a {best.object_class} is held to {task_text})")
+        held = held or list(best.human_parts)
+        confidence = round(retrieved.confidence * (as_exemplar.confidence if as_exemplar.human_parts else 0.3), 3)
+        transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
+            points=segment.points_world, normals=segment.normals_world,
+            camera_position=segment.camera_position_world, exemplar_id=best.exemplar_id,
+            up=table_normal(segment), area_parts=held), timings)
+        reason = (f"{object_name!r} is unknown to the reasoner; it looks most like {best.exemplar_id} "
+                  f"(similarity {best.similarity:.2f}); {how_held}")
+        match = MatchReply(exemplar_id=best.exemplar_id, part_mapping=[], alignment_parts=[],
+                           human_parts_on_exemplar=held, confidence=confidence, rationale=reason[:2000],
+                           provider="shape-retrieval", model=retrieved.signature)
+        localise = LocaliseReply(labels=[], provider="none")
+        choice = {"how": "by_shape", "exemplar_class": best.object_class, "similarity": round(best.similarity, 4),
+                  "confidence": confidence, "held_on_exemplar": held, "reason": reason,
+                  "ranked": [{"exemplar": r.exemplar_id, "similarity": round(r.similarity, 4)}
+                             for r in retrieved.ranked]}
+        return localise, match, transfer, choice
 
     async def trajectory(self, q_start: np.ndarray, waypoints: list[Waypoint], *, label: str = "",
                          gripper_width_m: float | None = None) -> tuple[PlanTrajectoryReply, str, str]:
@@ -337,6 +389,16 @@ class PipelinePlanSource:
             np.asarray(q_start, dtype=np.float64), [Waypoint(label=label, q=np.asarray(q_goal, dtype=np.float64))],
             label=label)
         return PlannedMotion(trajectory=reply.trajectory, source=source, key=key)
+
+
+def exemplar_parts(names: list[str], exemplar: RetrievedExemplar) -> list[str]:
+    """The exemplar's parts that ``names`` (a reasoner's part names) denote: the same name, its
+    plural or singular, or a name it begins (``neck`` -> ``neck_cap``)."""
+    def same(a: str, b: str) -> bool:
+        a, b = a.lower().strip(), b.lower().strip()
+        return a == b or a.rstrip("s") == b.rstrip("s") or b.startswith(f"{a}_") or a.startswith(f"{b}_")
+
+    return [p for p in exemplar.part_names if any(same(n, p) for n in names)]
 
 
 def held_region_mask(segment: SegmentReply, localise: LocaliseReply, human_parts: list[str]) -> np.ndarray:

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import shutil
+import tempfile
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -109,14 +111,27 @@ class TohSettings:
     real: bool = True
     pairs: tuple[str, ...] = ()
     seed: int = 0
+    #: Leave-one-class-out: these classes, one at a time, removed from everything the reasoner and
+    #: the transfer may use, and only their pairs run (empty: the regular benchmark).
+    leave_out: tuple[str, ...] = ()
 
     def selected(self) -> list[TohPair]:
-        if not self.pairs:
-            return list(PAIRS)
         unknown = set(self.pairs) - {p.key for p in PAIRS}
         if unknown:
             raise ValueError(f"unknown pairs {sorted(unknown)}; known: {', '.join(p.key for p in PAIRS)}")
-        return [p for p in PAIRS if p.key in self.pairs]
+        classes = {p.object_class for p in PAIRS}
+        if set(self.leave_out) - classes:
+            raise ValueError(f"unknown classes {sorted(set(self.leave_out) - classes)}; "
+                             f"known: {', '.join(sorted(classes))}")
+        return [p for p in PAIRS if (not self.pairs or p.key in self.pairs)
+                and (not self.leave_out or p.object_class in self.leave_out)]
+
+
+def leave_out_classes(names: list[str]) -> tuple[str, ...]:
+    """``--leave-out`` arguments: class names, or ``all`` for every class of the benchmark."""
+    if "all" in names:
+        return tuple(dict.fromkeys(p.object_class for p in PAIRS))
+    return tuple(dict.fromkeys(names))
 
 
 QUICK = TohSettings(shapes_per_pair=1, views=1, real=False, pairs=QUICK_PAIRS)
@@ -277,6 +292,8 @@ METHODS: dict[str, str] = {
     "same_class": "same-class affordance only (OS-TOG-like)",
     "ours_offline": "ours, offline reasoner",
     "ours_transfer_area": "ours, transferred area only (ablation)",
+    "ours_xyz": "ours, xyz nearest neighbour instead of the network",
+    "ours_untrained": "ours, untrained network (same architecture)",
     "ours_openai": "ours, OpenAI-compatible reasoner",
     "ours_gt": "ours, ground-truth affordance (upper bound)",
 }
@@ -383,6 +400,10 @@ class Evaluator:
             "human_parts": list(r["task"].human_parts) if "task" in r else [],
             "exemplar": r["match"].exemplar_id if "match" in r else None,
         }
+        if "retrieve" in r and r["retrieve"].ranked:
+            best = r["retrieve"].ranked[0]
+            info.update(exemplar=best.exemplar_id, by_shape={"similarity": round(best.similarity, 3),
+                                                             "confidence": r["retrieve"].confidence})
         planned = case_bus.requests.get("plan_grasp")
         area = None if planned is None else np.asarray(planned.human_area)  # what the planner avoided
         if area is not None:
@@ -419,6 +440,10 @@ class Evaluator:
         out["ours_offline"], ours = await self._pipeline(rt, segment, cloud_human, self.buses["offline"], pair.task)
         if "openai" in self.buses:
             out["ours_openai"], _ = await self._pipeline(rt, segment, cloud_human, self.buses["openai"], pair.task)
+        for variant in ("xyz", "untrained"):  # the transfer ablations (leave-one-class-out)
+            if variant in self.buses:
+                out[f"ours_{variant}"], _ = await self._pipeline(rt, segment, cloud_human, self.buses[variant],
+                                                                 pair.task)
 
         # the ablation: our transferred area alone, without the reasoner's held regions
         transfer = ours.replies.get("transfer")
@@ -497,9 +522,14 @@ def transfer_settings() -> tuple[Any, str]:
 
 
 @contextlib.asynccontextmanager
-async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, Any], dict[str, str]]]:
+async def in_process_stack(with_openai: bool, leave_out: tuple[str, ...] = (), ablations: bool = True
+                           ) -> AsyncIterator[tuple[dict[str, Any], dict[str, str]]]:
     """Perception, reasoner(s), transfer and grasp planner in this process; yields the in-process
-    buses (``offline``, and ``openai`` when asked) and notes on what was loaded."""
+    buses (``offline``, and ``openai`` when asked) and notes on what was loaded.
+
+    ``leave_out``: classes removed from the reasoner (:func:`reasoner_without`) and from every
+    transfer's library; with ``ablations``, the buses ``xyz`` (xyz nearest neighbour) and
+    ``untrained`` (a randomly initialised network of the same architecture) are added."""
     from cli.bench import InProcessBus
     from services.grasp_planner.service import GraspPlannerService
     from services.llm_reasoner.service import ReasonerService
@@ -511,12 +541,23 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
 
     transfer, transfer_note = transfer_settings()
     local = BusSettings(mode="peer", connect=[], listen=[])
+    excluded = {"exclude_classes": list(leave_out)} if leave_out else {}
+    scratch = Path(tempfile.mkdtemp(prefix="aft-toh-"))
+    reasoner = ReasonerSettings(provider="offline", audit_log="off")
+    if leave_out:
+        reasoner = reasoner_without(reasoner, leave_out, scratch)
     services = {"perception": PerceptionService(local),
-                "offline": ReasonerService(local, ReasonerSettings(provider="offline", audit_log="off")),
-                "transfer": TransferService(local, transfer), "grasp-planner": GraspPlannerService(local)}
+                "offline": ReasonerService(local, reasoner),
+                "transfer": TransferService(local, transfer.model_copy(update=excluded)),
+                "grasp-planner": GraspPlannerService(local)}
     openai = openai_settings() if with_openai else None
     if openai is not None:
         services["openai"] = ReasonerService(local, openai)
+    variants = {}
+    if leave_out and ablations:
+        variants = {"xyz": {"method": "xyz_nearest"}, "untrained": {"untrained_seed": 0}}
+        for name, update in variants.items():
+            services[f"transfer-{name}"] = TransferService(local, transfer.model_copy(update={**excluded, **update}))
     private = await Bus.open(BusSettings(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"]), "eval-toh")
     started = []
     try:
@@ -527,6 +568,9 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
         shared = {k: services[k] for k in ("perception", "transfer", "grasp-planner")}
         buses = {name: InProcessBus({**shared, "llm-reasoner": services[name]})
                  for name in ("offline", "openai") if name in services}
+        for name in variants:
+            buses[name] = InProcessBus({**shared, "transfer": services[f"transfer-{name}"],
+                                        "llm-reasoner": services["offline"]})
         notes = {"transfer": transfer_note,
                  "openai": (f"{openai.resolved_model()} at {openai.resolved_base_url()}" if openai is not None
                             else "not configured (set AFT_LLM_PROVIDER=openai, AFT_LLM_BASE_URL, AFT_LLM_MODEL, "
@@ -536,6 +580,25 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
         for svc in reversed(started):
             await svc.teardown()
         await private.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def reasoner_without(settings: Any, classes: tuple[str, ...], scratch: Path) -> Any:
+    """``settings`` with ``classes`` removed from what the reasoner knows: its ``exclude_classes``
+    where the reasoner has one, else a copy of the knowledge table without the classes' entries
+    (their names, parts with their shape priors and uses) written under ``scratch``."""
+    import json
+
+    from database.knowledge import DEFAULT_PATH
+
+    if "exclude_classes" in type(settings).model_fields:
+        return settings.model_copy(update={"exclude_classes": list(classes)})
+    table = json.loads(Path(settings.knowledge or DEFAULT_PATH).read_text())
+    for c in classes:
+        table["objects"].pop(c, None)
+    path = scratch / f"knowledge-without-{'-'.join(classes)}.json"
+    path.write_text(json.dumps(table))
+    return settings.model_copy(update={"knowledge": path})
 
 
 # --------------------------------------------------------------------------------------------------
@@ -546,23 +609,32 @@ async def in_process_stack(with_openai: bool) -> AsyncIterator[tuple[dict[str, A
 async def evaluate(settings: TohSettings, data_dir: Path | None, *, with_openai: bool = True,
                    progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole benchmark: ``{"rows", "pairs", "meta"}`` (see :func:`summarise`)."""
-    from database.exemplars import load_library
+    from database.exemplars import load_library, without_classes
 
     todo = list(trials(settings, data_dir))
     real_present = data_dir is not None and (data_dir / "manifest.json").is_file()
     records: list[tuple[Trial, dict[str, Outcome]]] = []
     if progress is not None:
         progress(0, len(todo))
-    async with in_process_stack(with_openai) as (buses, notes):
-        evaluator = Evaluator(buses, load_library())
-        for trial in todo:
-            records.append((trial, await evaluator.run(render_trial(trial))))
-            if progress is not None:
-                progress(len(records), len(todo))
-    report = summarise(records, "openai" in buses)
+    groups = ([((c,), [t for t in todo if t.pair.object_class == c]) for c in settings.leave_out]
+              if settings.leave_out else [((), todo)])
+    openai_configured = False
+    for left_out, group in groups:
+        if not group:
+            continue
+        async with in_process_stack(with_openai, left_out) as (buses, notes):
+            openai_configured = "openai" in buses
+            library = without_classes(load_library(), left_out)
+            evaluator = Evaluator(buses, library)
+            for trial in group:
+                records.append((trial, await evaluator.run(render_trial(trial))))
+                if progress is not None:
+                    progress(len(records), len(todo))
+    report = summarise(records, openai_configured)
     report["meta"] = {
         "trials": len(todo), "settings": {"shapes_per_pair": settings.shapes_per_pair, "views": settings.views,
-                                          "real": settings.real, "seed": settings.seed},
+                                          "real": settings.real, "seed": settings.seed,
+                                          "leave_out": list(settings.leave_out)},
         "real_scans": ("used" if settings.real and real_present else
                        "skipped (--no-real)" if not settings.real else f"absent: no manifest.json in {data_dir}"),
         "code": _code_version(),
@@ -598,14 +670,17 @@ def summarise(records: list[tuple[Trial, dict[str, Outcome]]], openai_configured
                                          "human_part": p.human_part, "why": p.why, "trials": []})
         entry["trials"].append({"source": trial.source, "shape": trial.shape, "view": trial.view, "seed": trial.seed,
                                 "results": {m: o.to_json() for m, o in outcomes.items()}})
+    ran = {m for _, outcomes in records for m in outcomes}
     for entry in pairs.values():
         entry["n_trials"] = len(entry["trials"])
         entry["rates"] = {m: _rate([t["results"][m]["success"] for t in entry["trials"] if m in t["results"]])
-                          for m in METHODS if m != "ours_openai" or openai_configured}
+                          for m in METHODS if m in ran}
     rows = []
     for method, name in METHODS.items():
         if method == "ours_openai" and not openai_configured:
             rows.append({"method": f"{name} (not configured)", "groups": dict.fromkeys(GROUPS), "average": None})
+            continue
+        if method not in ran:
             continue
         groups = {g: _group_rate([e["rates"][method] for e in pairs.values() if e["group"] == g]) for g in GROUPS}
         rates = [e["rates"][method] for e in pairs.values()]

@@ -8,9 +8,12 @@ Exemplars carry the same part-based label, so the score measures the transfer al
   shapes only, whose classes share one frame convention);
 * ``aligned``: the query gets a random pose (rotation, translation) and our part-centre alignment
   brings it back (rough centres: visible part means plus noise);
+* ``no_centres``: random pose, aligned without part centres (PCA axes, both signs, roll searched by
+  chamfer): what an object chosen by shape gets;
 * ``rotated``: random pose, only centre and scale matched (no alignment; the paper's rotated set).
 
-Methods: ``diffusion_net`` (descriptor nearest neighbour; one row per trained input feature) and
+Methods: ``diffusion_net`` (descriptor nearest neighbour; one row per trained input feature, and
+one for a randomly initialised network of the first one's architecture, "untrained") and
 ``xyz_nearest`` (nearest exemplar vertex in xyz, no network). Datasets: procedural test shapes
 (seeds disjoint from training) and the real scans of ``../shared/data`` when present.
 """
@@ -251,7 +254,8 @@ def run_case(case: Case, transferers: dict[str, Transferer], settings: EvalSetti
     extent = float(np.linalg.norm(case.query.vertices.max(0) - case.query.vertices.min(0)))
     # canonical frames are shared within a class (elongated tools also share one across classes, mugs
     # and bottles stand upright), so the canonical condition is only meaningful class-matched
-    conditions = ["aligned", "rotated"] + (["canonical"] if case.canonical and case.kind == "matched" else [])
+    conditions = ["aligned", "no_centres", "rotated"] + (["canonical"] if case.canonical and case.kind == "matched"
+                                                         else [])
     for view in range(settings.views_per_shape):
         points, nearest, eye = render_partial(case.query, rng, settings.n_points)
         labels = case.query.part_labels[nearest]
@@ -269,6 +273,8 @@ def run_case(case: Case, transferers: dict[str, Transferer], settings: EvalSetti
                 alignment = _canonical(points, ex_vertices, pose)
             elif condition == "rotated":
                 alignment = AlignmentResult(centre_scale_only(world, ex_vertices), "none", 0.0, 0.0, [])
+            elif condition == "no_centres":
+                alignment = base.align(world, base.exemplars[keys[next(iter(transferers))]], [], {})
             else:
                 alignment = base.align(world, base.exemplars[keys[next(iter(transferers))]], case.pairs, centres)
             for feature, t in transferers.items():
@@ -309,7 +315,10 @@ def _class_mean(per_class: dict[str, dict[str, float]], seen: dict[str, bool], w
 
 
 def _label(r: dict) -> str:
-    return f"network ({r['feature']})" if r["method"] == "diffusion_net" else "xyz NN (no network)"
+    if r["method"] != "diffusion_net":
+        return "xyz NN (no network)"
+    kind, _, feature = r["feature"].rpartition(" ")
+    return f"{kind + ' ' if kind else ''}network ({feature})"
 
 
 def summarise(records: list[dict]) -> dict:
@@ -351,7 +360,8 @@ def markdown(summary: dict, meta: dict) -> str:
              f"Settings: `{json.dumps(meta['settings'])}`; models: {meta['models']}; {meta['elapsed_s']:.0f} s.",
              "Accuracy, precision, recall in %, mean over classes (class-matched transfer unless noted). "
              "`aligned` = random pose + our part-centre alignment; `rotated` = random pose, centre and "
-             "scale only (no alignment); `canonical` = the query left in its canonical frame.", ""]
+             "scale only (no alignment); `no_centres` = random pose, aligned without part centres (PCA); "
+             "`canonical` = the query left in its canonical frame.", ""]
     for dataset, s in summary.items():
         lines += [f"## {dataset}", "", "### Table 1: methods, alignment and feature types", "",
                   "| method | condition | accuracy | precision | recall | mug acc | mug prec | mug rec "
@@ -390,6 +400,10 @@ def evaluate(settings: EvalSettings, models: dict[str, Path], data_dir: Path | N
     started = time.monotonic()
     ops_cache = None if cache_root is None else cache_root / "operators"
     transferers = {f: Transferer(p, cache_dir=ops_cache) for f, p in models.items()}
+    if models:  # the same architecture, randomly initialised: does training do the work?
+        feature, path = next(iter(models.items()))
+        transferers[f"untrained {feature}"] = Transferer(path, cache_dir=ops_cache)
+        transferers[f"untrained {feature}"].randomise(settings.seed)
     transferers["-"] = Transferer(None, cache_dir=ops_cache)
     cases = list(procedural_cases(settings, cache_root))
     if settings.real and data_dir is not None and (data_dir / "manifest.json").exists():
@@ -404,3 +418,51 @@ def evaluate(settings: EvalSettings, models: dict[str, Path], data_dir: Path | N
             "models": {f: p.name for f, p in models.items()}, "elapsed_s": time.monotonic() - started,
             "n_cases": len(cases)}
     return {"meta": meta, "summary": summarise(records)}, records
+
+
+# --------------------------------------------------------------------------------------------------
+# retrieval by shape
+# --------------------------------------------------------------------------------------------------
+
+
+def evaluate_retrieval(data_dir: Path | None, *, shapes_per_class: int = 2, views: int = 3, seed: int = 0,
+                       cache_root: Path | None = None) -> dict:
+    """Top-1 class accuracy of :class:`~services.transfer.retrieval.ShapeIndex` over the exemplar
+    library on held-out partial views (procedural test seeds, and the real scans of classes the
+    library has), and, with the query's own class left out, which class each query retrieves."""
+    from database.exemplars import load_library
+    from database.shapes import CLASSES
+    from services.transfer.retrieval import ShapeIndex
+
+    index = ShapeIndex()
+    for ex in load_library():
+        index.add(ex.id, ex.object_class, ex.vertices, ex.faces)
+    library_classes = set(index.classes.values())
+    queries = [("procedural", generated_shape(c, TEST_SEED + i, cache_root)) for c in CLASSES
+               for i in range(shapes_per_class)]
+    if data_dir is not None and (data_dir / "manifest.json").exists():
+        queries += [("real", shape) for shape, _ in real_shapes(data_dir) if shape.object_class in library_classes]
+    rng = np.random.default_rng(seed)
+    rows = []
+    for dataset, q in queries:
+        for view in range(views):
+            points = render_partial(q, rng)[0]
+            ranked = index.rank(points)
+            loco = index.rank(points, exclude_classes=[q.object_class])
+            rows.append({"dataset": dataset, "query": q.name, "class": q.object_class, "view": view,
+                         "top1": ranked[0].object_class, "similarity": round(ranked[0].similarity, 3),
+                         "left_out_top1": loco[0].object_class, "left_out_similarity": round(loco[0].similarity, 3)})
+    out: dict = {"signature": "extents + D2 + width profile, best of the exemplar's ray-cast views", "datasets": {}}
+    for dataset in sorted({r["dataset"] for r in rows}):
+        rs = [r for r in rows if r["dataset"] == dataset]
+        left_out: dict[str, dict[str, int]] = {}
+        for r in rs:
+            counts = left_out.setdefault(r["class"], {})
+            counts[r["left_out_top1"]] = counts.get(r["left_out_top1"], 0) + 1
+        out["datasets"][dataset] = {
+            "n": len(rs), "top1_accuracy": round(100.0 * float(np.mean([r["top1"] == r["class"] for r in rs])), 1),
+            "mean_similarity": round(float(np.mean([r["similarity"] for r in rs])), 3),
+            "left_out_mean_similarity": round(float(np.mean([r["left_out_similarity"] for r in rs])), 3),
+            "left_out_retrieves": left_out}
+    out["rows"] = rows
+    return out

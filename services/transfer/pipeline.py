@@ -66,6 +66,14 @@ class Exemplar:
         return (np.asarray(points, dtype=np.float64) - self.centre) * self.scale
 
 
+def whole_parts(exemplar: Exemplar, parts: list[str] | tuple[str, ...]) -> np.ndarray:
+    """(V,) bool: the exemplar's vertices on any of ``parts``; ``KeyError`` for a part it lacks."""
+    missing = [p for p in parts if p not in exemplar.part_names]
+    if missing:
+        raise KeyError(f"exemplar {exemplar.id} has no part {missing}")
+    return np.isin(exemplar.part_labels, [exemplar.part_names.index(p) for p in parts])
+
+
 @dataclass
 class TransferResult:
     heat: np.ndarray
@@ -90,6 +98,16 @@ class Transferer:
         self.k_eig: int = k_eig or int(self.arch.get("k_eig", 128))
         self.model_name = Path(weights).stem if weights is not None else "none"
         self.exemplars: dict[str, Exemplar] = {}
+
+    def randomise(self, seed: int) -> None:
+        """Replace the trained weights by a random initialisation of the same architecture (the
+        "untrained network" baseline); call before adding exemplars."""
+        assert self.model is not None and not self.exemplars, "randomise a loaded model before adding exemplars"
+        torch.manual_seed(seed)
+        a = self.arch
+        self.model = DiffusionNet(in_channels=a["in_channels"], out_channels=a["out_channels"], width=a["width"],
+                                  n_blocks=a["n_blocks"], dropout=a.get("dropout", 0.5)).to(self.device).eval()
+        self.model_name = f"untrained-seed{seed}"
 
     # ---- exemplars ------------------------------------------------------------------------------
 
@@ -130,12 +148,15 @@ class Transferer:
     def transfer(self, points: np.ndarray, exemplar_id: str, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
                  query_centres: dict[str, np.ndarray] | None = None, normals: np.ndarray | None = None,
                  camera_position: np.ndarray | None = None, method: str = "diffusion_net",
-                 alignment: AlignmentResult | None = None, up: np.ndarray | None = None) -> TransferResult:
+                 alignment: AlignmentResult | None = None, up: np.ndarray | None = None,
+                 area_parts: list[str] | tuple[str, ...] = ()) -> TransferResult:
         """Heat (N,) and area (N,) for ``points`` (N, 3) world frame; raises ``KeyError`` for an unknown
         exemplar and :class:`~services.transfer.operators.DegenerateGeometry` for unusable clouds.
 
         ``up`` (3,): the table normal, for the upright alignment (see :func:`align`); ``alignment``
-        overrides the canonical alignment (the evaluation's no-alignment baseline)."""
+        overrides the canonical alignment (the evaluation's no-alignment baseline); ``area_parts``:
+        exemplar parts whose whole extent is transferred as the area (heat 1), instead of the
+        exemplar's contact patch."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; one of {METHODS}")
         if method == "diffusion_net" and self.model is None:
@@ -158,7 +179,11 @@ class Transferer:
             nn = self._network_lookup(aligned, unique, inverse, alignment.transform, normals, camera_position,
                                       ex, timings)
         timings["total"] = (time.perf_counter() - t0) * 1000
-        return TransferResult(heat=ex.heat[nn][inverse], area=ex.area[nn][inverse], alignment=alignment,
+        heat, area = ex.heat, ex.area
+        if area_parts:
+            area = whole_parts(ex, area_parts)
+            heat = area.astype(np.float32)
+        return TransferResult(heat=heat[nn][inverse], area=area[nn][inverse], alignment=alignment,
                               method=method, timings_ms=timings)
 
     def _network_lookup(self, aligned: np.ndarray, unique: np.ndarray, inverse: np.ndarray, T: Similarity,

@@ -21,7 +21,14 @@ from shared.messages import ErrorCode
 from shared.service import Service, handles
 from shared.settings import EnvSettings
 from shared.wire.common import PartPair
-from shared.wire.transfer import Alignment, TransferReply, TransferRequest
+from shared.wire.transfer import (
+    Alignment,
+    RetrievedExemplar,
+    RetrieveReply,
+    RetrieveRequest,
+    TransferReply,
+    TransferRequest,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +49,11 @@ class TransferSettings(EnvSettings):
     library_dir: Path | None = None
     method: Literal["diffusion_net", "xyz_nearest"] = "diffusion_net"
     threads: int = 2
+    #: Object classes whose entries (and entries built from them) are not loaded (leave-one-class-out).
+    exclude_classes: list[str] = []
+    #: Seed of a randomly initialised network of the trained one's architecture, used instead of its
+    #: weights (the evaluation's "untrained network" row); ``None``: the trained weights.
+    untrained_seed: int | None = None
 
 
 def _pairs(pairs: list[PartPair]) -> list[tuple[str, str]]:
@@ -58,6 +70,8 @@ class TransferService(Service):
         super().__init__(*args, **kwargs)
         self.worker: ThreadPoolExecutor | None = None
         self.transferer = None
+        self.shape_index = None
+        self.human_parts: dict[str, list[str]] = {}
         self.device = "cpu"
 
     @property
@@ -73,19 +87,27 @@ class TransferService(Service):
         """On the worker thread: torch threads, the network, every exemplar's descriptors."""
         import torch
 
-        from database.exemplars import load_library
+        from database.exemplars import load_library, without_classes
         from services.transfer.pipeline import Transferer
+        from services.transfer.retrieval import ShapeIndex
 
         torch.set_num_threads(self.cfg.threads)
         self.device = ("cuda" if torch.cuda.is_available() else "cpu") if self.cfg.device == "auto" else self.cfg.device
         weights = self.cfg.weights if self.cfg.method == "diffusion_net" else None
         transferer = Transferer(weights, device=self.device, cache_dir=self.cfg.cache_dir)
+        if self.cfg.untrained_seed is not None and transferer.model is not None:
+            transferer.randomise(self.cfg.untrained_seed)
         wanted = set(self.cfg.exemplars)
-        for ex in load_library(self.cfg.library_dir):
+        index = ShapeIndex()
+        library = without_classes(load_library(self.cfg.library_dir), self.cfg.exclude_classes)
+        for ex in library:
             if wanted and ex.id not in wanted:
                 continue
             transferer.add_exemplar(ex.id, ex.object_class, list(ex.part_names), ex.vertices, ex.faces,
                                     ex.part_labels, ex.human_heat, ex.human_area)
+            index.add(ex.id, ex.object_class, ex.vertices, ex.faces)
+            self.human_parts[ex.id] = list(ex.human_parts)
+        self.shape_index = index
         missing = wanted - transferer.exemplars.keys()
         if missing:
             raise RuntimeError(f"exemplars not in the library: {sorted(missing)}")
@@ -115,7 +137,7 @@ class TransferService(Service):
                                f"points {request.points.shape}")
         centres = request.query_part_centres
         pairs = request.alignment_parts or [p for p in request.part_mapping if p.query_part in centres]
-        unknown = sorted({p.exemplar_part for p in pairs} - set(ex.part_names))
+        unknown = sorted(({p.exemplar_part for p in pairs} | set(request.area_parts)) - set(ex.part_names))
         if unknown:
             raise ServiceError("UNKNOWN_PART", f"exemplar {ex.id} has no part {unknown}",
                                details={"parts": ex.part_names})
@@ -130,7 +152,7 @@ class TransferService(Service):
                 request.points, request.exemplar_id, pairs=_pairs(pairs),
                 query_centres={k: np.asarray(v) for k, v in request.query_part_centres.items()},
                 normals=request.normals, camera_position=request.camera_position, method=self.cfg.method,
-                up=request.up)
+                up=request.up, area_parts=request.area_parts)
         except DegenerateGeometry as exc:
             raise ServiceError(exc.code, exc.message, details={"points": int(request.points.shape[0])}) from None
         a = result.alignment
@@ -142,3 +164,19 @@ class TransferService(Service):
                                 axis_pairs=[PartPair(query_part=q, exemplar_part=e) for q, e in a.axis_pairs]),
             exemplar_id=request.exemplar_id, method=result.method, feature=self.transferer.input_type,
             model=self.transferer.model_name, timings_ms={k: round(v, 2) for k, v in result.timings_ms.items()})
+
+    @handles("retrieve")
+    async def retrieve(self, request: RetrieveRequest, ctx: RequestContext) -> RetrieveReply:
+        from services.transfer.retrieval import confidence
+
+        assert self.shape_index is not None and self.transferer is not None and self.worker is not None
+        index = self.shape_index
+        ranked = await asyncio.get_running_loop().run_in_executor(
+            self.worker, lambda: index.rank(request.points, request.exclude_classes))
+        exemplars = self.transferer.exemplars
+        return RetrieveReply(
+            ranked=[RetrievedExemplar(exemplar_id=r.exemplar_id, object_class=r.object_class,
+                                      part_names=exemplars[r.exemplar_id].part_names,
+                                      human_parts=self.human_parts[r.exemplar_id], similarity=r.similarity)
+                    for r in ranked[:request.top_k]],
+            confidence=confidence(ranked), signature="extents+d2+width-profile, best of 24 views")

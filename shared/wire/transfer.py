@@ -32,6 +32,10 @@ class TransferRequest(WireModel):
     query_part_centres: dict[str, Vector3] = {}
     alignment_parts: list[PartPair] = []
     up: Vector3 | None = None
+    #: Exemplar parts whose whole extent is the human area (heat 1 there, 0 elsewhere), instead of
+    #: the exemplar's hand-sized contact patch: for an object chosen by shape, with no held regions
+    #: of its own, the person may hold the part anywhere (issue 15 item 5). Empty: the patch.
+    area_parts: list[str] = Field(default=[], max_length=16)
 
 
 class Alignment(WireModel):
@@ -71,3 +75,32 @@ class TransferReply(WireModel):
     feature: str
     model: str
     timings_ms: dict[str, float] = {}
+
+
+class RetrieveRequest(WireModel):
+    """Which library exemplars look like this partial cloud? ``points`` (N, 3) float32 world metres;
+    ``exclude_classes``: object classes to leave out (their entries and entries built from them);
+    ``top_k``: how many ranked entries to return."""
+
+    points: Annotated[np.ndarray, Array("float32", (-1, 3), min_rows=1)]
+    exclude_classes: list[str] = Field(default=[], max_length=64)
+    top_k: int = Field(default=5, ge=1, le=100)
+
+
+class RetrievedExemplar(WireModel):
+    """One ranked entry: ``similarity`` in (0, 1] of the shape signatures (1 = identical)."""
+
+    exemplar_id: str
+    object_class: str
+    part_names: list[str]
+    human_parts: list[str]
+    similarity: float = Field(ge=0.0, le=1.0)
+
+
+class RetrieveReply(WireModel):
+    """Entries best first; ``confidence`` in [0, 1] (the best similarity, discounted when another
+    class is nearly as similar); ``signature`` names the shape signature used."""
+
+    ranked: list[RetrievedExemplar]
+    confidence: float = Field(ge=0.0, le=1.0)
+    signature: str

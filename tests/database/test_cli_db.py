@@ -9,13 +9,15 @@ import pytest
 from cli.main import main
 
 
-def test_db_list_shows_the_four_exemplars(capsys):
+def test_db_list_shows_the_bundled_exemplars(capsys):
+    from database.exemplars import DEFAULT_ENTRIES
+
     assert main(["db", "list"]) == 0
     out = capsys.readouterr().out
-    for entry in ("mug-drink", "hammer-hammer", "pan-cook", "bottle-drink"):
+    for entry in ("mug-drink", "hammer-hammer", "pan-cook", "bottle-drink", "wrench-tighten"):
         assert entry in out
     assert main(["db", "list", "--json"]) == 0
-    assert len(json.loads(capsys.readouterr().out)) == 4
+    assert len(json.loads(capsys.readouterr().out)) == len(DEFAULT_ENTRIES)
 
 
 def test_db_show(capsys):

@@ -1,9 +1,10 @@
-"""The exemplar library: the four bundled entries, heat maps, hashes, validation of new entries."""
+"""The exemplar library: the bundled entries, heat maps, hashes, validation of new entries."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,10 +14,12 @@ from database.exemplars import (
     ExemplarError,
     HeatSpec,
     add_exemplar,
+    built_from,
     get_exemplar,
     human_heat_map,
     load_library,
     read_manifest,
+    without_classes,
 )
 from tests.database.meshes import mesh_of
 
@@ -31,11 +34,24 @@ def spoon():
     return mesh_of("spoon")
 
 
-def test_bundled_library_is_the_papers_compact_set(library):
-    assert set(library) == {"mug-drink", "hammer-hammer", "pan-cook", "bottle-drink"}
-    assert {(e.object_class, e.task, tuple(e.human_parts)) for e in library.values()} == {
+def test_bundled_library_is_the_papers_compact_set_and_one_entry_per_further_class(library):
+    from database.shapes import CLASSES
+
+    assert {"mug-drink", "hammer-hammer", "pan-cook", "bottle-drink"} <= set(library)
+    assert {(e.object_class, e.task, tuple(e.human_parts)) for e in library.values()} >= {
         ("mug", "drink", ("handle",)), ("hammer", "hammer", ("handle",)),
         ("pan", "cook", ("handle",)), ("bottle", "drink", ("body",))}
+    assert sorted(e.object_class for e in library.values()) == sorted(CLASSES)
+    # every entry is tagged with the generator class it was built from, so a class can be left out
+    assert all(built_from(e) == e.object_class for e in library.values())
+
+
+def test_leaving_a_class_out_drops_its_entries_and_those_built_from_it(library):
+    entries = list(library.values())
+    kept = without_classes(entries, ["Mug", "hammer"])
+    assert {e.id for e in entries} - {e.id for e in kept} == {"mug-drink", "hammer-hammer"}
+    relabelled = replace(library["pan-cook"], object_class="wok")  # renamed, but built from a pan
+    assert without_classes([relabelled], ["pan"]) == []
 
 
 @pytest.mark.parametrize("entry_id", ["mug-drink", "hammer-hammer", "pan-cook", "bottle-drink"])

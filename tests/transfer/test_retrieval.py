@@ -1,0 +1,67 @@
+"""Retrieval by shape: the signature's invariances on known answers, ranking on generated meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from database.exemplars import get_exemplar
+from database.shapes import generate
+from services.transfer.retrieval import ShapeIndex, confidence, distance, signature, similarity
+from shared.geometry import axis_angle
+
+
+def _box_cloud(size_m: tuple[float, float, float], n: int = 2000, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return (rng.random((n, 3)) - 0.5) * np.asarray(size_m)
+
+
+def test_signature_ignores_pose_and_point_order():
+    cloud = _box_cloud((0.3, 0.05, 0.02))
+    R = axis_angle(np.array([0.3, -0.5, 0.8]), 1.1)
+    moved = cloud @ R.T + np.array([0.4, -0.2, 0.9])
+    a, b = signature(cloud), signature(moved[::-1].copy())
+    assert distance(a, b) < 0.15
+    assert distance(a, a) == 0.0 and similarity(0.0) == 1.0
+
+
+def test_signature_tells_sizes_and_proportions_apart():
+    rod = signature(_box_cloud((0.3, 0.03, 0.03)))
+    bigger_rod = signature(_box_cloud((0.6, 0.06, 0.06), seed=1))
+    cube = signature(_box_cloud((0.1, 0.1, 0.1), seed=2))
+    same_rod = signature(_box_cloud((0.3, 0.03, 0.03), seed=3))
+    assert distance(rod, same_rod) < distance(rod, bigger_rod) < distance(rod, cube)
+    # the extents are log metres: doubling every size moves each by log 2
+    assert bigger_rod.extents - rod.extents == pytest.approx(np.full(3, np.log(2.0)), abs=0.1)
+
+
+def test_profile_is_read_from_either_end():
+    cloud = _box_cloud((0.3, 0.03, 0.03))
+    cloud[cloud[:, 0] > 0.1, 1:] *= 3.0  # a head at +x
+    flipped = cloud * np.array([-1.0, 1.0, 1.0])
+    assert distance(signature(cloud), signature(flipped)) < 0.15
+
+
+@pytest.fixture(scope="module")
+def index() -> ShapeIndex:
+    """The library's four first entries (mug, hammer, pan, bottle)."""
+    idx = ShapeIndex()
+    for ex in map(get_exemplar, ("mug-drink", "hammer-hammer", "pan-cook", "bottle-drink")):
+        idx.add(ex.id, ex.object_class, ex.vertices, ex.faces)
+    return idx
+
+
+@pytest.mark.parametrize("cls", ["mug", "hammer", "pan"])
+def test_a_new_shape_of_a_class_retrieves_its_class(index: ShapeIndex, cls: str):
+    from services.transfer.evaluation import render_partial
+    from services.transfer.training import LabelledShape
+
+    m = generate(cls, 7101)
+    shape = LabelledShape("q", cls, m.vertices, m.faces, m.part_labels, list(m.part_names))
+    points = render_partial(shape, np.random.default_rng(3))[0]
+    ranked = index.rank(points)
+    assert ranked[0].object_class == cls
+    assert [r.distance for r in ranked] == sorted(r.distance for r in ranked)
+    left_out = index.rank(points, exclude_classes=[cls.upper()])
+    assert cls not in {r.object_class for r in left_out} and len(left_out) == 3
+    assert 0.0 < confidence(ranked) <= ranked[0].similarity
