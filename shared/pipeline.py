@@ -50,8 +50,11 @@ log = logging.getLogger(__name__)
 #: Below this confidence the pipeline does not trust the reasoner's answer.
 MIN_CONFIDENCE = 0.2
 #: Below this shape similarity (:mod:`services.transfer.retrieval`) an object the reasoner does not
-#: know is refused rather than planned with an exemplar it does not resemble.
-MIN_SHAPE_SIMILARITY = 0.25
+#: know is refused rather than planned with an exemplar it does not resemble. Set from procedural
+#: held-out views with their own class left out of the library (``eval retrieval --no-real``): their
+#: best similarity has its 2nd percentile at 0.09, so a shape below 0.05 is farther from every
+#: exemplar than nearly any tool of another class.
+MIN_SHAPE_SIMILARITY = 0.05
 #: Where the planner's human area comes from: the transferred affordance alone, or with the coarse
 #: regions the reasoner labelled with a held part added (see :func:`planner_human_area`).
 AREA_SOURCES = ("transfer", "transfer+regions")

@@ -18,6 +18,7 @@ Why these and not the network's pooled descriptors: they need no training and ar
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,6 +103,10 @@ class Retrieved:
     distance: float
 
 
+#: View signatures by mesh content hash.
+_VIEWS: dict[str, list[ShapeSignature]] = {}
+
+
 class ShapeIndex:
     """The library's view signatures; :meth:`rank` orders entries by similarity to a query cloud."""
 
@@ -110,7 +115,11 @@ class ShapeIndex:
         self.classes: dict[str, str] = {}
 
     def add(self, exemplar_id: str, object_class: str, vertices: np.ndarray, faces: np.ndarray) -> None:
-        self.views[exemplar_id] = view_signatures(vertices, faces)
+        v, f = np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64)
+        key = hashlib.sha1(v.tobytes() + f.tobytes()).hexdigest()
+        if key not in _VIEWS:  # the same mesh in several services of one process is rendered once
+            _VIEWS[key] = view_signatures(v, f)
+        self.views[exemplar_id] = _VIEWS[key]
         self.classes[exemplar_id] = object_class
 
     def rank(self, points: np.ndarray, exclude_classes: list[str] | tuple[str, ...] = ()) -> list[Retrieved]:

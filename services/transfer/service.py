@@ -99,8 +99,11 @@ class TransferService(Service):
             transferer.randomise(self.cfg.untrained_seed)
         wanted = set(self.cfg.exemplars)
         index = ShapeIndex()
-        library = without_classes(load_library(self.cfg.library_dir), self.cfg.exclude_classes)
-        for ex in library:
+        library = load_library(self.cfg.library_dir)
+        missing = wanted - {ex.id for ex in library}
+        if missing:
+            raise RuntimeError(f"exemplars not in the library: {sorted(missing)}")
+        for ex in without_classes(library, self.cfg.exclude_classes):
             if wanted and ex.id not in wanted:
                 continue
             transferer.add_exemplar(ex.id, ex.object_class, list(ex.part_names), ex.vertices, ex.faces,
@@ -108,9 +111,6 @@ class TransferService(Service):
             index.add(ex.id, ex.object_class, ex.vertices, ex.faces)
             self.human_parts[ex.id] = list(ex.human_parts)
         self.shape_index = index
-        missing = wanted - transferer.exemplars.keys()
-        if missing:
-            raise RuntimeError(f"exemplars not in the library: {sorted(missing)}")
         self.transferer = transferer
         log.info("transfer ready: %d exemplars, model %s on %s", len(transferer.exemplars),
                  transferer.model_name, self.device)

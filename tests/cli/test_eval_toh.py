@@ -24,6 +24,8 @@ from cli.evaluation.toh import (
     closing_region_counts,
     failure_cause,
     is_success,
+    leave_out_classes,
+    reasoner_without,
     render_trial,
     summarise,
     surface_samples,
@@ -119,6 +121,25 @@ def test_benchmark_covers_three_groups_and_its_trials_are_deterministic():
         TohSettings(pairs=("mug/juggle",)).selected()
 
 
+def test_leave_out_selects_the_classes_pairs_and_removes_the_class_from_the_reasoner(tmp_path):
+    from database.knowledge import load_knowledge
+    from services.llm_reasoner.providers.offline import reason_task
+    from services.llm_reasoner.settings import ReasonerSettings
+
+    every = leave_out_classes(["all"])
+    assert set(every) == {p.object_class for p in PAIRS} and len(every) == len(set(every))
+    assert [p.key for p in TohSettings(leave_out=("spoon",)).selected()] == ["spoon/stir the soup", "spoon/open a jar"]
+    with pytest.raises(ValueError, match="unknown classes"):
+        TohSettings(leave_out=("teapot",)).selected()
+    settings = reasoner_without(ReasonerSettings(provider="offline", audit_log="off"), ("mug", "spoon"), tmp_path)
+    table, _ = load_knowledge(settings.knowledge) if "exclude_classes" not in ReasonerSettings.model_fields else (
+        None, None)
+    if table is not None:
+        assert reason_task(table, "mug", "drink").object_class is None
+        assert reason_task(table, "spoon", "stir the soup").object_class is None
+        assert reason_task(table, "knife", "cut the bread").object_class == "knife"
+
+
 def test_rendered_trial_ground_truth_matches_the_persons_part():
     rt = render_trial(next(trials(TohSettings(shapes_per_pair=1, views=1, real=False, pairs=("mug/drink",)), None)))
     assert 0.02 < rt.gt_human.mean() < 0.5  # the handle: a part, not the whole mug
@@ -141,7 +162,9 @@ def test_eval_toh_quick_json_reports_every_method_and_trial():
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout)
     assert set(report) == {"rows", "pairs"}
-    assert len(report["rows"]) == len(METHODS)
+    leave_out_only = {METHODS["ours_xyz"], METHODS["ours_untrained"]}  # the transfer ablations run left out
+    assert len(report["rows"]) == len(METHODS) - len(leave_out_only)
+    assert not {r["method"] for r in report["rows"]} & leave_out_only
     for row in report["rows"]:
         assert set(row) == {"method", "groups", "average"} and set(row["groups"]) == set(GROUPS)
         if "not configured" not in row["method"]:

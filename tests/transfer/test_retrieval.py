@@ -65,3 +65,10 @@ def test_a_new_shape_of_a_class_retrieves_its_class(index: ShapeIndex, cls: str)
     left_out = index.rank(points, exclude_classes=[cls.upper()])
     assert cls not in {r.object_class for r in left_out} and len(left_out) == 3
     assert 0.0 < confidence(ranked) <= ranked[0].similarity
+
+
+def test_a_shape_like_no_exemplar_is_far_from_all(index: ShapeIndex):
+    from shared.pipeline import MIN_SHAPE_SIMILARITY
+
+    board = _box_cloud((0.6, 0.45, 0.02))  # a tray-sized board: no tool of the library looks like it
+    assert index.rank(board)[0].similarity < MIN_SHAPE_SIMILARITY

@@ -16,7 +16,7 @@ from shared.channels import rpc
 from shared.messages import ErrorCode
 from shared.settings import load_settings
 from shared.wire.common import PartPair
-from shared.wire.transfer import TransferReply, TransferRequest
+from shared.wire.transfer import RetrieveRequest, TransferReply, TransferRequest
 from tests.helpers import peer_settings, running, wait_healthy
 
 CHANNEL = rpc("transfer", "transfer")
@@ -96,3 +96,33 @@ async def test_transfer_over_zenoh(router_endpoint, tmp_path, hammer_view) -> No
             # the service still answers after the errors
             ok = await bus.call(CHANNEL, request(points[::2], camera, centres), timeout_s=60)
             assert len(ok.human_area) == len(points[::2])
+
+
+async def test_retrieve_ranks_by_shape_leaves_classes_out_and_whole_parts_transfer(router_endpoint, tmp_path,
+                                                                                   hammer_view) -> None:
+    points, camera, centres, on_handle = hammer_view
+    settings = load_settings(TransferSettings, exemplars=["hammer-hammer", "mug-drink", "pan-cook"],
+                             cache_dir=tmp_path, method="xyz_nearest")
+    async with (running(TransferService, peer_settings(router_endpoint), settings),
+                await Bus.open(peer_settings(router_endpoint), "client") as bus):
+        await wait_healthy(bus, "transfer")
+        reply = await bus.call(rpc("transfer", "retrieve"), RetrieveRequest(points=points), timeout_s=60)
+        assert reply.ranked[0].exemplar_id == "hammer-hammer"
+        assert reply.ranked[0].human_parts == ["handle"] and reply.ranked[0].part_names == ["handle", "head"]
+        assert 0 < reply.confidence <= reply.ranked[0].similarity
+        left_out = await bus.call(rpc("transfer", "retrieve"),
+                                  RetrieveRequest(points=points, exclude_classes=["hammer"], top_k=1))
+        assert len(left_out.ranked) == 1 and left_out.ranked[0].object_class != "hammer"
+        # the whole handle, not the hand-sized patch: more of the handle's points, none elsewhere
+        patch = await bus.call(CHANNEL, request(points, camera, centres))
+        whole = await bus.call(CHANNEL, request(points, camera, centres, area_parts=["handle"]))
+        assert whole.human_area[on_handle].mean() > max(0.9, patch.human_area[on_handle].mean())
+        assert whole.human_area[~on_handle].mean() < 0.1
+        np.testing.assert_array_equal(whole.human_heat, whole.human_area.astype(np.float32))
+        with pytest.raises(RemoteError) as err:
+            await bus.call(CHANNEL, request(points, camera, centres, area_parts=["blade"]))
+        assert err.value.code == "UNKNOWN_PART"
+    excluded = load_settings(TransferSettings, {"AFT_TRANSFER_EXCLUDE_CLASSES": "hammer,pan"}, cache_dir=tmp_path,
+                             method="xyz_nearest", exemplars=["hammer-hammer", "mug-drink", "pan-cook"])
+    async with running(TransferService, peer_settings(router_endpoint), excluded) as svc:
+        assert svc.transferer is not None and set(svc.transferer.exemplars) == {"mug-drink"}
