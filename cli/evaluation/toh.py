@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import shutil
-import tempfile
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -542,10 +540,7 @@ async def in_process_stack(with_openai: bool, leave_out: tuple[str, ...] = (), a
     transfer, transfer_note = transfer_settings()
     local = BusSettings(mode="peer", connect=[], listen=[])
     excluded = {"exclude_classes": list(leave_out)} if leave_out else {}
-    scratch = Path(tempfile.mkdtemp(prefix="aft-toh-"))
-    reasoner = ReasonerSettings(provider="offline", audit_log="off")
-    if leave_out:
-        reasoner = reasoner_without(reasoner, leave_out, scratch)
+    reasoner = reasoner_without(ReasonerSettings(provider="offline", audit_log="off"), leave_out)
     services = {"perception": PerceptionService(local),
                 "offline": ReasonerService(local, reasoner),
                 "transfer": TransferService(local, transfer.model_copy(update=excluded)),
@@ -580,25 +575,12 @@ async def in_process_stack(with_openai: bool, leave_out: tuple[str, ...] = (), a
         for svc in reversed(started):
             await svc.teardown()
         await private.close()
-        shutil.rmtree(scratch, ignore_errors=True)
 
 
-def reasoner_without(settings: Any, classes: tuple[str, ...], scratch: Path) -> Any:
-    """``settings`` with ``classes`` removed from what the reasoner knows: its ``exclude_classes``
-    where the reasoner has one, else a copy of the knowledge table without the classes' entries
-    (their names, parts with their shape priors and uses) written under ``scratch``."""
-    import json
-
-    from database.knowledge import DEFAULT_PATH
-
-    if "exclude_classes" in type(settings).model_fields:
-        return settings.model_copy(update={"exclude_classes": list(classes)})
-    table = json.loads(Path(settings.knowledge or DEFAULT_PATH).read_text())
-    for c in classes:
-        table["objects"].pop(c, None)
-    path = scratch / f"knowledge-without-{'-'.join(classes)}.json"
-    path.write_text(json.dumps(table))
-    return settings.model_copy(update={"knowledge": path})
+def reasoner_without(settings: Any, classes: tuple[str, ...]) -> Any:
+    """``settings`` with ``classes`` removed from what the reasoner knows (their knowledge-table
+    entries: names, synonyms, shape priors, uses)."""
+    return settings.model_copy(update={"exclude_classes": [*settings.exclude_classes, *classes]})
 
 
 # --------------------------------------------------------------------------------------------------

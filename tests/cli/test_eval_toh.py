@@ -121,7 +121,7 @@ def test_benchmark_covers_three_groups_and_its_trials_are_deterministic():
         TohSettings(pairs=("mug/juggle",)).selected()
 
 
-def test_leave_out_selects_the_classes_pairs_and_removes_the_class_from_the_reasoner(tmp_path):
+def test_leave_out_selects_the_classes_pairs_and_removes_the_class_from_the_reasoner():
     from database.knowledge import load_knowledge
     from services.llm_reasoner.providers.offline import reason_task
     from services.llm_reasoner.settings import ReasonerSettings
@@ -131,13 +131,11 @@ def test_leave_out_selects_the_classes_pairs_and_removes_the_class_from_the_reas
     assert [p.key for p in TohSettings(leave_out=("spoon",)).selected()] == ["spoon/stir the soup", "spoon/open a jar"]
     with pytest.raises(ValueError, match="unknown classes"):
         TohSettings(leave_out=("teapot",)).selected()
-    settings = reasoner_without(ReasonerSettings(provider="offline", audit_log="off"), ("mug", "spoon"), tmp_path)
-    table, _ = load_knowledge(settings.knowledge) if "exclude_classes" not in ReasonerSettings.model_fields else (
-        None, None)
-    if table is not None:
-        assert reason_task(table, "mug", "drink").object_class is None
-        assert reason_task(table, "spoon", "stir the soup").object_class is None
-        assert reason_task(table, "knife", "cut the bread").object_class == "knife"
+    settings = reasoner_without(ReasonerSettings(provider="offline", audit_log="off"), ("mug", "spoon"))
+    table, _ = load_knowledge(settings.knowledge, exclude_classes=settings.exclude_classes)
+    assert reason_task(table, "mug", "drink").object_class is None
+    assert reason_task(table, "spoon", "stir the soup").object_class is None
+    assert reason_task(table, "knife", "cut the bread").object_class == "knife"
 
 
 def test_rendered_trial_ground_truth_matches_the_persons_part():
