@@ -43,7 +43,12 @@ def cmd_eval_toh(args: argparse.Namespace) -> int:
         bar.n = i
         bar.refresh()
 
-    report = asyncio.run(evaluate(settings, default_data_dir(), with_openai=not args.no_openai, progress=progress))
+    def partial(report: dict) -> None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "toh_eval.partial.json").write_text(json.dumps(report, indent=1))
+
+    report = asyncio.run(evaluate(settings, default_data_dir(), with_openai=not args.no_openai, progress=progress,
+                                  partial=partial if args.out is not None else None))
     bar.close()
     text = markdown(report)
     if args.out is not None:

@@ -589,8 +589,10 @@ def reasoner_without(settings: Any, classes: tuple[str, ...]) -> Any:
 
 
 async def evaluate(settings: TohSettings, data_dir: Path | None, *, with_openai: bool = True,
-                   progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """The whole benchmark: ``{"rows", "pairs", "meta"}`` (see :func:`summarise`)."""
+                   progress: Callable[[int, int], None] | None = None,
+                   partial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """The whole benchmark: ``{"rows", "pairs", "meta"}`` (see :func:`summarise`); ``partial`` gets
+    the summary of the trials done so far after each trial (a long run's figures survive it)."""
     from database.exemplars import load_library, without_classes
 
     todo = list(trials(settings, data_dir))
@@ -612,6 +614,8 @@ async def evaluate(settings: TohSettings, data_dir: Path | None, *, with_openai:
                 records.append((trial, await evaluator.run(render_trial(trial))))
                 if progress is not None:
                     progress(len(records), len(todo))
+                if partial is not None:
+                    partial(summarise(records, openai_configured))
     report = summarise(records, openai_configured)
     report["meta"] = {
         "trials": len(todo), "settings": {"shapes_per_pair": settings.shapes_per_pair, "views": settings.views,
