@@ -16,6 +16,8 @@ LEFT_OUT = {"hammer": "hammer a nail", "knife": "cut the bread", "mug": "drink"}
 
 
 @pytest.mark.data
+@pytest.mark.slow
+@pytest.mark.timeout(1800)  # a stack with eleven exemplars' descriptors, three plans; minutes on a loaded 2-core VM
 async def test_left_out_classes_get_a_by_shape_plan_that_keeps_the_held_part_free(shared_data):
     settings = TohSettings(shapes_per_pair=0, views=1, real=True, pairs=tuple(f"{c}/{t}" for c, t in LEFT_OUT.items()))
     scenes = {}
