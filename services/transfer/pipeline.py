@@ -8,6 +8,7 @@ xyz for the no-network baseline), labels copied back to every query point.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from services.transfer.operators import (
     DegenerateGeometry,
     Operators,
     compute_operators,
+    content_hash,
     deduplicate,
     point_cloud_normals,
     unit_area_normalisation,
@@ -36,6 +38,10 @@ log = logging.getLogger(__name__)
 METHODS = ("diffusion_net", "xyz_nearest")
 #: Queries larger than this are subsampled for the operators; labels reach the rest by xyz NN.
 MAX_QUERY_POINTS = 4000
+
+
+#: Exemplar descriptors by (weights, input, mesh content hash, k).
+_DESCRIPTORS: dict[tuple[str, str, str, int], torch.Tensor] = {}
 
 
 @dataclass
@@ -124,7 +130,11 @@ class Transferer:
         if self.model is not None:
             nv = ex.normalise(v)
             ex.ops = compute_operators(nv, ex.faces, k_eig=self.k_eig, cache_dir=self.cache_dir)
-            ex.descriptors = self._describe(nv, ex.ops)
+            weights = hashlib.sha1(b"".join(p.detach().cpu().numpy().tobytes() for p in self.model.parameters()))
+            key = (weights.hexdigest(), self.input_type, content_hash(nv, ex.faces, None), ex.ops.k)
+            if key not in _DESCRIPTORS:  # several services of one process (the evaluations) share them
+                _DESCRIPTORS[key] = self._describe(nv, ex.ops)
+            ex.descriptors = _DESCRIPTORS[key].to(self.device)
         self.exemplars[id] = ex
         return ex
 
