@@ -143,5 +143,5 @@ def confidence(ranked: list[Retrieved]) -> float:
     best = ranked[0]
     other = next((r for r in ranked[1:] if r.object_class != best.object_class), None)
     margin = 1.0 if other is None else min(1.0, (other.distance - best.distance) / max(best.distance, 1e-6) + 0.5)
-    return round(best.similarity * margin, 4)
+    return best.similarity * margin
 

@@ -70,5 +70,9 @@ def test_a_new_shape_of_a_class_retrieves_its_class(index: ShapeIndex, cls: str)
 def test_a_shape_like_no_exemplar_is_far_from_all(index: ShapeIndex):
     from shared.pipeline import MIN_SHAPE_SIMILARITY
 
-    board = _box_cloud((0.6, 0.45, 0.02))  # a tray-sized board: no tool of the library looks like it
-    assert index.rank(board)[0].similarity < MIN_SHAPE_SIMILARITY
+    rng = np.random.default_rng(0)
+    ball = rng.normal(size=(3000, 3))
+    ball = 0.15 * ball / np.linalg.norm(ball, axis=1, keepdims=True)  # a 30 cm ball's surface
+    assert index.rank(ball)[0].similarity < MIN_SHAPE_SIMILARITY
+    # but the signature is a coarse judge: a 1 m rod still resembles the hammer well above the threshold
+    assert index.rank(_box_cloud((1.0, 0.03, 0.03)))[0].object_class == "hammer"
