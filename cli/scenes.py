@@ -22,16 +22,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=cmd_render)
     s = sub.add_parser("show", help="summarise a scene file or bundled scene (and picture it with --png)")
     s.add_argument("scene", help="a .npz scene file or a bundled scene name")
-    s.add_argument("--png", type=Path, default=None)
+    s.add_argument("--png", type=Path, default=None, help="also picture it: RGB, depth and part labels")
     s.set_defaults(func=cmd_show)
+    imp = sub.add_parser("import", help="write one frame of a rosbag2 (sqlite3 or MCAP) as a scene file")
+    from cli.frames import add_input_arguments
+
+    add_input_arguments(imp)
+    imp.add_argument("--out", type=Path, required=True, help="the scene file to write (.npz)")
+    imp.add_argument("--png", type=Path, default=None, help="also picture it: RGB and depth side by side")
+    imp.set_defaults(func=cmd_import)
     ls = sub.add_parser("list", help="the bundled demo scenes")
     ls.set_defaults(func=cmd_list)
     b = sub.add_parser("build", help="re-render the bundled demo scenes into database/scenes/")
     b.set_defaults(func=cmd_build)
     bench = sub.add_parser("bench", help="time mesh generation per class and scene rendering")
     bench.add_argument("--classes", nargs="+", default=None, help="default: every class")
-    bench.add_argument("--repeats", type=int, default=3)
-    bench.add_argument("--json", action="store_true")
+    bench.add_argument("--repeats", type=int, default=3, help="seeds per class (default 3)")
+    bench.add_argument("--json", action="store_true", help="print the figures as JSON")
     bench.set_defaults(func=cmd_bench)
 
 
@@ -90,6 +97,25 @@ def cmd_show(args: argparse.Namespace) -> int:
     _describe(scene, path.name)
     if args.png is not None:
         save_scene_png(scene, str(args.png), title=path.name)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from cli.frames import scene_from_args
+    from shared.scene import SceneError, save_scene
+
+    try:
+        scene = scene_from_args(args)
+    except SceneError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    _describe(scene, args.bag or args.scene)
+    print(f"wrote {save_scene(args.out, scene)}")
+    if args.png is not None:
+        from database.render import save_scene_png
+
+        save_scene_png(scene, str(args.png), title=Path(args.bag or args.scene).name)
         print(f"wrote {args.png}")
     return 0
 

@@ -114,8 +114,9 @@ def _recycle_payload_buffers() -> None:
 
 
 #: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
-#: in a worker thread): without it the buffers zenoh and the codec freed stay in the process, +60 to
-#: +110 MB after a burst of 16-33 MB requests, which a robot computer wants back.
+#: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
+#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
+#: it; what is left is about the largest message received, held by zenoh's receive path).
 _TRIM_AFTER_BYTES = 8 << 20
 
 
@@ -166,6 +167,11 @@ class NoResponder(BusError):
 
 class RemoteError(BusError):
     """The service answered with a coded error."""
+
+
+class RemoteTimeout(RemoteError, RpcTimeout):
+    """The service enforced the caller's deadline and said so: a coded remote error and a timeout both
+    (whichever of the two deadlines fires first on a loaded host, the caller sees an :class:`RpcTimeout`)."""
 
 
 class BadReply(BusError):
@@ -219,7 +225,6 @@ class _Endpoint:
     handler: Handler
     key: str
     semaphore: asyncio.Semaphore
-    priority: zenoh.Priority
     stats: EndpointStats = field(default_factory=EndpointStats)
     queryable: Any = None
     instance_queryable: Any = None
@@ -255,7 +260,7 @@ class Subscription:
 
     def _offer(self, payload: bytes) -> None:
         """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
-        if len(payload) < OFFLOAD_BYTES and not self._undecoded:
+        if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
             return
         if len(self._undecoded) >= self.queue.maxsize:
@@ -490,6 +495,8 @@ class Bus:
             err = validate_body(ErrorReply, body, meta)
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
+        if err.code == ErrorCode.DEADLINE_EXCEEDED:  # the server enforced the caller's own deadline first
+            return RemoteTimeout(err.message, code=err.code, retryable=err.retryable, details=err.details)
         return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
 
     # ---- RPC server ---------------------------------------------------------------------------------
@@ -497,8 +504,7 @@ class Bus:
     def serve(self, channel: RpcChannel, handler: Handler, *, robot: str | None = None) -> EndpointStats:
         """Answer ``channel`` with ``handler(request, ctx) -> reply`` (async). Returns live counters."""
         key = channel.key(robot or self.robot)
-        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency),
-                       getattr(zenoh.Priority, channel.priority))
+        ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
 
         def queryable(reply_key: str) -> Any:
             def on_query(query: zenoh.Query) -> None:
@@ -544,7 +550,10 @@ class Bus:
             ch = ep.channel
             size = 0 if zbytes is None else len(zbytes)
             check_size(size, ch.max_request_bytes)  # before copying it out
-            payload = zbytes.to_bytes() if zbytes is not None else b""
+            if zbytes is None:
+                payload = b""
+            else:  # a large payload is copied out off the loop too
+                payload = zbytes.to_bytes() if size < OFFLOAD_BYTES else await asyncio.to_thread(zbytes.to_bytes)
             request, meta = await decode_bounded(payload, ch.request, max_bytes=ch.max_request_bytes,
                                                  max_items=ch.max_items)
             remaining = meta.remaining_s()
@@ -559,7 +568,7 @@ class Bus:
                     reply = await ep.handler(request, RequestContext(meta=meta, key=ep.key))
             if not isinstance(reply, ep.channel.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
-            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING, priority=ep.priority)
+            query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
             stats.served += 1
         except CodecError as exc:
             self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))
