@@ -201,7 +201,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         t = summary["grasp"]["terms"]
-        print(f"{args.object} / {args.task}: person holds {', '.join(summary['human_parts'])}; exemplar "
+        held = summary["human_parts"] or summary["exemplar_choice"].get("held_on_exemplar", [])
+        print(f"{args.object} / {args.task}: person holds {', '.join(held)}; exemplar "
               f"{summary['exemplar']}; grasp width {summary['grasp']['width_m'] * 100:.1f} cm, "
               f"s_heat {t['s_heat']:.2f}, J {t['J']:.3f}; total {summary['timings_ms']['total']:.0f} ms")
         choice = summary["exemplar_choice"]
