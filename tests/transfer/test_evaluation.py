@@ -68,8 +68,8 @@ def test_quick_evaluation_with_the_committed_weights(tmp_path) -> None:
     report, records = evaluate(QUICK, {"xyz": models["xyz"]}, None, cache_root=tmp_path)
     s = report["summary"]["procedural"]
     rows = {(r["method"], r["condition"]): r for r in s["table1"]}
-    assert set(rows) == {(m, c) for m in ("network (xyz)", "xyz NN (no network)")
-                         for c in ("aligned", "rotated", "canonical")}
+    assert set(rows) == {(m, c) for m in ("network (xyz)", "untrained network (xyz)", "xyz NN (no network)")
+                         for c in ("aligned", "no_centres", "rotated", "canonical")}
     assert all(0 <= r["accuracy"] <= 100 for r in s["table1"])
     assert rows[("network (xyz)", "aligned")]["accuracy"] > 60
     assert [(r["source"], r["target"]) for r in s["table3"]][:1] == [("hammer", "screwdriver")]
