@@ -28,6 +28,7 @@ COMMAND_MODULES: list[str] = [
     "cli.reason",
     "cli.transfer",
     "cli.eval_toh",
+    "cli.eval_real",
     "cli.db",
     "cli.scenes",
     "cli.perception",

@@ -5,7 +5,9 @@ other along that axis (handle then head), so naming the regions is a segmentatio
 regions into contiguous runs, one per part, in the table's part order or its reverse (the axis
 sign is arbitrary). A max-product dynamic programme over the runs scores segmentations by the
 per-part shape priors; the best one gives the labels and the max-marginals give each region's
-confidence. Pure functions on numbers.
+confidence. A region perception found on the side of the body (``Region.side``: a mug's handle)
+is not in the chain: it sticks out of the slabs beside it, so it is another part than theirs, the
+one among the others its shape fits best. Pure functions on numbers.
 """
 
 from __future__ import annotations
@@ -36,10 +38,22 @@ class RegionFeatures:
     flatness: np.ndarray
     width_to_length: np.ndarray
     off_axis_rel: np.ndarray
-    length_frac: np.ndarray  #: (n,) each region's share of the covered axial length
+    length_frac: np.ndarray  #: (n,) each region's share of the slabs' axial length
+    side: np.ndarray  #: (n,) bool, a part on the side of the body, not a slab of the chain
+    axial: np.ndarray  #: (n, 2) start and end along the axis (metres)
 
     def feature(self, name: str) -> np.ndarray:
         return getattr(self, name)
+
+    def take(self, rows: np.ndarray) -> RegionFeatures:
+        """The features of the sorted regions ``rows`` (their length shares renormalised)."""
+        length = np.abs(self.axial[rows, 1] - self.axial[rows, 0])
+        total = length.sum()
+        return RegionFeatures(
+            order=self.order[rows], width_rel=self.width_rel[rows], flatness=self.flatness[rows],
+            width_to_length=self.width_to_length[rows], off_axis_rel=self.off_axis_rel[rows],
+            length_frac=length / total if total > 0 else np.full(len(rows), 1.0 / max(len(rows), 1)),
+            side=self.side[rows], axial=self.axial[rows])
 
 
 def region_features(regions: Sequence[Region], object_length_m: float) -> RegionFeatures:
@@ -52,7 +66,8 @@ def region_features(regions: Sequence[Region], object_length_m: float) -> Region
     size = np.maximum(width, thick)
     small = np.minimum(width, thick)
     length = np.array([abs(r.axial_end_m - r.axial_start_m) for r in rs])
-    total = length.sum()
+    side = np.array([r.side for r in rs], dtype=bool)
+    total = length[~side].sum()
     return RegionFeatures(
         order=order,
         width_rel=size / size.max() if size.max() > 0 else np.ones_like(size),
@@ -60,6 +75,8 @@ def region_features(regions: Sequence[Region], object_length_m: float) -> Region
         width_to_length=size / object_length_m,
         off_axis_rel=np.array([r.off_axis_m for r in rs]) / object_length_m,
         length_frac=length / total if total > 0 else np.full(len(rs), 1.0 / len(rs)),
+        side=side,
+        axial=np.array([[r.axial_start_m, r.axial_end_m] for r in rs], dtype=float).reshape(-1, 2),
     )
 
 
@@ -145,14 +162,62 @@ def _segment_chain(runs: np.ndarray, perm: Sequence[int]) -> tuple[float, np.nda
 
 def segment_regions(features: RegionFeatures, priors: Sequence[dict[str, Range]], *,
                     ordered: bool = True) -> Segmentation:
-    """Split the sorted regions into contiguous runs, one per part (a part may get none).
+    """Split the sorted regions into contiguous runs, one per part (a part may get none), and name
+    the side regions (:func:`label_side_regions`).
 
     ``ordered``: the parts follow each other in the given order (either direction along the axis);
     otherwise every order is tried (up to :data:`MAX_PERMUTED_PARTS` parts).
     """
-    n, k = len(features.order), len(priors)
-    if k == 0:
+    if len(priors) == 0:
         raise ValueError("at least one part is needed")
+    chain = np.flatnonzero(~features.side)
+    if len(chain) == 0 or len(chain) == len(features.order):
+        return _segment_chain_regions(features, priors, ordered)
+    along = _segment_chain_regions(features.take(chain), priors, ordered)
+    sides = np.flatnonzero(features.side)
+    side_labels, side_confidence, side_score = label_side_regions(features, chain, along.labels, along.confidence,
+                                                                    sides, priors)
+    labels = np.zeros(len(features.order), dtype=int)
+    confidence = np.zeros(len(features.order))
+    labels[chain], confidence[chain] = along.labels, along.confidence
+    labels[sides], confidence[sides] = side_labels, side_confidence
+    return Segmentation(labels, confidence, along.score + side_score)
+
+
+def label_side_regions(features: RegionFeatures, chain: np.ndarray, chain_labels: np.ndarray,
+                       chain_confidence: np.ndarray, sides: np.ndarray, priors: Sequence[dict[str, Range]]
+                       ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Parts of the side regions ``sides`` (rows of the sorted ``features``): each sticks out of the
+    chain regions it lies beside along the axis (``chain`` rows labelled ``chain_labels``), so it is
+    another part than theirs (the part of most of their length), the one whose region-level priors
+    it fits best. The priors describe slabs, so they only rank the candidates: the confidence is
+    the best candidate's posterior among them times the mean confidence of the chain regions
+    beside it (``chain_confidence``, the evidence that they are the part it sticks out of).
+    Returns labels (S,), confidences (S,) and the summed log-likelihood."""
+    ll = region_log_likelihood(features, priors)
+    labels, confidence, score = np.zeros(len(sides), dtype=int), np.zeros(len(sides)), 0.0
+    for i, s in enumerate(sides):
+        start, end = np.sort(features.axial[s])
+        lo, hi = np.sort(features.axial[chain], axis=1).T
+        overlap = np.clip(np.minimum(hi, end) - np.maximum(lo, start), 0.0, None)
+        if not overlap.any():  # beside nothing: the nearest chain region along the axis
+            overlap = -np.abs((lo + hi) / 2 - (start + end) / 2)
+            overlap = (overlap == overlap.max()).astype(float)
+        beside = np.bincount(chain_labels, weights=overlap, minlength=len(priors))
+        others = [j for j in range(len(priors)) if j != int(np.argmax(beside))] or list(range(len(priors)))
+        scores = ll[s, others]
+        best = int(np.argmax(scores))
+        posterior = np.exp(scores - scores.max())
+        labels[i] = others[best]
+        confidence[i] = float(posterior[best] / posterior.sum() * np.average(chain_confidence, weights=overlap))
+        score += float(scores[best])
+    return labels, confidence, score
+
+
+def _segment_chain_regions(features: RegionFeatures, priors: Sequence[dict[str, Range]],
+                           ordered: bool) -> Segmentation:
+    """The chain segmentation of every region of ``features`` (see :func:`segment_regions`)."""
+    n, k = len(features.order), len(priors)
     runs = _run_scores(features, region_log_likelihood(features, priors), priors)
     base = list(range(k))
     orders = ([base, base[::-1]] if ordered or k > MAX_PERMUTED_PARTS

@@ -83,8 +83,8 @@ def _sign_axes(axes: np.ndarray) -> np.ndarray:
     return axes
 
 
-def resting_axes(points: np.ndarray, up: np.ndarray, offset_m: float,
-                 quantile: float = 0.02) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resting_axes(points: np.ndarray, up: np.ndarray, offset_m: float, quantile: float = 0.02,
+                 upright: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Axes of an object resting on the table ``up · p = offset_m`` (``up`` (3,) unit, toward the
     camera): ``(centroid (3,), axes (3, 3), variances (3,))`` as :func:`principal_axes`.
 
@@ -93,7 +93,8 @@ def resting_axes(points: np.ndarray, up: np.ndarray, offset_m: float,
     where the object stands taller above the table than its footprint is long (robust extents,
     ``quantile`` to ``1 - quantile``), the table normal is the first axis and the footprint's
     direction the second. A 3-D PCA would tilt the axis of an upright mug toward the camera's
-    side of it, by the part of it the camera sees, and slice handle and body together."""
+    side of it, by the part of it the camera sees, and slice handle and body together.
+    ``upright`` True / False forces the table normal to be the first axis or not."""
     p = np.asarray(points, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     centroid = p.mean(axis=0)
@@ -105,7 +106,7 @@ def resting_axes(points: np.ndarray, up: np.ndarray, offset_m: float,
     along /= np.linalg.norm(along)
     s = flat @ along
     length = float(np.quantile(s, 1 - quantile) - np.quantile(s, quantile))
-    tall = float(np.quantile(height, 1 - quantile)) > length
+    tall = float(np.quantile(height, 1 - quantile)) > length if upright is None else upright
     axes = _sign_axes(np.stack([up, along, np.cross(up, along)]) if tall
                       else np.stack([along, np.cross(up, along), up]))
     return centroid, axes, np.var((p - centroid) @ axes.T, axis=0)

@@ -22,6 +22,7 @@ from services.perception.regions import assign_regions, build_regions
 from services.perception.segmenters import Query, Segmenter
 from services.perception.segmenters.mask import rows_in_mask
 from services.perception.settings import PerceptionSettings
+from services.perception.side_parts import side_parts
 from shared.scene import transform_points
 from shared.wire.common import Frame
 from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
@@ -70,17 +71,25 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
         normals = estimate_normals(points_world, camera_world)
     table_world = None if seg.plane_camera is None else plane_to_world(seg.plane_camera, T)
     with timings.stage("regions"):
-        centroid, axes, _ = (principal_axes(points_world) if table_world is None
-                             else resting_axes(points_world, table_world[:3], -float(table_world[3])))
+        sides: list[np.ndarray] = []
+        if table_world is None:
+            centroid, axes, _ = principal_axes(points_world)
+        else:
+            up, offset = table_world[:3], -float(table_world[3])
+            sides = side_parts(points_world, up, offset).side_parts
+            # a body with parts on its side stands on the table: its slabs are cut along the table normal
+            centroid, axes, _ = resting_axes(points_world, up, offset, upright=True if sides else None)
         colours = view.colours(rows[keep])
-        cut = build_regions(points_world, normals, colours, centroid, axes, request.n_regions)
+        cut = build_regions(points_world, normals, colours, centroid, axes, request.n_regions, sides)
     if request.with_crops:
         with timings.stage("crops"):
             axial_all = (world_all.astype(np.float64) - centroid) @ axes[0]
             slab_all = assign_regions(axial_all, cut.edges)
             object_pixels = view.pixel_index[rows]
             for region, slab in zip(cut.regions, cut.slabs, strict=True):
-                region.crop_png = encode_png(region_crop(view.rgb, object_pixels[slab_all == slab]))
+                pixels = (object_pixels[slab_all == slab] if slab >= 0
+                          else object_pixels[keep[region.point_indices]])
+                region.crop_png = encode_png(region_crop(view.rgb, pixels))
     mask = fill_depth_holes(seg.mask, view.valid)
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return SegmentReply(

@@ -1,13 +1,16 @@
 """Coarse regions of the object along its principal axis, with a geometric description each.
 
 The object is cut into ``n`` slabs of equal length along the axis (paper Sec. 3.2.2 ii); slabs no
-point falls in are left out, so fewer than ``n`` regions may come back. Each region's numbers
+point falls in are left out, so fewer than ``n`` regions may come back. Parts found on the side of
+the body (:mod:`services.perception.side_parts`) are regions of their own after the slabs, marked
+``side``, and the slabs hold the rest of the points. Each region's numbers
 (length, width, thickness, flatness, off-axis distance, surface curvature, colour) go into a short sentence the
 reasoner reads next to the region's image crop.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,12 +49,15 @@ def _surface_words(coherence: float) -> str:
     return "flat" if coherence >= 0.9 else "gently curved" if coherence >= 0.7 else "curved"
 
 
-def describe(region: Region, n_regions: int, length_m: float, widest_m: float, coherence: float) -> str:
+def describe(region: Region, n_regions: int, length_m: float, widest_m: float, coherence: float,
+             n_slabs: int | None = None) -> str:
     """One sentence about ``region`` for the reasoner (centimetres and the ratios of the knowledge
-    table: width relative to the widest region, flatness = thinner / wider cross-section extent)."""
+    table: width relative to the widest region, flatness = thinner / wider cross-section extent);
+    ``n_slabs`` of the ``n_regions`` are slabs along the axis (default all)."""
     cm = 100.0
-    where = ("one end" if region.index == 0 else "the other end" if region.index == n_regions - 1
-             else "middle")
+    last = (n_regions if n_slabs is None else n_slabs) - 1
+    where = ("on the side of the body, off the axis" if region.side else "one end" if region.index == 0
+             else "the other end" if region.index == last else "middle")
     wide, thin = max(region.width_m, region.thickness_m), min(region.width_m, region.thickness_m)
     return (f"region {region.index + 1} of {n_regions} ({where}; {region.axial_start_m * cm:+.1f} to "
             f"{region.axial_end_m * cm:+.1f} cm along the {length_m * cm:.1f} cm axis): "
@@ -65,9 +71,10 @@ def describe(region: Region, n_regions: int, length_m: float, widest_m: float, c
 
 @dataclass(frozen=True)
 class RegionCut:
-    """The non-empty ``regions`` ordered along the axis (``index`` renumbered 0..), the slab
-    ``edges`` (n_regions + 1,) in metres along the axis from the centroid, and ``slabs``: the slab
-    each region came from (``regions[i]`` is slab ``slabs[i]``)."""
+    """The non-empty ``regions``, slabs ordered along the axis then side parts (``index``
+    renumbered 0..), the slab ``edges`` (n_regions + 1,) in metres along the axis from the
+    centroid, and ``slabs``: the slab each region came from (``regions[i]`` is slab ``slabs[i]``;
+    -1 for a side part)."""
 
     regions: list[Region]
     edges: np.ndarray
@@ -75,21 +82,32 @@ class RegionCut:
 
 
 def build_regions(points_world: np.ndarray, normals_world: np.ndarray, colours: np.ndarray,
-                  centroid: np.ndarray, axes: np.ndarray, n_regions: int) -> RegionCut:
+                  centroid: np.ndarray, axes: np.ndarray, n_regions: int,
+                  side_parts: Sequence[np.ndarray] = ()) -> RegionCut:
     """Cut the cloud (N, 3) along ``axes[0]`` into ``n_regions`` slabs of equal length.
 
     ``centroid`` (3,) and ``axes`` (3, 3) are the cloud's PCA (rows: principal, second, third
-    direction); regions run from the axis's negative end. Crops are not set here.
+    direction); regions run from the axis's negative end. ``side_parts``: point indices (M,) of
+    each part on the side of the body; each becomes a ``side`` region and stays out of the slabs.
+    Crops are not set here.
     """
     local = (points_world.astype(np.float64) - centroid) @ axes.T
     edges = region_edges(local[:, 0], n_regions)
     slab = assign_regions(local[:, 0], edges)
+    taken = np.zeros(len(points_world), dtype=bool)
+    sides = []
+    for part in side_parts:
+        own = np.setdiff1d(np.asarray(part, dtype=np.int64), np.flatnonzero(taken))
+        if len(own):
+            taken[own] = True
+            sides.append(own)
+    slab[taken] = -1
     n = len(points_world)
     slabs = [k for k in range(n_regions) if np.any(slab == k)]
+    groups = [(np.flatnonzero(slab == k), float(edges[k]), float(edges[k + 1])) for k in slabs]
+    groups += [(own, float(local[own, 0].min()), float(local[own, 0].max())) for own in sides]
     regions, coherences = [], []
-    for index, k in enumerate(slabs):
-        members = np.flatnonzero(slab == k)
-        start, end = float(edges[k]), float(edges[k + 1])
+    for index, (members, start, end) in enumerate(groups):
         centre = points_world[members].astype(np.float64).mean(axis=0)
         offset = centre - centroid
         off_axis = float(np.linalg.norm(offset - (offset @ axes[0]) * axes[0]))
@@ -97,10 +115,11 @@ def build_regions(points_world: np.ndarray, normals_world: np.ndarray, colours: 
             index=index, centre_world=centre, point_indices=members.astype(np.int32),
             axial_start_m=start, axial_end_m=end, width_m=_extent(local[members, 1]),
             thickness_m=_extent(local[members, 2]), off_axis_m=off_axis,
-            point_fraction=len(members) / n, mean_rgb=[float(c) for c in colours[members].mean(axis=0)]))
+            point_fraction=len(members) / n, mean_rgb=[float(c) for c in colours[members].mean(axis=0)],
+            side=index >= len(slabs)))
         coherences.append(normal_coherence(normals_world[members]))
     length_m = float(edges[-1] - edges[0])
     widest_m = max(r.width_m for r in regions)
     for region, coherence in zip(regions, coherences, strict=True):
-        region.description = describe(region, len(regions), length_m, widest_m, coherence)
-    return RegionCut(regions, edges, slabs)
+        region.description = describe(region, len(regions), length_m, widest_m, coherence, len(slabs))
+    return RegionCut(regions, edges, slabs + [-1] * len(sides))

@@ -88,7 +88,8 @@ class Region(WireModel):
     Distances in metres; ``axial_start_m``/``axial_end_m`` are positions along the principal axis
     relative to the object's centroid; ``width_m``/``thickness_m`` the extents along the second and
     third principal directions; ``off_axis_m`` the centroid's distance from the principal axis.
-    ``point_indices`` (M,) int32 index the object cloud of the same reply.
+    ``point_indices`` (M,) int32 index the object cloud of the same reply. ``side``: a part on the
+    side of the body (a mug's handle), not a slab along the axis; its axial span overlaps the slabs'.
     """
 
     index: int = Field(ge=0)
@@ -103,6 +104,7 @@ class Region(WireModel):
     mean_rgb: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
     crop_png: bytes = b""
     description: str = ""
+    side: bool = False
 
 
 def clean_part_name(name: str) -> str:

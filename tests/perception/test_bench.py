@@ -11,4 +11,4 @@ def test_bench_segment_reports_median_and_stages():
     assert figures["frame"] == "640x480" and figures["repeats"] == 2
     assert 0 < figures["min_ms"] <= figures["median_ms"] <= figures["max_ms"]
     assert {"segment", "normals", "regions", "crops", "total"} <= set(figures["stages_median_ms"])
-    assert 0 < figures["points"] <= 3000 and figures["regions"] == 5
+    assert 0 < figures["points"] <= 3000 and figures["regions"] == 6  # five slabs and the handle on its side

@@ -21,9 +21,10 @@ async def test_segment_a_scene_file_then_the_streamed_frame(router_endpoint, tmp
                                                   "--crops", str(tmp_path / "crops"), "--timeout", "30", *bus])
         out = json.loads(capsys.readouterr().out)
         assert code == 0, out
-        assert out["frame_source"] == "request" and len(out["regions"]) == 5
+        assert out["frame_source"] == "request" and len(out["regions"]) == 6  # five slabs, the handle
+        assert "on the side of the body" in out["regions"][-1]
         assert out["candidates"][0]["chosen"] and 0.05 < out["length_m"] < 0.2
-        assert sorted(p.name for p in (tmp_path / "crops").iterdir())[0] == "region_0.png"
+        assert sorted(p.name for p in (tmp_path / "crops").iterdir()) == [f"region_{i}.png" for i in range(6)]
 
         code = await asyncio.to_thread(cli_main, ["perception", "stream", str(path), "--count", "10", "--hz", "10",
                                                   *bus])

@@ -64,8 +64,9 @@ def test_regions_lie_on_the_object_in_axis_order(object_class):
     hull, tree = ConvexHull(surface), cKDTree(surface)
     axis = reply.principal_axis_world
     along = [float((r.centre_world - reply.centroid_world) @ axis) for r in reply.regions]
-    assert len(reply.regions) >= 4
-    assert along == sorted(along)
+    slabs = [r for r in reply.regions if not r.side]  # the parts on the body's side come after them
+    assert len(slabs) >= 4 and all(r.side for r in reply.regions[len(slabs):])
+    assert along[:len(slabs)] == sorted(along[:len(slabs)])
     for r in reply.regions:
         # on the object: inside its hull (a mug's slab centre is in its hollow), or within 1 cm of
         # its surface (the centre of a thin blade's noisy points)
@@ -74,7 +75,7 @@ def test_regions_lie_on_the_object_in_axis_order(object_class):
         assert r.axial_start_m <= along[r.index] <= r.axial_end_m
         assert r.crop_png.startswith(b"\x89PNG") and r.description.startswith(f"region {r.index + 1} of")
     assert abs(np.linalg.norm(axis) - 1) < 1e-9
-    assert abs(reply.length_m - (reply.regions[-1].axial_end_m - reply.regions[0].axial_start_m)) < 1e-6
+    assert abs(reply.length_m - (slabs[-1].axial_end_m - slabs[0].axial_start_m)) < 1e-6
     true_length_m = float(np.ptp(surface @ axis))
     assert 0.8 * true_length_m < reply.length_m < 1.1 * true_length_m
 

@@ -74,7 +74,7 @@ async def test_bad_frames_get_coded_errors_and_the_service_keeps_serving(router_
             assert err.value.code == code, (what, err.value)
             assert not err.value.retryable
         reply = await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", n_regions=4))
-        assert reply.frame_source == "request" and len(reply.regions) == 4
+        assert reply.frame_source == "request" and sum(not r.side for r in reply.regions) == 4
         assert 0.08 < reply.length_m < 0.2
         status = await bus.call(health("perception"), HealthRequest())
         assert status.status == "ok" and status.errors >= 8 and status.served >= 1
