@@ -131,3 +131,23 @@ def test_many_regions_and_parts_stay_fast():
     priors = [{"width_rel": (i / 8, (i + 1) / 8)} for i in range(8)]
     seg = segment_regions(region_features(regions, length), priors)  # 8 parts, 64 regions: a DP, not 10^8 splits
     assert (np.diff(seg.labels) >= 0).all() or (np.diff(seg.labels) <= 0).all()
+
+
+def test_a_side_region_is_another_part_than_the_slabs_it_sticks_out_of():
+    """An upright mug: five body slabs along the table normal and the handle on their side. The chain
+    names the slabs; the side region gets the other part even where its shape fits no prior."""
+    slabs, length = profile_regions([(0.018, 0.08, 0.075)] * 5)
+    handle = slabs[2].model_copy(update={"index": 5, "side": True, "axial_start_m": -0.03, "axial_end_m": 0.03,
+                                         "width_m": 0.03, "thickness_m": 0.025, "off_axis_m": 0.05})
+    priors = [{"flatness": (0.0, 0.45), "width_rel": (0.3, 1.0), "length_frac": (0.12, 0.4)},  # handle
+              {"flatness": (0.55, 1.0), "width_rel": (0.8, 1.0), "length_frac": (0.6, 0.88)}]  # body
+    features = region_features([*slabs, handle], length)
+    row = np.argsort(features.order)  # row[i]: region i's row among the sorted features
+    np.testing.assert_array_equal(features.side[row], [False] * 5 + [True])
+    np.testing.assert_allclose(features.length_frac[row[:5]], 0.2)  # the side region is not in the axis's length
+    seg = segment_regions(features, priors)
+    np.testing.assert_array_equal(seg.labels[row], [1, 1, 1, 1, 1, 0])
+    assert 0 < seg.confidence[row[5]] == pytest.approx(seg.confidence[row[2]])
+    # without the side flag the same numbers go into the chain and the handle is lost among the slabs
+    flat = segment_regions(region_features([*slabs, handle.model_copy(update={"side": False})], length), priors)
+    assert 0 not in flat.labels
