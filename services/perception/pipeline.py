@@ -77,7 +77,7 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
         else:
             up, offset = table_world[:3], -float(table_world[3])
             sides = side_parts(points_world, up, offset).side_parts
-            # a body with parts on its side stands on the table: its slabs are cut along the table normal
+            # a vessel with parts on its side stands on the table: its slabs run along the table normal
             centroid, axes, _ = resting_axes(points_world, up, offset, upright=True if sides else None)
         colours = view.colours(rows[keep])
         cut = build_regions(points_world, normals, colours, centroid, axes, request.n_regions, sides)

@@ -25,9 +25,12 @@ N_SLICES = 10
 SECTOR_DEG = 15.0
 #: A point lies on the body when its radius is within this share of the body's radius of the profile.
 BODY_BAND = 0.15
-#: The body model applies when this share of the points lies on it, seen round at least this arc.
+#: The body model applies when this share of the points lies on it, seen round at least this arc,
+#: and the body stands at least this many radii tall (a vessel; a pan's flat dish is cut along the
+#: table, its handle one of the slabs).
 MIN_ON_BODY = 0.6
 MIN_ARC_DEG = 180.0
+MIN_HEIGHT_RADII = 1.0
 #: A point is outside the body beyond this share of the body's radius (at least MIN_MARGIN_M).
 OUTSIDE_MARGIN = 0.12
 MIN_MARGIN_M = 0.004
@@ -49,20 +52,22 @@ ROOT_MARGIN = 0.04
 
 @dataclass(frozen=True)
 class BodyOfRevolution:
-    """The body's ``axis_point`` (3,) on the table normal ``up`` (3,), its mean ``radius_m``, the share
-    of points ``on_body`` and the ``arc_deg`` they are seen round; ``side_parts``: indices (M,) of
-    each side part's points (largest first)."""
+    """The body's ``axis_point`` (3,) on the table normal ``up`` (3,), its mean ``radius_m`` and
+    ``height_m``, the share of points ``on_body`` and the ``arc_deg`` they are seen round;
+    ``side_parts``: indices (M,) of each side part's points (largest first)."""
 
     axis_point: np.ndarray
     up: np.ndarray
     radius_m: float
+    height_m: float
     on_body: float
     arc_deg: float
     side_parts: list[np.ndarray] = field(default_factory=list)
 
     @property
     def applies(self) -> bool:
-        return self.on_body >= MIN_ON_BODY and self.arc_deg >= MIN_ARC_DEG
+        return (self.on_body >= MIN_ON_BODY and self.arc_deg >= MIN_ARC_DEG
+                and self.height_m >= MIN_HEIGHT_RADII * self.radius_m)
 
 
 def fit_circle(uv: np.ndarray, iterations: int = 8, keep: float = 0.7) -> tuple[np.ndarray, float]:
@@ -130,7 +135,7 @@ def side_parts(points: np.ndarray, up: np.ndarray, offset_m: float) -> BodyOfRev
     body_radius = radius_profile(radius, angle, height)
     on_body = np.abs(radius - body_radius) < BODY_BAND * radius_m
     sectors = np.floor(np.mod(angle[on_body], 2 * np.pi) / np.radians(SECTOR_DEG))
-    body = BodyOfRevolution(axis_point, up, radius_m, float(on_body.mean()),
+    body = BodyOfRevolution(axis_point, up, radius_m, float(np.quantile(height, 0.98)), float(on_body.mean()),
                             float(len(np.unique(sectors)) * SECTOR_DEG))
     if not body.applies:
         return body
