@@ -10,9 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+#: ``handover`` exit codes (README): 0 handed over, 1 aborted or timed out, 3 refused because no grasp
+#: leaves the person's part free (``--allow-compromise`` hands it over anyway).
+EXIT_FAILED = 1
+EXIT_NOT_TASK_COMPLIANT = 3
+
 
 async def run_handover(bus, frame, object_name: str, task: str, *, person: list[float] | None = None,
-                       timeout_s: float = 300.0, on_event=None) -> dict:
+                       timeout_s: float = 300.0, on_event=None, allow_compromise: bool = False) -> dict:
     """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
 
     Returns ``{"state", "reason", "handover_id", "events": [...], "duration_s"}``.
@@ -25,7 +30,8 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     t0 = time.monotonic()
     reply = await bus.call(rpc("robot-bridge", "handover"), HandoverRequest(
         object_name=object_name, task=task, frame=frame,
-        person_position_world=None if person is None else np.asarray(person, dtype=np.float64)))
+        person_position_world=None if person is None else np.asarray(person, dtype=np.float64),
+        allow_compromise=allow_compromise))
     seen: list[dict] = []
     status = None
     while time.monotonic() - t0 < timeout_s:
@@ -60,7 +66,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
     async def run() -> dict:
         async with stack_bus(args.endpoint, args.robot) as bus:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
-                                      timeout_s=args.timeout, on_event=show)
+                                      timeout_s=args.timeout, on_event=show, allow_compromise=args.allow_compromise)
 
     outcome = asyncio.run(run())
     if args.json:
@@ -68,7 +74,11 @@ def cmd_handover(args: argparse.Namespace) -> int:
     else:
         print(f"handover {outcome['handover_id']}: {outcome['state']} after {outcome['duration_s']} s"
               + (f" ({outcome['reason']})" if outcome["reason"] else ""))
-    return 0 if outcome["state"] == "succeeded" else 1
+    if outcome["state"] == "succeeded":
+        return 0
+    from services.robot_bridge.tree import NOT_TASK_COMPLIANT
+
+    return EXIT_NOT_TASK_COMPLIANT if NOT_TASK_COMPLIANT in (outcome["reason"] or "") else EXIT_FAILED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,6 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", required=True)
     p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"), help="person position, world (m)")
     p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--allow-compromise", action="store_true",
+                   help="hand over even when no grasp leaves the person's part free (says which part the robot holds)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--endpoint", default=LOCAL_ENDPOINT)
     p.add_argument("--robot", default="r1")

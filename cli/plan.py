@@ -18,6 +18,11 @@ from shared.settings import free_port
 
 log = logging.getLogger(__name__)
 
+#: ``plan`` exit codes (README): 0 a task-compliant grasp, 2 a stage failed, 3 the grasp is the best
+#: compromise and holds the person's part (``task_compliant: false`` in ``result.json``).
+EXIT_PIPELINE_FAILED = 2
+EXIT_NOT_TASK_COMPLIANT = 3
+
 
 @contextlib.asynccontextmanager
 async def stack_bus(endpoint: str, robot: str, *, start: bool = True) -> AsyncIterator[object]:
@@ -145,7 +150,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         result = asyncio.run(run())
     except PipelineError as exc:
         print(f"plan failed at {exc.stage}: {exc.code}: {exc.message}", file=sys.stderr)
-        return 2
+        return EXIT_PIPELINE_FAILED
     if args.out:
         write_outputs(result, frame, Path(args.out))
     summary = result.summary()
@@ -158,6 +163,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
               f"s_heat {t['s_heat']:.2f}, J {t['J']:.3f}; total {summary['timings_ms']['total']:.0f} ms")
         if args.out:
             print(f"wrote {args.out}/result.json, cloud.npz, result.png")
+    if not result.task_compliant:
+        g = summary["grasp"]
+        print(f"plan: not task compliant: no reachable grasp leaves the {result.robot_holds} free; the best "
+              f"compromise holds {g['human_overlap']} of its points (s_heat {g['terms']['s_heat']:.2f})",
+              file=sys.stderr)
+        return EXIT_NOT_TASK_COMPLIANT
     return 0
 
 

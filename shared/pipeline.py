@@ -101,6 +101,16 @@ class PlanResult:
         """The chosen grasp, (4, 4) float64."""
         return np.asarray(self.grasp.T_world_grasp[0])
 
+    @property
+    def task_compliant(self) -> bool:
+        """The chosen grasp leaves the person's part free (the planner's ``task_compliant``)."""
+        return bool(self.grasp.task_compliant)
+
+    @property
+    def robot_holds(self) -> str:
+        """The person's part(s) the hand closes on when the grasp is not task compliant, else ``""``."""
+        return "" if self.task_compliant else (", ".join(self.task.human_parts) or "the part you hold")
+
     def summary(self) -> dict[str, Any]:
         """The ``result.json`` object: exemplar, part mapping, human parts, grasp, handover, timings."""
         g = self.grasp
@@ -117,6 +127,9 @@ class PlanResult:
                 "terms": {"s_heat": float(g.s_heat[0]), "d_human": float(g.d_human[0]),
                           "q": float(g.q[0]), "J": float(g.J[0])},
                 "n_candidates": len(g.width_m),
+                "task_compliant": self.task_compliant,
+                "human_overlap": 0 if g.human_overlap is None else int(g.human_overlap[0]),
+                "robot_holds": self.robot_holds,
             },
             "handover": {
                 "T_world_grasp": np.round(np.asarray(self.handover.T_world_grasp_at_handover), 6).tolist(),
@@ -289,7 +302,7 @@ class PipelinePlanSource:
                             T_world_handover=np.asarray(result.handover.T_world_grasp_at_handover),
                             source=source, key=key, details={"exemplar": str(result.match.exemplar_id),
                                                              "human_parts": ",".join(result.task.human_parts)},
-                            **trajectories)
+                            task_compliant=result.task_compliant, robot_holds=result.robot_holds, **trajectories)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         result = self._results.get(plan.plan_id)

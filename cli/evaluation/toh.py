@@ -97,6 +97,8 @@ SHAPE_SEED = 7100
 SAMPLES_PER_M2 = 5e5
 #: Object samples the closing region must hold for the grasp to hold the object.
 MIN_HELD_POINTS = 10
+#: The failure of a trial whose plan said honestly that no grasp leaves the part free.
+REFUSED = "refused honestly: no grasp leaves the part free"
 
 
 @dataclass(frozen=True)
@@ -332,7 +334,9 @@ class Evaluator:
 
     def _score(self, rt: RenderedTrial, grasp: Any, info: dict[str, Any], segment: Any = None,
                area: np.ndarray | None = None) -> Outcome:
-        """The chosen (first) grasp against the ground truth. ``good_in_top_k`` counts the planner's
+        """The chosen (first) grasp against the ground truth; a plan that is not task compliant (the
+        planner says its best compromise holds the human area) is refused, a failure counted apart
+        from a wrong grasp (:data:`REFUSED`). ``good_in_top_k`` counts the planner's
         ranked grasps that would have passed (0: none on offer left the part free); with the
         predicted ``area`` (N,) on the ``segment``'s cloud, ``flagged_in_grasp`` / ``missed_in_grasp``
         count the perceived points of the person's part inside the chosen closing region that the
@@ -342,11 +346,16 @@ class Evaluator:
         counts = [closing_region_counts(np.asarray(T), float(w), rt.gt_points, rt.gt_human)
                   for T, w in zip(grasp.T_world_grasp, grasp.width_m, strict=True)]
         n_object, n_human = counts[0]
-        ok = is_success(n_object, n_human)
-        failure = "" if ok else ("holds the person's part" if n_human else "holds too little of the object")
+        compliant = bool(grasp.task_compliant)
+        ok = compliant and is_success(n_object, n_human)
+        failure = ("" if ok else REFUSED if not compliant else
+                   "holds the person's part" if n_human else "holds too little of the object")
         T, width = np.asarray(grasp.T_world_grasp[0]), float(grasp.width_m[0])
         info = {**info, "grasp_centre_m": np.round(T[:3, 3], 4).tolist(), "width_m": round(width, 4),
-                "candidates": grasp.counts.n_ranked, "good_in_top_k": sum(is_success(*c) for c in counts)}
+                "candidates": grasp.counts.n_ranked, "good_in_top_k": sum(is_success(*c) for c in counts),
+                "task_compliant": compliant}
+        if not compliant:
+            info["compromise_would_pass"] = is_success(n_object, n_human)
         if segment is not None and area is not None:
             human = rt.cloud_human(segment.pixel_index)
             inside, flagged = closing_region_counts(T, width, np.asarray(segment.points_world)[human],
@@ -449,7 +458,8 @@ class Evaluator:
 
 
 def failure_cause(ours: Outcome, part_reasoning: Outcome) -> str:
-    """Why the full pipeline failed a trial, first cause first: a stage's error; grasp sampling (no
+    """Why the full pipeline failed a trial, first cause first: a stage's error; refused honestly
+    (the planner said no grasp leaves the part free); grasp sampling (no
     grasp, or none of the planner's ranked grasps leaves the part free, so no affordance could have
     helped); the affordance missed where the grasp closed on the person's part (``reasoning`` when
     the reasoner's own region labels miss the part too, else ``transfer``); grasp selection (the
@@ -459,6 +469,8 @@ def failure_cause(ours: Outcome, part_reasoning: Outcome) -> str:
         return ""
     if ours.failure and "grasp_planning" not in ours.failure and ":" in ours.failure:
         return ours.failure.split(":")[0]
+    if ours.failure == REFUSED:
+        return "refused honestly"
     if ours.info.get("good_in_top_k", 0) == 0:
         return "grasp sampling"
     if ours.info.get("missed_in_grasp", 0) > 0:
@@ -634,7 +646,9 @@ def causes(report: dict[str, Any], method: str = "ours_offline") -> dict[str, in
 
 
 def diagnostics(report: dict[str, Any]) -> dict[str, dict[str, float | None]]:
-    """Per method, over all trials: the share with no grasp, the share where some ranked grasp of the
+    """Per method, over all trials: the share with no grasp, refused honestly (not task compliant),
+    with a wrong grasp (one the planner called compliant that holds the person's part or too little),
+    failed with no ranked grasp that leaves the part free, the share where some ranked grasp of the
     planner would have passed (the ceiling grasp sampling leaves), and the mean precision / recall of
     the predicted human area on the perceived cloud (methods that predict one)."""
     out: dict[str, dict[str, float | None]] = {}
@@ -646,6 +660,10 @@ def diagnostics(report: dict[str, Any]) -> dict[str, dict[str, float | None]]:
         areas = [r["area"] for r in rs if "area" in r]
         out[method] = {
             "no_grasp": _rate(["NO_GRASP" in r["failure"] for r in rs]),
+            "refused": _rate([r["failure"] == REFUSED for r in rs]),
+            "wrong_grasp": _rate([r["failure"] in ("holds the person's part", "holds too little of the object")
+                                  for r in rs]),
+            "none_free_on_offer": _rate([not r["success"] and r.get("good_in_top_k", 0) == 0 for r in rs]),
             "good_grasp_on_offer": _rate([r.get("good_in_top_k", 0) > 0 for r in rs]),
             "area_precision": round(float(np.mean([a["precision"] for a in areas])), 3) if areas else None,
             "area_recall": round(float(np.mean([a["recall"] for a in areas])), 3) if areas else None,
@@ -668,15 +686,26 @@ def markdown(report: dict[str, Any]) -> str:
         lines.append(f"| {e['object']} / {e['task']} | {e['group']} | {e['human_part']} | {e['n_trials']} | "
                      + " | ".join(_pct(e["rates"][m]) for m in methods) + " |")
     diag = diagnostics(report)
-    lines += ["", "Diagnostics over all trials (%): no grasp at all; some ranked grasp of the planner would "
-              "have passed; precision / recall of the predicted human area on the perceived cloud:", "",
-              "| method | no grasp | good grasp on offer | area precision | area recall |", "|---|---|---|---|---|"]
+    lines += ["", "Diagnostics over all trials (%): no grasp at all; refused honestly (the planner said no "
+              "grasp leaves the part free); a wrong grasp (called compliant, but holds the person's part or too "
+              "little); failed with no ranked grasp that leaves the part free; some ranked grasp of the planner "
+              "would have passed; precision / recall of the predicted human area on the perceived cloud:", "",
+              "| method | no grasp | refused honestly | wrong grasp | none free on offer | good grasp on offer "
+              "| area precision | area recall |", "|---|---|---|---|---|---|---|---|"]
     for method, d in diag.items():
-        lines.append(f"| {method} | {_pct(d['no_grasp'])} | {_pct(d['good_grasp_on_offer'])} | "
+        lines.append(f"| {method} | {_pct(d['no_grasp'])} | {_pct(d['refused'])} | {_pct(d['wrong_grasp'])} | "
+                     f"{_pct(d['none_free_on_offer'])} | {_pct(d['good_grasp_on_offer'])} | "
                      f"{_pct(d['area_precision'])} | {_pct(d['area_recall'])} |")
     meta = report.get("meta", {})
     lines += ["", "Failures of ours (offline) by cause: "
               + (", ".join(f"{k} {v}" for k, v in sorted(causes(report).items())) or "none") + "."]
+    results = [t["results"] for e in report["pairs"] for t in e["trials"]]
+    for method in ("ours_offline", "ours_gt"):
+        failed = [r[method] for r in results if method in r and not r[method]["success"]]
+        none_free = [r for r in failed if r.get("good_in_top_k", 0) == 0]
+        lines.append(f"- {method}: {len(failed)} failed; no grasp on offer leaves the part free in {len(none_free)}"
+                     f" (refused honestly {sum(r['failure'] == REFUSED for r in none_free)}); refused honestly in "
+                     f"all {sum(r['failure'] == REFUSED for r in failed)}")
     for key in ("trials", "real_scans", "transfer", "openai", "code", "success_test"):
         if key in meta:
             lines.append(f"- {key.replace('_', ' ')}: {meta[key]}")

@@ -68,6 +68,7 @@ REJECT_REASONS = ("approach", "width", "friction", "collision", "table", "occlus
 @dataclass(frozen=True)
 class SamplerConfig:
     """Defaults of notes §3.2 for the Franka hand; metres. ``top_down_radius_m``, ``top_down_depths_m``,
+    ``top_down_yaws``, ``top_down_min_step_m``,
     ``tip_clearance_m`` and ``min_grip_m`` are those of the top-down candidates (:mod:`.topdown`): a vertical descent
     meets the table with the fingertips' flat faces, so they may come closer to it than the corners
     of a tilted hand (``table_clearance_m``); ``n_rim`` wall points (farthest-point samples) and the
@@ -100,7 +101,9 @@ class SamplerConfig:
     occlusion_tol_m: float = 0.01
     chunk: int = 256
     top_down_radius_m: float = 0.03
-    top_down_depths_m: tuple[float, ...] = (0.04, 0.025, 0.015)
+    top_down_depths_m: tuple[float, ...] = (0.04, 0.025, 0.015, 0.01, 0.006)
+    top_down_yaws: int = 4
+    top_down_min_step_m: float = 0.002
     tip_clearance_m: float = 0.001
     min_grip_m: float = 0.001
     n_rim: int = 32
@@ -129,20 +132,26 @@ class ObservedScene:
 class GraspCandidates:
     """E candidates: ``T_world_grasp`` (E, 4, 4), ``width_m`` (E,), ``full_antipodal`` (E,),
     ``approach_normal`` (E, 3) the surface normal the palm faces (at p_a; for a top-down candidate
-    the mean over the part's top), ``contact`` (E, 3) p_c (top-down: the seen +y extreme)."""
+    the mean over the part's top), ``contact`` (E, 3) p_c (top-down: the seen +y extreme),
+    ``grip_m`` (E,) how far the held piece reaches up the pads from the fingertips (NaN: unknown,
+    taken as the pads' whole length; a shallow top-down pinch knows it)."""
 
     T_world_grasp: np.ndarray
     width_m: np.ndarray
     full_antipodal: np.ndarray
     approach_normal: np.ndarray
     contact: np.ndarray
+    grip_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.grip_m is None:
+            object.__setattr__(self, "grip_m", np.full(len(self.width_m), np.nan))
 
     def __len__(self) -> int:
         return len(self.width_m)
 
     def take(self, idx: np.ndarray) -> GraspCandidates:
-        return GraspCandidates(self.T_world_grasp[idx], self.width_m[idx], self.full_antipodal[idx],
-                               self.approach_normal[idx], self.contact[idx])
+        return GraspCandidates(*(getattr(self, f)[idx] for f in _CANDIDATE_FIELDS))
 
     @classmethod
     def empty(cls) -> GraspCandidates:
@@ -153,8 +162,10 @@ class GraspCandidates:
         """All candidates of ``parts`` in order."""
         if not parts:
             return cls.empty()
-        return cls(*(np.concatenate([getattr(c, f) for c in parts]) for f in
-                     ("T_world_grasp", "width_m", "full_antipodal", "approach_normal", "contact")))
+        return cls(*(np.concatenate([getattr(c, f) for c in parts]) for f in _CANDIDATE_FIELDS))
+
+
+_CANDIDATE_FIELDS = ("T_world_grasp", "width_m", "full_antipodal", "approach_normal", "contact", "grip_m")
 
 
 @dataclass
@@ -396,7 +407,7 @@ def sample_grasps(scene: ObservedScene, *, max_candidates: int = 2000, hand: Par
                                  rejected, clearance_m=clearance_m, seen_boxes=seen_boxes)
         out.append(GraspCandidates(_poses(frames.rot[good], frames.centre[good]), frames.width_m[good],
                                    np.zeros(int(good.sum()), bool), frames.approach_normal[good],
-                                   frames.contact[good]))
+                                   frames.contact[good], None if frames.grip_m is None else frames.grip_m[good]))
 
     # the top-down width covers the part's possible unseen extent (its shadow), so only the palm is
     # checked for occlusion

@@ -13,7 +13,8 @@ class FrameCandidates:
     """E candidates: rotations ``rot`` (E, 3, 3) [x y z], ``centre`` (E, 3) (``panda_hand_tcp``),
     ``width_m`` (E,), ``approach_normal`` (E, 3) the surface normal the palm faces, ``contact`` (E, 3)
     a seen contact point; ``n_sampled`` tried, ``n_width`` and ``n_grip`` rejected (counted under the
-    sampler's ``width`` and ``friction``)."""
+    sampler's ``width`` and ``friction``); ``grip_m`` (E,) how far the held piece reaches up the pads
+    from the fingertips, where the generator knows it (``None``: the pads' whole length)."""
 
     rot: np.ndarray
     centre: np.ndarray
@@ -23,6 +24,7 @@ class FrameCandidates:
     n_sampled: int
     n_width: int
     n_grip: int
+    grip_m: np.ndarray | None = None
 
     @classmethod
     def empty(cls) -> FrameCandidates:

@@ -5,6 +5,10 @@ Fixed base: grasps are visited in order of J and kept when the Panda reaches bot
 about the approach axis); dropping unreachable ones does not change the J of the others, so this lazy
 walk keeps the same top-k as checking every candidate. Legged: ``q`` is quality times the angular
 feasibility of :func:`selection.legged_feasibility`.
+
+The plan is ``task_compliant`` when its chosen grasp's hand holds no human-area point
+(:func:`selection.human_overlap`); otherwise (or with no grasp at all) it is not, and its grasps are
+the best compromises (least overlap, then farthest from the area's centre).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from services.grasp_planner.selection import (
     Weights,
     contact_tiers,
     flip_about_approach,
+    human_overlap,
     human_terms,
     legged_feasibility,
     objective,
@@ -45,6 +50,7 @@ class GraspPlan:
     q: np.ndarray
     J: np.ndarray
     full_antipodal: np.ndarray
+    human_overlap: np.ndarray  # (K,) human-area points inside the hand
     q_grasp: np.ndarray | None  # (K, 7), fixed base
     q_pregrasp: np.ndarray | None
     n_sampled: int
@@ -53,6 +59,11 @@ class GraspPlan:
     n_ik_checked: int = 0
     n_unreachable: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def task_compliant(self) -> bool:
+        """A grasp was found and the chosen one's hand leaves the human area free."""
+        return len(self.width_m) > 0 and int(self.human_overlap[0]) == 0
 
 
 def pregrasp_pose(T_world_grasp: np.ndarray, offset_m: float) -> np.ndarray:
@@ -112,9 +123,10 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     timings["score_ms"] = (t2 - t1) * 1e3
     s_heat, d_human = human_terms(T, cands.width_m, scene.points, human_heat, human_area, hand=hand)
     J = objective(s_heat, d_human, quality, weights)
-    tiers = (contact_tiers(T, cands.width_m, scene.points, human_area, s_heat, weights.clearance_m, hand=hand)
-             if weights.free_first else None)
-    order = rank(J, tiers)
+    overlap = human_overlap(T, cands.width_m, scene.points, human_area, hand=hand)
+    tiers = (contact_tiers(T, cands.width_m, scene.points, human_area, s_heat, weights.clearance_m, hand=hand,
+                           overlap=overlap) if weights.free_first else None)
+    order = rank(J, tiers, overlap, d_human)
     t3 = time.perf_counter()
     timings["select_ms"] = (t3 - t2) * 1e3
 
@@ -141,5 +153,5 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     timings["total_ms"] = (time.perf_counter() - t0) * 1e3
     k = np.asarray(chosen.kept, dtype=np.int64)
     return GraspPlan(T[k], cands.width_m[k], s_heat[k], d_human[k], quality[k], J[k], cands.full_antipodal[k],
-                     q_grasp, q_pregrasp, sampled.n_sampled, sampled.n_rejected, n_ranked=len(cands),
+                     overlap[k], q_grasp, q_pregrasp, sampled.n_sampled, sampled.n_rejected, n_ranked=len(cands),
                      n_ik_checked=chosen.n_checked, n_unreachable=chosen.n_refused, timings_ms=timings)

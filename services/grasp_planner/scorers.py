@@ -1,8 +1,11 @@
 """Grasp scorers: the quality q in [0, 1] of each candidate, behind a small Protocol and a registry.
 
-``analytic`` (the default, notes §3.2 step 6): ``q = a * align * (0.5 + 0.5 * headroom)`` with
-``a`` = 1 for full and 0.5 for half-antipodal candidates, ``align = max(0, z · -n_a)`` (the palm
-faces the surface at the approach point) and ``headroom = clip((max_width - width) / 1 cm, 0, 1)``.
+``analytic`` (the default, notes §3.2 step 6): ``q = a * align * (0.5 + 0.5 * headroom) * contact``
+with ``a`` = 1 for full and 0.5 for half-antipodal candidates, ``align = max(0, z · -n_a)`` (the palm
+faces the surface at the approach point), ``headroom = clip((max_width - width) / 1 cm, 0, 1)`` and
+``contact = 0.5 + 0.5 * clip(grip / 1 cm, 0, 1)``: a pinch whose held piece rises ``grip_m`` above the
+fingertips less than 1 cm (a shallow top-down pinch, a thin plate) touches the pads over less of
+their length and holds less (1 where the grip is unknown: the pads' whole length).
 
 Learned scorers (Edge Grasp, GPD, Contact-GraspNet ...) score the same candidate list. They are
 plug-ins found only when installed: a distribution that declares an entry point in the group
@@ -46,9 +49,11 @@ class AnalyticScorer:
 
     name = "analytic"
 
-    def __init__(self, hand: ParallelJawHand = FRANKA_HAND, headroom_m: float = 0.01) -> None:
+    def __init__(self, hand: ParallelJawHand = FRANKA_HAND, headroom_m: float = 0.01,
+                 full_grip_m: float = 0.01) -> None:
         self.hand = hand
         self.headroom_m = headroom_m
+        self.full_grip_m = full_grip_m
 
     def score(self, scene: ObservedScene, candidates: GraspCandidates) -> np.ndarray:
         if len(candidates) == 0:
@@ -57,7 +62,8 @@ class AnalyticScorer:
         approach = candidates.T_world_grasp[:, :3, 2]
         align = np.maximum(0.0, -np.sum(approach * candidates.approach_normal, axis=1))
         headroom = np.clip((self.hand.max_width_m - candidates.width_m) / self.headroom_m, 0.0, 1.0)
-        return a * align * (0.5 + 0.5 * headroom)
+        grip = np.clip(np.nan_to_num(np.asarray(candidates.grip_m) / self.full_grip_m, nan=1.0), 0.0, 1.0)
+        return a * align * (0.5 + 0.5 * headroom) * (0.5 + 0.5 * grip)
 
 
 ScorerFactory = Callable[..., GraspScorer]

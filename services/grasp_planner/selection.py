@@ -18,6 +18,12 @@ first. Without it a large human area (a whole handle) makes a touch cheap: ``s_h
 of that area, and 30 of 1,000 handle points cost less than a few points of quality. The clearance
 leaves room for the person's fingers, and for the predicted area's own error at its edge (a part
 boundary cut by a coarse region).
+
+**Task compliance.** A grasp is *task compliant* when its hand itself (closing region, fingers and
+palm, not dilated) holds no human-area point (``human_overlap`` = 0). Grasps that do hold some rank
+last (tier 3), and among them the best compromise first: the least overlap, then the farthest from
+the area's centre (quality does not buy overlap there); the planner's reply says whether its
+chosen grasp is compliant, so no caller hands the person's part over unawares.
 """
 
 from __future__ import annotations
@@ -93,11 +99,27 @@ def human_terms(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarr
     return s_heat, d_human
 
 
+def human_overlap(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarray, human_area: np.ndarray, *,
+                  hand: ParallelJawHand = FRANKA_HAND) -> np.ndarray:
+    """(E,) int: how many human-area points of ``points`` (N, 3) lie inside each grasp's hand (closing
+    region, fingers and palm, not dilated); 0 = the grasp is task compliant."""
+    area = np.asarray(human_area, dtype=bool)
+    if len(T_world_grasp) == 0 or not area.any():
+        return np.zeros(len(T_world_grasp), dtype=np.int64)
+    inside = hand_overlap(T_world_grasp, np.asarray(width_m), np.asarray(points, dtype=float)[area],
+                          np.ones(int(area.sum())), hand=hand, pad_m=0.0)
+    return np.rint(inside).astype(np.int64)
+
+
 def contact_tiers(T_world_grasp: np.ndarray, width_m: np.ndarray, points: np.ndarray, human_area: np.ndarray,
-                  s_heat: np.ndarray, clearance_m: float, *, hand: ParallelJawHand = FRANKA_HAND) -> np.ndarray:
+                  s_heat: np.ndarray, clearance_m: float, *, hand: ParallelJawHand = FRANKA_HAND,
+                  overlap: np.ndarray | None = None) -> np.ndarray:
     """(E,) int for ``free_first``: 0 = the hand volume stays ``clearance_m`` clear of every human-area
-    point, 1 = it does not touch the area (``s_heat`` (E,) = 0), 2 = it touches."""
+    point, 1 = it does not touch the area (``s_heat`` (E,) = 0), 2 = it touches, 3 = the hand itself
+    holds human-area points (``overlap`` (E,) > 0, :func:`human_overlap`; not task compliant)."""
     tiers = np.where(np.asarray(s_heat) > 0, 2, 1)
+    if overlap is not None:
+        tiers[np.asarray(overlap) > 0] = 3
     area = np.asarray(human_area, dtype=bool)
     free = np.nonzero(tiers == 1)[0]
     if len(free) == 0 or not area.any():
@@ -113,12 +135,19 @@ def objective(s_heat: np.ndarray, d_human: np.ndarray, q: np.ndarray, weights: W
     return weights.w_heat * s_heat + weights.w_dist * (1.0 - d_human) + weights.w_feas * (1.0 - q)
 
 
-def rank(J: np.ndarray, tiers: np.ndarray | None = None) -> np.ndarray:
+def rank(J: np.ndarray, tiers: np.ndarray | None = None, overlap: np.ndarray | None = None,
+         d_human: np.ndarray | None = None) -> np.ndarray:
     """Indices from best (lowest J) to worst; ties keep their order. With ``tiers`` (E,) int (e.g.
-    :func:`contact_tiers`), every grasp of a lower tier ranks before every grasp of a higher one."""
+    :func:`contact_tiers`), every grasp of a lower tier ranks before every grasp of a higher one;
+    within tier 3 (not compliant), given ``overlap`` and ``d_human`` (E,), the least overlap first,
+    then the farthest from the human area's centre."""
     if tiers is None:
         return np.argsort(J, kind="stable")
-    return np.lexsort((J, np.asarray(tiers)))
+    tiers = np.asarray(tiers)
+    if overlap is None or d_human is None:
+        return np.lexsort((J, tiers))
+    compromise = tiers == 3
+    return np.lexsort((np.where(compromise, -np.asarray(d_human), J), np.where(compromise, overlap, 0), tiers))
 
 
 def flip_about_approach(T: np.ndarray) -> np.ndarray:

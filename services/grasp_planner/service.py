@@ -142,6 +142,7 @@ class GraspPlannerService(Service):
                              n_ik_checked=plan.n_ik_checked, n_unreachable=plan.n_unreachable)
         return PlanGraspReply(T_world_grasp=plan.T_world_grasp, width_m=plan.width_m, s_heat=plan.s_heat,
                               d_human=plan.d_human, q=plan.q, J=plan.J, full_antipodal=plan.full_antipodal,
+                              task_compliant=plan.task_compliant, human_overlap=plan.human_overlap,
                               q_grasp=plan.q_grasp, q_pregrasp=plan.q_pregrasp, counts=counts,
                               scorer=self.scorer.name, timings_ms=plan.timings_ms)
 

@@ -7,8 +7,11 @@ such a part by coming straight down and closing across its narrow width with the
 the table. Per approach point p (the sampler's farthest-point samples):
 
 - **yaw**: the principal direction of the object points within ``top_down_radius_m`` of p in the table plane
-  (2-D PCA) is the part's local axis; the hand closes across it (y perpendicular to the axis) and,
-  as a second candidate, along it (short stubs, ends); z points down the table normal;
+  (2-D PCA) is the part's local axis; the hand closes across it (y perpendicular to the axis),
+  along it (short stubs, ends) and at the ``top_down_yaws`` closing directions evenly spread from
+  there (every 45 degrees by default): a blob-like head has no meaningful local axis, and a C-shaped
+  one is taken across one jaw or across its solid back, whichever direction fits the hand; z points
+  down the table normal;
 - **width**: the piece of points in the finger slab (``|x| < breadth / 2``, any height) that holds
   p's projection, cut at the first gap wider than ``gap_m`` along y, spans ``[lo, hi]`` as seen
   from above, so unseen side faces do not matter. Beyond a far edge the part may run on unseen,
@@ -17,9 +20,15 @@ the table. Per approach point p (the sampler's farthest-point samples):
   on the result and opens it + 2 x margin. A tall object's hidden back casts a long shadow and gets
   no top-down grasp;
 - **depth**: the fingertips go each of ``top_down_depths_m`` below the part's top (no lower than
-  ``tip_clearance_m`` above the table) and only the points above them are between the pads; the
-  candidate keeps the deepest that passes width and grip: a spoon handle lying flat is taken down
-  to the table, a bottle's cap only as deep as the cap, above the wide shoulder;
+  ``tip_clearance_m`` above the table) and only the points above them are between the pads; every
+  depth that passes width and grip is a candidate, those whose fingertips lie within
+  ``top_down_min_step_m`` of a deeper one's dropped: a spoon handle lying flat is taken down to the
+  table, a bottle's cap only as deep as the cap, above the wide shoulder. The shallow pinches
+  (1 cm, 6 mm) take a low part on the table (a wrench's 1.3 cm head) or a plate raised off it (a
+  spatula's blade at its neck) by its top few millimetres: the shadow its far edge casts down to
+  the fingertips is short, so the width fits where a deep grasp's does not, and a neighbouring
+  lower part (the handle beside the head) stays below the fingertips. ``grip_m`` (the piece's rise
+  above the fingertips) goes to the scorer, which gives a smaller contact a lower quality;
 - **grip** (counted under ``friction``): the piece rises at least ``min_grip_m`` above the
   fingertips; its seen surface covers ``cross_coverage`` of ``[lo, hi]`` in ``cross_bin_m`` bins
   (one part between the pads, not two with air between); and its outline under each pad runs along
@@ -116,9 +125,11 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     plane_xy = points @ basis.T  # (N, 2)
     height = points @ up  # (N,)
     theta = local_axis_angles(plane_xy, plane_xy[approach], config.top_down_radius_m)
-    # closing across the local axis, then along it
-    phi = np.concatenate([theta + np.pi / 2, theta])
-    origin = np.tile(approach, 2)
+    # closing across the local axis, along it, and at the turns between (y and -y are one grasp)
+    n_yaw = max(2, config.top_down_yaws // 2 * 2)
+    turns = np.pi / 2 + np.pi * np.arange(n_yaw) / n_yaw
+    phi = np.concatenate([theta + t for t in turns])
+    origin = np.tile(approach, n_yaw)
     y_dir = np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1]  # (E, 3)
     z_dir = np.broadcast_to(-up, y_dir.shape)
     rot = np.stack([np.cross(y_dir, z_dir), y_dir, z_dir], axis=2)
@@ -131,25 +142,27 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     e, p, _ = piece_around_zero(e, p, y_l[e, p], config.gap_m)
     top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
 
-    # from the deepest reach up: each candidate keeps the deepest that fits and grips
+    # from the deepest reach up: every depth that fits and grips, fingertips a step above the last kept
     found = np.zeros(n_cand, dtype=bool)
     width_seen = np.zeros(n_cand, dtype=bool)
-    chosen = {"centre": np.zeros((n_cand, 3)), "width": np.zeros(n_cand), "normal": np.zeros((n_cand, 3)),
-              "contact": np.zeros((n_cand, 3))}
+    last_tip = np.full(n_cand, -np.inf)
+    kept: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
     for depth in sorted(config.top_down_depths_m, reverse=True):
         tip = top - depth
         if table_offset_m is not None:
             tip = np.maximum(tip, table_offset_m + config.tip_clearance_m)
         at = _at_tip_height(points, normals, height, rot, y_dir, origin, x_l, y_l, slab, top, tip, up,
                             camera_position, hand, config)
-        new = at["ok"] & ~found
-        for key, values in chosen.items():
-            values[new] = at[key][new]
+        new = np.nonzero(at["ok"] & (tip >= last_tip + config.top_down_min_step_m))[0]
+        kept.append((new, {k: v[new] for k, v in at.items()}))
+        last_tip[new] = tip[new]
         found |= at["ok"]
         width_seen |= at["width_ok"]
-    idx = np.nonzero(found)[0]
-    return FrameCandidates(rot[idx], chosen["centre"][idx], chosen["width"][idx], chosen["normal"][idx],
-                             chosen["contact"][idx], n_cand, int((~width_seen).sum()), int((width_seen & ~found).sum()))
+    idx = np.concatenate([k for k, _ in kept])
+    got = {key: np.concatenate([v[key] for _, v in kept]) for key in ("centre", "width", "normal", "contact", "grip")}
+    return FrameCandidates(rot[idx], got["centre"].reshape(-1, 3), got["width"], got["normal"].reshape(-1, 3),
+                           got["contact"].reshape(-1, 3), n_cand, int((~width_seen).sum()),
+                           int((width_seen & ~found).sum()), got["grip"])
 
 
 def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, rot: np.ndarray, y_dir: np.ndarray,
@@ -158,7 +171,8 @@ def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, 
                    config: SamplerConfig) -> dict[str, np.ndarray]:
     """Width and grip of E top-down candidates with the fingertips at heights ``tip`` (E,): only the
     slab's points above the fingertips are between the pads. Returns per candidate ``width_ok``,
-    ``ok`` and, where ok, ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``."""
+    ``ok`` and, where ok, ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``,
+    ``grip`` (the piece's rise above the fingertips)."""
     n_cand = len(tip)
     e, p = np.nonzero(slab & (height[None, :] >= tip[:, None]))
     e, p, y = piece_around_zero(e, p, y_l[e, p], config.gap_m)
@@ -188,4 +202,4 @@ def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, 
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
     centre = base + (tip + hand.tip_z_m)[:, None] * up + np.where(width_ok, (lo + hi) / 2, 0.0)[:, None] * y_dir
     return {"width_ok": width_ok, "ok": width_ok & grip_ok, "centre": centre, "width": width, "normal": mean_n,
-            "contact": edge_hi}
+            "contact": edge_hi, "grip": top - tip}

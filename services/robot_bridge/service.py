@@ -217,7 +217,8 @@ class RobotBridgeService(Service):
         handover_id = uuid.uuid4().hex[:12]
         command = HandoverCommand(handover_id, request.object_name, request.task, request.scene, request.frame,
                                   None if request.person_position_world is None
-                                  else np.asarray(request.person_position_world, dtype=np.float64))
+                                  else np.asarray(request.person_position_world, dtype=np.float64),
+                                  allow_compromise=request.allow_compromise)
         context = HandoverContext(command, self.drivers, self.motion, self.events, self.plan_source,
                                   self.settings.tree_config())
         run = HandoverRun(context)

@@ -120,6 +120,12 @@ class HandoverCommand:
     scene: str | None = None
     frame: Frame | None = None
     person_position_world: np.ndarray | None = None
+    #: Hand over a plan that is not task compliant (the robot holds the person's part), saying so.
+    allow_compromise: bool = False
+
+
+#: The plan's grasp closes on the person's part and the command did not allow a compromise.
+NOT_TASK_COMPLIANT = "NOT_TASK_COMPLIANT"
 
 
 @dataclass
@@ -240,7 +246,17 @@ class CaptureFrame(AsyncStep):
 
 
 class RequestPlan(AsyncStep):
-    """Ask the plan source for grasp, handover pose and trajectories (backing off before retries)."""
+    """Ask the plan source for grasp, handover pose and trajectories (backing off before retries).
+    A plan that is not task compliant (its grasp closes on the person's part) is refused, final,
+    unless the command allows a compromise; then the node says which part the robot holds."""
+
+    def update(self) -> Status:
+        status = super().update()
+        plan = self.ctx.plan
+        if status == Status.SUCCESS and plan is not None and not plan.task_compliant:
+            self.feedback_message = (f"no grasp leaves your part free: the robot holds the {plan.robot_holds} "
+                                     "(compromise allowed)")
+        return status
 
     async def run(self) -> None:
         ctx = self.ctx
@@ -253,7 +269,12 @@ class RequestPlan(AsyncStep):
                               object_name=ctx.command.object_name, task=ctx.command.task,
                               q_start=ctx.drivers.arm.state().q,
                               person_position_world=ctx.command.person_position_world)
-        ctx.plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
+        plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
+        if not plan.task_compliant and not ctx.command.allow_compromise:
+            raise PlanFailed(NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot would hold "
+                             f"the {plan.robot_holds or 'part the person holds'}); allow a compromise to hand it "
+                             "over anyway", retryable=False)
+        ctx.plan = plan
 
 
 class PlanPresentation(AsyncStep):

@@ -21,6 +21,9 @@ class HandoverRequest(WireModel):
     The frame comes from ``frame`` if given, else from the bridge's camera (``scene`` names a scene
     file for the sim camera). ``person_position_world`` is where the person stands (the handover
     spot is computed from it); ``None`` uses the bridge's default handover area.
+    ``allow_compromise``: hand over even when no grasp leaves the person's part free (the plan is
+    not task compliant); the bridge then tells the person which part the robot holds. Otherwise
+    such a handover aborts with ``NOT_TASK_COMPLIANT`` before the arm moves.
     """
 
     object_name: str = Field(min_length=1, max_length=200)
@@ -28,6 +31,7 @@ class HandoverRequest(WireModel):
     scene: str | None = None
     frame: Frame | None = None
     person_position_world: Point | None = None
+    allow_compromise: bool = False
 
 
 class HandoverReply(WireModel):
@@ -125,6 +129,8 @@ class HandoverPlan(WireModel):
     state to the pre-grasp, ``grasp`` to the grasp, ``lift``, ``to_person`` (turn to the person and
     approach the handover pose). ``source`` (``service/instance``) and ``key`` say who made them
     and where they came from: only the grasp planner may command motion.
+    ``task_compliant``: the grasp leaves the person's part free; when false, ``robot_holds`` names
+    the part(s) of the person's the hand closes on (the planner's best compromise).
     """
 
     plan_id: str
@@ -138,6 +144,8 @@ class HandoverPlan(WireModel):
     source: str
     key: str
     details: dict[str, str] = {}
+    task_compliant: bool = True
+    robot_holds: str = Field(default="", max_length=200)
 
 
 class HandoverMotion(WireModel):

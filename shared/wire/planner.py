@@ -119,6 +119,12 @@ class PlanGraspReply(WireModel):
     ``d_human``, ``q`` and ``J``; ``full_antipodal`` (K,) (``False`` = occlusion-aware half
     antipodal); fixed base: ``q_grasp`` and ``q_pregrasp`` (K, 7) IK configurations (pre-grasp 10 cm
     back along -z), ``None`` on the legged platform.
+
+    ``task_compliant``: the chosen grasp's hand (closing region, fingers, palm) holds no point of
+    the human area. When false, no reachable grasp on offer leaves the person's part free (or K = 0):
+    the grasps are the best compromises, least ``human_overlap`` (K,) (human-area points inside the
+    hand) first, then the farthest from the area's centre (``d_human``); a caller must not hand the
+    object over as if the part were free.
     """
 
     T_world_grasp: Annotated[np.ndarray, Array("float64", (-1, 4, 4))]
@@ -128,6 +134,8 @@ class PlanGraspReply(WireModel):
     q: Annotated[np.ndarray, Array("float64", (-1,))]
     J: Annotated[np.ndarray, Array("float64", (-1,))]
     full_antipodal: Annotated[np.ndarray, Array("bool", (-1,))]
+    task_compliant: bool = True
+    human_overlap: Annotated[np.ndarray, Array("int64", (-1,))] | None = None
     q_grasp: Annotated[np.ndarray, Array("float64", (-1, 7))] | None = None
     q_pregrasp: Annotated[np.ndarray, Array("float64", (-1, 7))] | None = None
     counts: GraspCounts

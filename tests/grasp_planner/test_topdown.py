@@ -65,7 +65,8 @@ def test_thin_rod_on_the_table_is_taken_from_above_across_it(scorer, kin, yaw):
     plan = plan_without_human(cloud, scorer, kin, top_k=3)
     assert len(plan.J) == 3
     check_across_from_above(plan.T_world_grasp, yaw, np.array([0.5, 0.0]))
-    assert not plan.full_antipodal.any() and np.all(plan.q > 0.3)  # half antipodal: the sides are not seen
+    # half antipodal (the sides are not seen), and the 6 mm rod rises 5 mm up the pads: a smaller contact
+    assert not plan.full_antipodal.any() and np.all((plan.q > 0.25) & (plan.q < 0.4))
 
 
 @pytest.mark.parametrize("yaw", YAWS)
@@ -93,7 +94,7 @@ def test_the_unseen_back_of_a_tall_box_keeps_top_down_grasps_shallow():
     """A 6 x 4 x 10 cm box seen from 45 degrees: 4 cm down its far sides may run on unseen by more
     than the hand has left, so a top-down grasp takes only its top (the fingertips 1.5 or 2.5 cm
     down, across the 4 cm side); 2 cm tall, it is taken across the 4 cm side, opened for the unseen
-    part."""
+    part: widest with the fingertips at the table, less so in a shallow pinch."""
     tall = top_down_of(box_cloud((0.06, 0.04, 0.10)))
     assert len(tall.width_m) > 0
     tips = tall.centre[:, 2] - FRANKA_HAND.tip_z_m
@@ -102,12 +103,18 @@ def test_the_unseen_back_of_a_tall_box_keeps_top_down_grasps_shallow():
     low = top_down_of(box_cloud((0.06, 0.04, 0.02)))
     assert len(low.width_m) > 0
     assert np.all(np.abs(low.rot[:, 1, 1]) > 0.85)  # closing along y, across the 4 cm side (~ friction cone)
-    assert np.all((low.width_m > 0.07) & (low.width_m <= FRANKA_HAND.max_width_m))
+    assert np.all((low.width_m > 0.06) & (low.width_m <= FRANKA_HAND.max_width_m))
+    # down to the table the far side's shadow is longest; a shallow pinch needs less of the opening
+    tips = low.centre[:, 2] - FRANKA_HAND.tip_z_m
+    deep, shallow = tips < 0.002, tips > 0.01
+    assert deep.any() and shallow.any()
+    assert np.all(low.width_m[deep] > 0.07) and np.median(low.width_m[shallow]) < np.median(low.width_m[deep]) - 0.005
+    assert np.allclose(low.grip_m[shallow], 0.02 - tips[shallow], atol=0.002)
 
 
 def test_a_bottle_cap_is_taken_only_as_deep_as_the_cap():
     """A 7 cm bottle body with a 2.8 cm cap of 2 cm on top: 4 or 2.5 cm down the pads would close on
-    the shoulder, too wide; 1.5 cm down they hold the cap alone."""
+    the shoulder, too wide; 1.5 cm down they hold the cap alone (or, shallower, its top)."""
     body = cylinder_cloud(0.035, 0.12, table_z_m=0.0)
     cap = cylinder_cloud(0.014, 0.02, table_z_m=0.12, seed=1)
     below_cap = ~((np.linalg.norm(body.points[:, :2] - [0.5, 0.0], axis=1) < 0.015) & (body.points[:, 2] > 0.119))
@@ -117,7 +124,8 @@ def test_a_bottle_cap_is_taken_only_as_deep_as_the_cap():
     on_cap = np.linalg.norm(td.centre[:, :2] - [0.5, 0.0], axis=1) < 0.01
     assert on_cap.any()
     tips = td.centre[on_cap, 2] - FRANKA_HAND.tip_z_m
-    assert np.allclose(tips, 0.14 - 0.015, atol=0.003)  # above the shoulder at 12 cm
+    assert np.all(tips >= 0.12) and np.any(np.abs(tips - (0.14 - 0.015)) < 0.003)  # above the shoulder at 12 cm
+    assert np.allclose(td.grip_m[on_cap], 0.14 - tips, atol=0.003)
     assert np.all((td.width_m[on_cap] > 0.028) & (td.width_m[on_cap] <= FRANKA_HAND.max_width_m))
 
 

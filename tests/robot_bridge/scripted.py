@@ -56,6 +56,8 @@ class ScriptedPlanSource:
     source: str = PLANNER_SOURCE
     key: str = PLANNER_KEY
     duration_s: float = 0.2
+    #: The plans' grasps leave the person's part free (else they hold the handle, a compromise).
+    task_compliant: bool = True
     plan_calls: int = 0
     handover_calls: int = 0
     motion_calls: int = 0
@@ -75,7 +77,8 @@ class ScriptedPlanSource:
             grasp=min_jerk(Q_PREGRASP, Q_GRASP, d, plan_id=pid, label="grasp", valid_for_s=v),
             lift=min_jerk(Q_GRASP, Q_LIFT, d, plan_id=pid, label="lift", valid_for_s=v),
             to_person=min_jerk(Q_LIFT, Q_PERSON, d, plan_id=pid, label="to_person", valid_for_s=v),
-            source=self.source, key=self.key)
+            source=self.source, key=self.key, task_compliant=self.task_compliant,
+            robot_holds="" if self.task_compliant else "handle")
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         self.handover_calls += 1
