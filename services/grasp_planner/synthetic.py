@@ -96,3 +96,146 @@ def rod_cloud(radius_m: float, length_m: float, centre_xy: tuple[float, float] =
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     offset = np.array([centre_xy[0], centre_xy[1], table_z_m + radius_m])
     return _visible(points @ rot.T + offset, radial @ rot.T, camera, n_points, noise_m, rng)
+
+
+# --------------------------------------------------------------------------------------------------
+# composite tools with parts: a partial view by z-buffer, and the whole surface to check grasps on
+# --------------------------------------------------------------------------------------------------
+
+#: Surface samples per square metre of the composite tools' whole surface.
+_DENSITY_PER_M2 = 2e6
+
+
+@dataclass(frozen=True)
+class PartsCloud:
+    """A single view of a tool made of parts: ``cloud`` the seen points, ``part`` (N,) the part index
+    of each; ``surface`` (S, 3) and ``surface_part`` (S,) dense samples of the whole surface, the
+    unseen side included (what a grasp's closing region really holds)."""
+
+    cloud: PartialCloud
+    part: np.ndarray
+    surface: np.ndarray
+    surface_part: np.ndarray
+
+
+def _rotation_y(angle_rad: float) -> np.ndarray:
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _box_surface(size_m: tuple[float, float, float], rot: np.ndarray, centre: np.ndarray,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Area-uniform samples (and outward normals) of a box of ``size_m`` turned by ``rot`` about its
+    centre, placed at ``centre``."""
+    half = np.asarray(size_m, dtype=float) / 2
+    pts, nrm = [], []
+    for axis in range(3):
+        area = 4 * np.prod(np.delete(half, axis))
+        for sign in (-1.0, 1.0):
+            n = max(int(rng.poisson(area * _DENSITY_PER_M2)), 1)
+            p = rng.uniform(-half, half, (n, 3))
+            p[:, axis] = sign * half[axis]
+            nv = np.zeros((n, 3))
+            nv[:, axis] = sign
+            pts.append(p)
+            nrm.append(nv)
+    return np.vstack(pts) @ rot.T + centre, np.vstack(nrm) @ rot.T
+
+
+def _cylinder_surface(radius_m: float, z0_m: float, z1_m: float, centre_xy: np.ndarray,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of an upright cylinder between heights ``z0_m`` and ``z1_m``: side and both caps."""
+    n_side = int(2 * np.pi * radius_m * (z1_m - z0_m) * _DENSITY_PER_M2)
+    phi = rng.uniform(0, 2 * np.pi, n_side)
+    radial = np.stack([np.cos(phi), np.sin(phi), np.zeros(n_side)], axis=1)
+    side = radius_m * radial + np.stack([np.zeros(n_side), np.zeros(n_side), rng.uniform(z0_m, z1_m, n_side)], axis=1)
+    n_cap = int(np.pi * radius_m**2 * _DENSITY_PER_M2)
+    pts, nrm = [side], [radial]
+    for z, sign in ((z0_m, -1.0), (z1_m, 1.0)):
+        rr, th = radius_m * np.sqrt(rng.uniform(0, 1, n_cap)), rng.uniform(0, 2 * np.pi, n_cap)
+        pts.append(np.stack([rr * np.cos(th), rr * np.sin(th), np.full(n_cap, z)], axis=1))
+        nrm.append(np.tile([0.0, 0.0, sign], (n_cap, 1)))
+    return np.vstack(pts) + np.array([centre_xy[0], centre_xy[1], 0.0]), np.vstack(nrm)
+
+
+def _seen(parts: list[tuple[np.ndarray, np.ndarray, int]], camera: np.ndarray, yaw_rad: float,
+          centre_xy: tuple[float, float], n_points: int, rng: np.random.Generator) -> PartsCloud:
+    """The parts (points, normals, part index) in the tool's frame, turned by ``yaw_rad`` and put at
+    ``centre_xy``; seen from ``camera``: facing it and not behind a nearer surface (z-buffer)."""
+    from services.grasp_planner.cloud import ZBuffer
+
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    offset = np.array([centre_xy[0], centre_xy[1], 0.0])
+    points = np.vstack([p for p, _, _ in parts]) @ rot.T + offset
+    normals = np.vstack([n for _, n, _ in parts]) @ rot.T
+    part = np.concatenate([np.full(len(p), k) for p, _, k in parts])
+    facing = np.sum((camera - points) * normals, axis=1) > 0
+    zbuf = ZBuffer.build(points[facing], camera, splat_m=0.001)
+    seen = np.nonzero(facing & ~zbuf.occluded(points, 0.005))[0]
+    if len(seen) > n_points:
+        seen = rng.choice(seen, n_points, replace=False)
+    cloud = PartialCloud(points[seen].astype(np.float32), normals[seen].astype(np.float32), np.asarray(camera, float))
+    return PartsCloud(cloud, part[seen], points, part)
+
+
+def flat_wrench_cloud(handle_length_m: float = 0.14, head_radius_m: float = 0.022, head_height_m: float = 0.013,
+                      jaw_m: float = 0.02, yaw_rad: float = 0.0, centre_xy: tuple[float, float] = (0.5, 0.0),
+                      camera: np.ndarray = DEFAULT_CAMERA, n_points: int = 3000, seed: int = 0) -> PartsCloud:
+    """An open-end wrench lying flat: part 0 a handle bar (2 cm wide, 6 mm high) along x ending at
+    x = 0, part 1 a C-shaped head: a disc of ``head_radius_m`` and ``head_height_m`` centred
+    0.7 radius beyond the handle's end, with a slot ``jaw_m`` wide cut in from its far side."""
+    rng = np.random.default_rng(seed)
+    handle = _box_surface((handle_length_m, 0.02, 0.006), np.eye(3), np.array([-handle_length_m / 2, 0.0, 0.003]), rng)
+    cx = 0.7 * head_radius_m
+    disc_p, disc_n = _cylinder_surface(head_radius_m, 0.0, head_height_m, np.array([cx, 0.0]), rng)
+    slot_x0 = cx  # the slot runs from the disc's centre out through its far side
+    in_slot = (disc_p[:, 0] > slot_x0) & (np.abs(disc_p[:, 1]) < jaw_m / 2)
+    disc_p, disc_n = disc_p[~in_slot], disc_n[~in_slot]
+    # the slot's walls and its bottom face, facing into the slot
+    walls_p, walls_n = _box_surface((2 * head_radius_m, jaw_m, head_height_m), np.eye(3),
+                                    np.array([slot_x0 + head_radius_m, 0.0, head_height_m / 2]), rng)
+    keep = (np.hypot(walls_p[:, 0] - cx, walls_p[:, 1]) < head_radius_m) & (np.abs(walls_n[:, 2]) < 0.5) & (
+        walls_n[:, 0] < 0.5)
+    walls_p, walls_n = walls_p[keep], -walls_n[keep]
+    parts = [(handle[0], handle[1], 0), (np.vstack([disc_p, walls_p]), np.vstack([disc_n, walls_n]), 1)]
+    return _seen(parts, camera, yaw_rad, centre_xy, n_points, rng)
+
+
+def flat_spatula_cloud(handle_length_m: float = 0.15, neck_height_m: float = 0.025, blade_length_m: float = 0.10,
+                       blade_width_m: float = 0.08, neck_width_m: float = 0.035, neck_length_m: float = 0.025,
+                       yaw_rad: float = 0.0, centre_xy: tuple[float, float] = (0.5, 0.0),
+                       camera: np.ndarray = DEFAULT_CAMERA, n_points: int = 3000, seed: int = 0) -> PartsCloud:
+    """A spatula resting on its handle's end and its blade's tip, the neck (x = 0) raised
+    ``neck_height_m``: part 0 a handle bar (2 cm wide, 8 mm thick) rising from the table to the neck;
+    part 1 a 1.8 mm blade falling from the neck to the table, ``neck_width_m`` wide over its first
+    ``neck_length_m``, then ``blade_width_m``."""
+    rng = np.random.default_rng(seed)
+    t_handle, t_blade = 0.008, 0.0018
+    rise = np.arctan2(neck_height_m, handle_length_m)
+    mid = np.array([-handle_length_m / 2, 0.0, neck_height_m / 2 + t_handle / 2])
+    handle = _box_surface((np.hypot(handle_length_m, neck_height_m), 0.02, t_handle), _rotation_y(rise), mid, rng)
+    fall = np.arctan2(neck_height_m, neck_length_m + blade_length_m)
+    rot = _rotation_y(-fall)
+    along = np.array([np.cos(fall), 0.0, -np.sin(fall)])
+    top = np.array([0.0, 0.0, neck_height_m + t_blade / 2])
+    pieces = []
+    for start, length, width in ((0.0, neck_length_m, neck_width_m), (neck_length_m, blade_length_m, blade_width_m)):
+        pieces.append(_box_surface((length, width, t_blade), rot, top + (start + length / 2) * along, rng))
+    blade = (np.vstack([p for p, _ in pieces]), np.vstack([n for _, n in pieces]))
+    return _seen([(handle[0], handle[1], 0), (blade[0], blade[1], 1)], camera, yaw_rad, centre_xy, n_points, rng)
+
+
+def standing_flashlight_cloud(head_height_m: float = 0.055, head_radius_m: float = 0.02, body_height_m: float = 0.11,
+                              body_radius_m: float = 0.013, centre_xy: tuple[float, float] = (0.5, 0.0),
+                              camera: np.ndarray = DEFAULT_CAMERA, n_points: int = 3000, seed: int = 0) -> PartsCloud:
+    """A flashlight standing on its lens: part 0 the body (a cylinder of ``body_radius_m``) on top of
+    part 1, the head (a wider cylinder of ``head_height_m``) standing on the table."""
+    rng = np.random.default_rng(seed)
+    centre = np.zeros(2)
+    head = _cylinder_surface(head_radius_m, 0.0, head_height_m, centre, rng)
+    body = _cylinder_surface(body_radius_m, head_height_m, head_height_m + body_height_m, centre, rng)
+    covered = (head[0][:, 2] > head_height_m - 1e-9) & (np.hypot(head[0][:, 0], head[0][:, 1]) < body_radius_m)
+    low_cap = body[0][:, 2] < head_height_m + 1e-9
+    return _seen([(body[0][~low_cap], body[1][~low_cap], 0), (head[0][~covered], head[1][~covered], 1)], camera,
+                 0.0, centre_xy, n_points, rng)
