@@ -160,9 +160,10 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
         width_seen |= at["width_ok"]
     idx = np.concatenate([k for k, _ in kept])
     got = {key: np.concatenate([v[key] for _, v in kept]) for key in ("centre", "width", "normal", "contact", "grip")}
+    n_width, n_grip = int((~width_seen).sum()), int((width_seen & ~found).sum())
+    # tried: the frames rejected at every depth, and every kept depth of the others
     return FrameCandidates(rot[idx], got["centre"].reshape(-1, 3), got["width"], got["normal"].reshape(-1, 3),
-                           got["contact"].reshape(-1, 3), n_cand, int((~width_seen).sum()),
-                           int((width_seen & ~found).sum()), got["grip"])
+                           got["contact"].reshape(-1, 3), n_width + n_grip + len(idx), n_width, n_grip, got["grip"])
 
 
 def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, rot: np.ndarray, y_dir: np.ndarray,

@@ -54,8 +54,8 @@ def test_counts_add_up_and_candidates_respect_table_and_approach():
     result = sample_grasps(scene_of(cloud, table=(np.array([0.0, 0.0, 1.0]), table_z)), max_candidates=1500)
     c = result.candidates
     config = SamplerConfig()
-    # edges + two top-down yaws per approach point + the rim samples on the walls
-    assert result.n_sampled == 1500 + 2 * config.n_approach + config.n_rim
+    # edges + four top-down yaws per approach point (more where several depths fit) + the rim samples
+    assert result.n_sampled >= 1500 + config.top_down_yaws * config.n_approach + config.n_rim
     assert sum(result.n_rejected.values()) + len(c) == result.n_sampled
     assert result.n_rejected["table"] > 0
     boxes = FRANKA_HAND.boxes(c.width_m)
