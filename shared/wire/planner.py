@@ -100,8 +100,9 @@ class PlanGraspRequest(WireModel):
 
 class GraspCounts(WireModel):
     """What happened to the sampled candidates (the edges; the top-down frames, four yaws per approach
-    point, each counted once per depth kept; the rim frames). ``n_rejected`` keys: approach, width, friction, collision, table, occlusion (a candidate
-    counts under the first test it fails). ``n_ranked``: candidates
+    point, each counted once per depth kept; the rim frames). ``n_rejected`` keys: approach, width,
+    friction, collision, table, occlusion (a candidate counts under the first test it fails).
+    ``n_ranked``: candidates
     that passed every geometric test; ``n_ik_checked`` of them were checked for reachability (in
     order of J, until ``top_k`` were found) and ``n_unreachable`` of those were dropped."""
 
