@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -55,11 +55,15 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 
 
 def cmd_handover(args: argparse.Namespace) -> int:
-    from cli.plan import frame_of, stack_bus
+    from cli.frames import frame_from_args
+    from cli.plan import failure_line, stack_bus
+    from cli.rerun_view import close_recording, log_event, open_frame_view
 
-    frame = frame_of(Path(args.scene))
+    view = None
 
     def show(event) -> None:
+        if view is not None:
+            log_event(view, event)
         if not args.json:
             print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
 
@@ -68,7 +72,19 @@ def cmd_handover(args: argparse.Namespace) -> int:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
                                       timeout_s=args.timeout, on_event=show, allow_compromise=args.allow_compromise)
 
-    outcome = asyncio.run(run())
+    try:
+        frame = frame_from_args(args)
+        view = open_frame_view(args, frame)
+        outcome = asyncio.run(run())
+    except Exception as exc:
+        line = failure_line("handover", exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return 2
+    finally:
+        if view is not None:
+            close_recording(view)
     if args.json:
         print(json.dumps(outcome))
     else:
@@ -82,17 +98,21 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from cli.frames import add_input_arguments
+    from cli.rerun_view import add_view_arguments
     from cli.stack import LOCAL_ENDPOINT
 
     p = sub.add_parser("handover", help="run the whole handover behaviour tree (sim by default)")
-    p.add_argument("--scene", required=True, help="scene file (.npz) the camera sees")
-    p.add_argument("--object", required=True)
-    p.add_argument("--task", required=True)
-    p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"), help="person position, world (m)")
-    p.add_argument("--timeout", type=float, default=300.0)
+    add_input_arguments(p)
+    p.add_argument("--object", required=True, help='the object to hand over, e.g. "mug"')
+    p.add_argument("--task", required=True, help='what the person will do with it, e.g. "drink some tea"')
+    p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="where the person stands, in panda_link0 (m)")
+    p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the outcome (default 300)")
     p.add_argument("--allow-compromise", action="store_true",
                    help="hand over even when no grasp leaves the person's part free (says which part the robot holds)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--endpoint", default=LOCAL_ENDPOINT)
-    p.add_argument("--robot", default="r1")
+    p.add_argument("--json", action="store_true", help="print the outcome and its events as JSON")
+    add_view_arguments(p)
+    p.add_argument("--endpoint", default=LOCAL_ENDPOINT, help=f"router of a running stack (default {LOCAL_ENDPOINT})")
+    p.add_argument("--robot", default="r1", help="robot name in the bus keys (default r1)")
     p.set_defaults(func=cmd_handover)

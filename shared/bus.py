@@ -24,6 +24,7 @@ import functools
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -38,6 +39,7 @@ from shared.messages import (
     ErrorReply,
     Meta,
     WireModel,
+    check_size,
     decode,
     encode,
     unpack_envelope,
@@ -51,8 +53,23 @@ ENCODING = zenoh.Encoding("application/msgpack")
 #: Extra seconds zenoh waits past our own deadline, so our timeout fires first and is typed.
 _ZENOH_TIMEOUT_MARGIN_S = 0.5
 
+#: Messages at least this long are decoded and validated in a worker thread, off the event loop
+#: (below it, decoding takes well under a millisecond).
+OFFLOAD_BYTES = 1 << 20
+#: Error replies are small; a longer one is a bad reply.
+_MAX_ERROR_REPLY_BYTES = 1 << 20
+
 Req = TypeVar("Req", bound=WireModel)
 Rep = TypeVar("Rep", bound=WireModel)
+M = TypeVar("M", bound=WireModel)
+
+
+async def decode_bounded(data: bytes, model: type[M], *, max_bytes: int, max_items: int) -> tuple[M, Meta]:
+    """:func:`shared.messages.decode` within a channel's limits; a large message in a worker thread."""
+    check_size(len(data), max_bytes)
+    if len(data) < OFFLOAD_BYTES:
+        return decode(data, model, max_bytes=max_bytes, max_items=max_items)
+    return await asyncio.to_thread(decode, data, model, max_bytes=max_bytes, max_items=max_items)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -96,6 +113,24 @@ def _recycle_payload_buffers() -> None:
         mallopt(_M_TRIM_THRESHOLD, 64 << 20)
 
 
+#: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
+#: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
+#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
+#: it; what is left is about the largest message received, held by zenoh's receive path).
+_TRIM_AFTER_BYTES = 8 << 20
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    return getattr(ctypes.CDLL(None), "malloc_trim", None)
+
+
+def _release_freed_heap() -> None:
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 # --------------------------------------------------------------------------------------------------
 # errors
 # --------------------------------------------------------------------------------------------------
@@ -132,6 +167,11 @@ class NoResponder(BusError):
 
 class RemoteError(BusError):
     """The service answered with a coded error."""
+
+
+class RemoteTimeout(RemoteError, RpcTimeout):
+    """The service enforced the caller's deadline and said so: a coded remote error and a timeout both
+    (whichever of the two deadlines fires first on a loaded host, the caller sees an :class:`RpcTimeout`)."""
 
 
 class BadReply(BusError):
@@ -202,13 +242,54 @@ class Subscription:
         self.dropped = 0
         self.invalid = 0
         self.subscriber: Any = None
+        #: Large messages waiting for the decoding worker, in arrival order (bounded like the queue).
+        self._undecoded: deque[bytes] = deque()
+        self._worker: asyncio.Task[None] | None = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> Any:
+        """On zenoh's thread: the payload's bytes, or ``None`` for one over the channel's limit (never
+        raises into zenoh)."""
+        try:
+            if len(sample.payload) > self.channel.max_bytes:
+                self.invalid += 1
+                return None
+            return sample.payload.to_bytes()
+        except Exception:  # defensive: a callback must not raise into zenoh
+            self.invalid += 1
+            return None
 
     def _offer(self, payload: bytes) -> None:
+        """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
+        if len(payload) < OFFLOAD_BYTES and self._worker is None:
+            self._put(self._decode(payload))
+            return
+        if len(self._undecoded) >= self.queue.maxsize:
+            self.dropped += 1
+            if not self.channel.latest_only:
+                return
+            self._undecoded.popleft()
+        self._undecoded.append(payload)
+        if self._worker is None:
+            self._worker = asyncio.get_running_loop().create_task(self._decode_undecoded())
+
+    async def _decode_undecoded(self) -> None:
         try:
-            item = decode(payload, self.channel.model, max_bytes=self.channel.max_bytes)
+            while self._undecoded:
+                self._put(await asyncio.to_thread(self._decode, self._undecoded.popleft()))
+        finally:
+            self._worker = None
+
+    def _decode(self, payload: bytes) -> tuple[WireModel, Meta] | CodecError:
+        try:
+            return decode(payload, self.channel.model, max_bytes=self.channel.max_bytes,
+                          max_items=self.channel.max_items)
         except CodecError as exc:
+            return exc
+
+    def _put(self, item: tuple[WireModel, Meta] | CodecError) -> None:
+        if isinstance(item, CodecError):
             self.invalid += 1
-            log.warning("dropped an invalid message on %s: %s", self.channel.topic, exc)
+            log.warning("dropped an invalid message on %s: %s", self.channel.topic, item)
             return
         if self.queue.full():
             self.dropped += 1
@@ -278,6 +359,9 @@ class Bus:
             _, pending = await asyncio.wait(set(self._tasks), timeout=2.0)
             for task in pending:
                 task.cancel()
+        for sub in self._subscriptions:
+            if sub._worker is not None:
+                sub._worker.cancel()
         for entity in [*self._watchers, *(s.subscriber for s in self._subscriptions),
                        *self._publishers.values(), *self._tokens]:
             with contextlib.suppress(Exception):
@@ -312,19 +396,21 @@ class Bus:
         deadline_ns = time.time_ns() + int(timeout_s * 1e9)
         payload = encode(request, deadline_ns=deadline_ns, src=self.src)
         if instance is None:
-            data = await self.request_raw(key or base, payload, timeout_s)
+            data = await self.request_raw(key or base, payload, timeout_s, priority=channel.priority)
         else:
             load = self._instances[channel.service]
             load[instance] = load.get(instance, 0) + 1
             try:
-                data = await self.request_raw(f"{base}/{instance}", payload, timeout_s)
+                data = await self.request_raw(f"{base}/{instance}", payload, timeout_s, priority=channel.priority)
             except NoResponder:  # the instance left between liveliness and the call
-                data = await self.request_raw(base, payload, max(0.05, (deadline_ns - time.time_ns()) / 1e9))
+                data = await self.request_raw(base, payload, max(0.05, (deadline_ns - time.time_ns()) / 1e9),
+                                              priority=channel.priority)
             finally:
                 if instance in load:
                     load[instance] -= 1
         try:
-            return decode(data, channel.reply, max_bytes=channel.max_reply_bytes)
+            return await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
+                                        max_items=channel.max_items)
         except CodecError as exc:
             raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
 
@@ -350,8 +436,9 @@ class Bus:
         rotated = names[start:] + names[:start]
         return min(rotated, key=lambda n: load[n])
 
-    async def request_raw(self, key: str, payload: bytes, timeout_s: float) -> bytes:
-        """Send raw bytes to ``key``; return the first ok reply's bytes or raise a typed error."""
+    async def request_raw(self, key: str, payload: bytes, timeout_s: float, *, priority: str = "DATA") -> bytes:
+        """Send raw bytes to ``key`` (at a ``zenoh.Priority`` name); return the first ok reply's bytes or
+        raise a typed error."""
         fut: asyncio.Future[tuple[str, bytes, str]] = self.loop.create_future()
 
         def settle(item: tuple[str, bytes, str]) -> None:
@@ -380,7 +467,7 @@ class Bus:
         # and wakes the loop once, after zenoh's thread is done with the GIL.
         self.session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
                          encoding=ENCODING, target=zenoh.QueryTarget.BEST_MATCHING,
-                         timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S)
+                         timeout=timeout_s + _ZENOH_TIMEOUT_MARGIN_S, priority=getattr(zenoh.Priority, priority))
         timer = self.loop.call_later(timeout_s, settle, ("timeout", b"", ""))
         try:
             kind, data, encoding = await fut
@@ -404,10 +491,12 @@ class Bus:
                 return RpcTimeout(f"{key}: zenoh query timeout")
             return RemoteError(f"{key}: {text}", code=ErrorCode.UNAVAILABLE)
         try:
-            body, meta = unpack_envelope(data)
+            body, meta = unpack_envelope(data, max_bytes=_MAX_ERROR_REPLY_BYTES)
             err = validate_body(ErrorReply, body, meta)
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
+        if err.code == ErrorCode.DEADLINE_EXCEEDED:  # the server enforced the caller's own deadline first
+            return RemoteTimeout(err.message, code=err.code, retryable=err.retryable, details=err.details)
         return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
 
     # ---- RPC server ---------------------------------------------------------------------------------
@@ -455,11 +544,18 @@ class Bus:
         queryable that got the query: the base key or this instance's)."""
         stats = ep.stats
         started = False
+        size = 0
         try:
             zbytes = query.payload
-            payload = zbytes.to_bytes() if zbytes is not None else b""
-            body, meta = unpack_envelope(payload, max_bytes=ep.channel.max_request_bytes)
-            request = validate_body(ep.channel.request, body, meta)
+            ch = ep.channel
+            size = 0 if zbytes is None else len(zbytes)
+            check_size(size, ch.max_request_bytes)  # before copying it out
+            if zbytes is None:
+                payload = b""
+            else:  # a large payload is copied out off the loop too
+                payload = zbytes.to_bytes() if size < OFFLOAD_BYTES else await asyncio.to_thread(zbytes.to_bytes)
+            request, meta = await decode_bounded(payload, ch.request, max_bytes=ch.max_request_bytes,
+                                                 max_items=ch.max_items)
             remaining = meta.remaining_s()
             if remaining is not None and remaining <= 0:
                 raise ServiceError(ErrorCode.DEADLINE_EXCEEDED, "request arrived past its deadline")
@@ -498,6 +594,8 @@ class Bus:
                 query.drop()
             # here rather than as a done callback, which would cost the loop one more turn per request
             self._tasks.discard(asyncio.current_task())  # type: ignore[arg-type]
+            if size >= _TRIM_AFTER_BYTES:  # on the next turn, once this task has let go of the payload
+                self.loop.call_soon(self.loop.run_in_executor, None, _release_freed_heap)
 
     def _reply_error(self, query: zenoh.Query, ep: _Endpoint, err: ErrorReply) -> None:
         ep.stats.errors += 1
@@ -526,7 +624,9 @@ class Bus:
         sub = Subscription(channel, queue_size or (1 if channel.latest_only else channel.queue_size))
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._post(sub._offer, sample.payload.to_bytes())
+            payload = sub._on_sample(sample)
+            if payload is not None:
+                self._post(sub._offer, payload)
 
         sub.subscriber = self.session.declare_subscriber(channel.key(robot or self.robot),
                                                          zenoh.handlers.Callback(on_sample))
@@ -559,8 +659,9 @@ class Bus:
         (existing tokens are reported first)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            service_name, instance = str(sample.key_expr).split("/")[-2:]
-            self._post(on_change, sample.kind == zenoh.SampleKind.PUT, service_name, instance)
+            parts = str(sample.key_expr).split("/")
+            if len(parts) >= 2:  # a callback never raises into zenoh
+                self._post(on_change, sample.kind == zenoh.SampleKind.PUT, parts[-2], parts[-1])
 
         key = liveliness_key(robot or self.robot, service)
         self._watchers.append(self.session.liveliness().declare_subscriber(
