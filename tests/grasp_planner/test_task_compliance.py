@@ -102,8 +102,8 @@ def test_no_grasp_at_all_is_not_task_compliant(scorer, kin):
     area = tool.part == HANDLE
     shift = np.array([3.0, 0.0, 0.0])
     plan = plan_grasps(far, c.normals, area.astype(np.float32), area, c.camera_position + shift,
-                       scorer=scorer, table=TABLE, kin=kin, top_k=3)
-    assert len(plan.width_m) == 0 and not plan.task_compliant
+                       scorer=scorer, table=TABLE, kin=kin, top_k=3, max_ik_checks=3)
+    assert len(plan.width_m) == 0 and plan.n_unreachable == 3 and not plan.task_compliant
 
 
 def test_the_compromise_tier_ranks_least_overlap_then_farthest_from_the_area():
