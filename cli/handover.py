@@ -11,6 +11,12 @@ import time
 
 import numpy as np
 
+#: ``handover`` exit codes (README): 0 handed over, 1 aborted or timed out, 3 refused because no grasp
+#: leaves the person's part free (``--allow-compromise`` hands it over anyway).
+EXIT_FAILED = 1
+EXIT_NOT_TASK_COMPLIANT = 3
+
+
 #: How long the bridge's signed outcome event may trail its ``status`` reply, s.
 CONFIRM_TIMEOUT_S = 3.0
 
@@ -28,7 +34,8 @@ def bridge_verifier(bus, key: str | None = None):
 
 
 async def run_handover(bus, frame, object_name: str, task: str, *, person: list[float] | None = None,
-                       timeout_s: float = 300.0, on_event=None, verifier=None) -> dict:
+                       timeout_s: float = 300.0, on_event=None, verifier=None,
+                       allow_compromise: bool = False) -> dict:
     """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
 
     Events count only when signed by the bridge (``verifier``, default :func:`bridge_verifier`); the
@@ -48,7 +55,8 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     t0 = time.monotonic()
     reply = await bus.call(rpc("robot-bridge", "handover"), HandoverRequest(
         object_name=object_name, task=task, frame=frame,
-        person_position_world=None if person is None else np.asarray(person, dtype=np.float64)))
+        person_position_world=None if person is None else np.asarray(person, dtype=np.float64),
+        allow_compromise=allow_compromise))
     seen: list[dict] = []
     rejected: list[dict] = []
 
@@ -120,7 +128,8 @@ def cmd_handover(args: argparse.Namespace) -> int:
         async with stack_bus(args.endpoint, args.robot) as bus:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
                                       timeout_s=args.timeout, on_event=show,
-                                      verifier=bridge_verifier(bus, args.bridge_key))
+                                      verifier=bridge_verifier(bus, args.bridge_key),
+                                      allow_compromise=args.allow_compromise)
 
     try:
         frame = frame_from_args(args)
@@ -140,7 +149,11 @@ def cmd_handover(args: argparse.Namespace) -> int:
     else:
         print(f"handover {outcome['handover_id']}: {outcome['state']} after {outcome['duration_s']} s"
               + (f" ({outcome['reason']})" if outcome["reason"] else ""))
-    return 0 if outcome["state"] == "succeeded" else 1
+    if outcome["state"] == "succeeded":
+        return 0
+    from services.robot_bridge.tree import NOT_TASK_COMPLIANT
+
+    return EXIT_NOT_TASK_COMPLIANT if NOT_TASK_COMPLIANT in (outcome["reason"] or "") else EXIT_FAILED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -155,6 +168,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--person", type=float, nargs=3, metavar=("X", "Y", "Z"),
                    help="where the person stands, in panda_link0 (m)")
     p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the outcome (default 300)")
+    p.add_argument("--allow-compromise", action="store_true",
+                   help="hand over even when no grasp leaves the person's part free (says which part the robot holds)")
     p.add_argument("--json", action="store_true", help="print the outcome and its events as JSON")
     p.add_argument("--bridge-key", default=os.environ.get("AFT_HANDOVER_BRIDGE_KEY"),
                    help="the bridge's public key (PEM) its events are verified with (AFT_HANDOVER_BRIDGE_KEY; "

@@ -18,6 +18,11 @@ from shared.settings import free_port
 
 log = logging.getLogger(__name__)
 
+#: ``plan`` exit codes (README): 0 a task-compliant grasp, 2 a stage failed, 3 the grasp is the best
+#: compromise and holds the person's part (``task_compliant: false`` in ``result.json``).
+EXIT_PIPELINE_FAILED = 2
+EXIT_NOT_TASK_COMPLIANT = 3
+
 
 async def healthy_stack_bus(endpoint: str, robot: str):
     """A client bus on the stack at ``endpoint`` if all five services answer ``ok`` there, else ``None``
@@ -193,7 +198,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if line is None:
             raise
         print(line, file=sys.stderr)
-        return 2
+        return EXIT_PIPELINE_FAILED
     if args.out:
         write_outputs(result, frame, Path(args.out))
     summary = result.summary(frame)
@@ -211,6 +216,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
                   f"{choice['confidence']:.2f}: {choice['reason']}")
         if args.out:
             print(f"wrote {args.out}/result.json, cloud.npz, result.png")
+    if not result.task_compliant:
+        g = summary["grasp"]
+        print(f"plan: not task compliant: no reachable grasp leaves the {result.robot_holds} free; the best "
+              f"compromise holds {g['human_overlap']} of its points (s_heat {g['terms']['s_heat']:.2f})",
+              file=sys.stderr)
+        return EXIT_NOT_TASK_COMPLIANT
     return 0
 
 

@@ -83,6 +83,8 @@ class ScriptedPlanSource:
     key: str = PLANNER_KEY
     duration_s: float = 0.2
     signer: Signer | None = PLANNER_SIGNER
+    #: The plans' grasps leave the person's part free (else they hold the handle, a compromise).
+    task_compliant: bool = True
     plan_calls: int = 0
     handover_calls: int = 0
     motion_calls: int = 0
@@ -104,7 +106,8 @@ class ScriptedPlanSource:
             T_world_handover=panda_tcp_pose(Q_PERSON),
             approach=leg(request.q_start, Q_PREGRASP, "approach"), grasp=leg(Q_PREGRASP, Q_GRASP, "grasp"),
             lift=leg(Q_GRASP, Q_LIFT, "lift"), to_person=leg(Q_LIFT, Q_PERSON, "to_person"),
-            source=self.source, key=self.key)
+            source=self.source, key=self.key, task_compliant=self.task_compliant,
+            robot_holds="" if self.task_compliant else "handle")
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         self.handover_calls += 1
