@@ -6,7 +6,6 @@ import argparse
 import asyncio
 import json
 import os
-import sys
 import time
 
 import numpy as np
@@ -106,7 +105,7 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
 
 def cmd_handover(args: argparse.Namespace) -> int:
     from cli.frames import frame_from_args
-    from cli.plan import failure_line, stack_bus
+    from cli.plan import EXIT_PIPELINE_FAILED, run_reported, stack_bus
     from cli.rerun_view import close_recording, log_event, open_frame_view
     from shared.signing import SignatureCode
 
@@ -125,6 +124,9 @@ def cmd_handover(args: argparse.Namespace) -> int:
             print(f"  [{event.kind}] {event.node} {event.status} {event.message}".rstrip(), flush=True)
 
     async def run() -> dict:
+        nonlocal view
+        frame = frame_from_args(args)
+        view = open_frame_view(args, frame)
         async with stack_bus(args.endpoint, args.robot) as bus:
             return await run_handover(bus, frame, args.object, args.task, person=args.person,
                                       timeout_s=args.timeout, on_event=show,
@@ -132,18 +134,12 @@ def cmd_handover(args: argparse.Namespace) -> int:
                                       allow_compromise=args.allow_compromise)
 
     try:
-        frame = frame_from_args(args)
-        view = open_frame_view(args, frame)
-        outcome = asyncio.run(run())
-    except Exception as exc:
-        line = failure_line("handover", exc)
-        if line is None:
-            raise
-        print(line, file=sys.stderr)
-        return 2
+        outcome = run_reported("handover", lambda: asyncio.run(run()))
     finally:
         if view is not None:
             close_recording(view)
+    if outcome is None:
+        return EXIT_PIPELINE_FAILED
     if args.json:
         print(json.dumps(outcome))
     else:

@@ -8,8 +8,9 @@ import contextlib
 import json
 import logging
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -22,6 +23,8 @@ log = logging.getLogger(__name__)
 #: compromise and holds the person's part (``task_compliant: false`` in ``result.json``).
 EXIT_PIPELINE_FAILED = 2
 EXIT_NOT_TASK_COMPLIANT = 3
+
+T = TypeVar("T")
 
 
 async def healthy_stack_bus(endpoint: str, robot: str):
@@ -65,6 +68,19 @@ async def stack_bus(endpoint: str, robot: str, *, start: bool = True) -> AsyncIt
             yield bus
     finally:
         stack.stop()
+
+
+def run_reported(command: str, body: Callable[[], T]) -> T | None:
+    """``body()``; a failure of the pipeline or of its input is printed as its one line (see
+    :func:`failure_line`) and gives ``None``, for the command to exit with rc 2."""
+    try:
+        return body()
+    except Exception as exc:
+        line = failure_line(command, exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return None
 
 
 def failure_line(command: str, exc: BaseException) -> str | None:
@@ -184,21 +200,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from shared.pipeline import Pipeline
 
     async def run():
+        frame = frame_from_args(args)
         async with stack_bus(args.endpoint, args.robot) as bus:
             pipeline = Pipeline(bus, progress=stage_printer(args))
             result = await pipeline.plan(frame, args.object, args.task)
             await write_views(args, pipeline, result, frame)
-            return result
+            return result, frame
 
-    try:
-        frame = frame_from_args(args)
-        result = asyncio.run(run())
-    except Exception as exc:
-        line = failure_line("plan", exc)
-        if line is None:
-            raise
-        print(line, file=sys.stderr)
+    planned = run_reported("plan", lambda: asyncio.run(run()))
+    if planned is None:
         return EXIT_PIPELINE_FAILED
+    result, frame = planned
     if args.out:
         write_outputs(result, frame, Path(args.out))
     summary = result.summary(frame)

@@ -181,9 +181,11 @@ async def test_plan_and_handover_failures_are_one_line_rc_2_and_start_no_second_
     np.savez_compressed(tiny, rgb=np.zeros((1, 1, 3), np.uint8), depth=np.ones((1, 1), np.float32),
                         K=np.array([[1.0, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1]]))
     ep = ["--endpoint", stack.endpoint]
+    # an object the reasoner does not know is no longer a failure: it is planned by shape (issue 15)
+    unknown = _run("plan", *ep, "--scene", str(scene_path), "--object", "flux capacitor", "--task", "travel in time")
+    assert unknown.returncode in (0, 3) and "by shape" in unknown.stdout, unknown.stderr
+    assert "starting a local stack" not in unknown.stderr
     runs: dict[str, list[str]] = {
-        "unknown object": ["plan", *ep, "--scene", str(scene_path), "--object", "flux capacitor",
-                           "--task", "travel in time"],
         "empty task": ["plan", *ep, "--scene", str(scene_path), "--object", target, "--task", ""],
         "100 KB task": ["plan", *ep, "--scene", str(scene_path), "--object", target, "--task", "x" * 100_000],
         "one-pixel scene": ["plan", *ep, "--scene", str(tiny), "--object", target, "--task", task],
