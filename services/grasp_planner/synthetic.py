@@ -35,6 +35,17 @@ def _visible(points: np.ndarray, normals: np.ndarray, camera: np.ndarray, n_poin
     return PartialCloud(pts.astype(np.float32), nrm.astype(np.float32), np.asarray(camera, dtype=float))
 
 
+
+def _face_samples(half: np.ndarray, axis: int, sign: float, n: int,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` uniform samples (n, 3) on the face ``axis``, ``sign`` of the centred box of half extents
+    ``half`` (3,), with its outward normal (n, 3)."""
+    p = rng.uniform(-half, half, (n, 3))
+    p[:, axis] = sign * half[axis]
+    nv = np.zeros((n, 3))
+    nv[:, axis] = sign
+    return p, nv
+
 def box_cloud(size_m: tuple[float, float, float], centre_xy: tuple[float, float] = (0.5, 0.0),
               yaw_rad: float = 0.0, table_z_m: float = 0.0, camera: np.ndarray = DEFAULT_CAMERA,
               n_points: int = 3000, noise_m: float = 0.0, seed: int = 0) -> PartialCloud:
@@ -47,10 +58,7 @@ def box_cloud(size_m: tuple[float, float, float], centre_xy: tuple[float, float]
     counts = rng.multinomial(n_total, areas / areas.sum())
     pts, nrm = [], []
     for (axis, sign), n in zip(faces, counts, strict=True):
-        p = rng.uniform(-half, half, (n, 3))
-        p[:, axis] = sign * half[axis]
-        nv = np.zeros((n, 3))
-        nv[:, axis] = sign
+        p, nv = _face_samples(half, axis, sign, n, rng)
         pts.append(p)
         nrm.append(nv)
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
@@ -133,10 +141,7 @@ def _box_surface(size_m: tuple[float, float, float], rot: np.ndarray, centre: np
         area = 4 * np.prod(np.delete(half, axis))
         for sign in (-1.0, 1.0):
             n = max(int(rng.poisson(area * _DENSITY_PER_M2)), 1)
-            p = rng.uniform(-half, half, (n, 3))
-            p[:, axis] = sign * half[axis]
-            nv = np.zeros((n, 3))
-            nv[:, axis] = sign
+            p, nv = _face_samples(half, axis, sign, n, rng)
             pts.append(p)
             nrm.append(nv)
     return np.vstack(pts) @ rot.T + centre, np.vstack(nrm) @ rot.T
