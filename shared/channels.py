@@ -21,7 +21,7 @@ from shared.wire.bridge import (
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
-from shared.wire.perception import SegmentReply, SegmentRequest
+from shared.wire.perception import HandObservation, SegmentReply, SegmentRequest
 from shared.wire.planner import (
     PlanGraspReply,
     PlanGraspRequest,
@@ -101,6 +101,11 @@ def health(service: str) -> RpcChannel:
 
 
 #: Echo server of ``aft-handover bench bus`` and of the transport tests.
+#: The person's hand from the offboard camera detector (``AFT_PERCEPTION_HAND_DETECTOR``).
+PERCEPTION_HAND = StreamChannel("perception", "hand", HandObservation,
+                                "the person's hand (palm centre, palm normal) in the world, from the camera",
+                                latest_only=True, max_bytes=64 * 1024)
+
 BENCH_ECHO = RpcChannel("bench", "echo", Echo, Echo, "echo the request back (bus benchmark)",
                         timeout_s=5.0, max_request_bytes=8 * MiB, max_concurrency=64, max_pending=1024)
 
@@ -113,6 +118,7 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
                timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16),
     StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
                   latest_only=True, max_bytes=32 * MiB),
+    PERCEPTION_HAND,
     # ---- llm-reasoner ----------------------------------------------------------------------------
     RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
                "object + task -> how it is done, part(s) the person holds, part(s) kept free",

@@ -10,11 +10,12 @@ import time
 import numpy as np
 
 from services.perception.errors import PerceptionError
+from services.perception.hands import HandFollower, create_hand_detector
 from services.perception.pipeline import segment_frame
 from services.perception.segmenters import Segmenter, create, names
 from services.perception.settings import PerceptionSettings
 from shared.bus import RequestContext, ServiceError, Subscription
-from shared.channels import stream
+from shared.channels import PERCEPTION_HAND, stream
 from shared.service import Service, handles
 from shared.settings import BusSettings
 from shared.wire.common import Frame
@@ -61,18 +62,25 @@ class PerceptionService(Service):
         self._latest: tuple[Frame, float] | None = None
         self._frames_received = 0
         self._frames_task: asyncio.Task[None] | None = None
+        self._hands: HandFollower | None = None
 
     async def setup(self) -> None:
         """Build the default segmenter (a misconfigured one stops the service here), segment one
         synthetic frame with it (so the first request finds open3d loaded and every step's code
-        run once) and follow the frame stream."""
+        run once) and follow the frame stream (with a hand detector, if one is set, on its frames)."""
         segmenter = await self._segmenter(self.settings.segmenter)
         await asyncio.to_thread(_warm_up, segmenter, self.settings)
         assert self.bus is not None
+        if self.settings.hand_detector:
+            detector = await asyncio.to_thread(create_hand_detector, self.settings.hand_detector,
+                                               mirrored=self.settings.hand_image_mirrored)
+            self._hands = HandFollower(detector, lambda msg: self.bus.publish(PERCEPTION_HAND, msg))
         frames = self.bus.subscribe(stream(self.name, "frames"))
         self._frames_task = asyncio.create_task(self._follow(frames))
 
     async def teardown(self) -> None:
+        if self._hands is not None:
+            await self._hands.stop()
         if self._frames_task is not None:
             self._frames_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -81,6 +89,8 @@ class PerceptionService(Service):
     def health_details(self) -> dict[str, str]:
         details = {"segmenter": self.settings.segmenter, "segmenters": ",".join(names()),
                    "loaded": ",".join(sorted(self._segmenters)), "frames_received": str(self._frames_received)}
+        if self._hands is not None:
+            details["hands_published"] = str(self._hands.hands_published)
         if self._latest is not None:
             details["latest_frame_age_s"] = f"{time.monotonic() - self._latest[1]:.2f}"
         return details
@@ -89,6 +99,8 @@ class PerceptionService(Service):
         async for frame, _meta in frames:
             self._latest = (frame, time.monotonic())  # type: ignore[assignment]
             self._frames_received += 1
+            if self._hands is not None:
+                self._hands.offer(frame)
 
     async def _segmenter(self, name: str) -> Segmenter:
         async with self._segmenter_lock:

@@ -29,3 +29,5 @@ class PerceptionSettings(EnvSettings):
     langsam_sam_type: str = "sam2.1_hiera_small"
     langsam_checkpoint: Path | None = None
     langsam_box_threshold: float = Field(default=0.3, ge=0, le=1)
+    hand_detector: str = ""
+    hand_image_mirrored: bool = False

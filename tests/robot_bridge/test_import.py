@@ -1,5 +1,5 @@
 """The bridge is onboard: importing it, and the plan source it loads by default, must not pull torch
-or open3d (nor pinocchio: the gate has its own limits)."""
+or open3d (nor pinocchio: the gate has its own limits; nor the offboard hand detector, mediapipe)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 
 from tests.helpers import REPO
 
-HEAVY = "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'open3d', 'pinocchio'))))"
+HEAVY = ("print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in "
+         "('torch', 'open3d', 'pinocchio', 'mediapipe', 'cv2', 'jax'))))")
 
 BRIDGE = "import sys, services.robot_bridge.service, services.robot_bridge.__main__"
 DEFAULT_PLAN_SOURCE = """
