@@ -461,13 +461,22 @@ def exemplar_parts(names: list[str], exemplar: RetrievedExemplar) -> list[str]:
 
 def held_region_mask(segment: SegmentReply, localise: LocaliseReply, human_parts: list[str]) -> np.ndarray:
     """(N,) bool: the points of ``segment``'s coarse regions that the reasoner labelled with one of
-    ``human_parts`` (the part localisation of paper Sec. 3.2.2 ii)."""
-    mask = np.zeros(len(segment.points_world), dtype=bool)
+    ``human_parts`` (the part localisation of paper Sec. 3.2.2 ii); held slabs along the axis are
+    grown along the part into the next slab while its cross-section goes on
+    (:func:`shared.held_area.grow_along_part`)."""
+    from shared.held_area import grow_along_part
+
+    n = len(segment.points_world)
+    slabs, sides = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     labels = {label.region_index: label.part for label in localise.labels}
     for region in segment.regions:
         if labels.get(region.index) in human_parts:
-            mask[np.asarray(region.point_indices, dtype=np.int64)] = True
-    return mask
+            (sides if region.side else slabs)[np.asarray(region.point_indices, dtype=np.int64)] = True
+    lengths = [r.axial_end_m - r.axial_start_m for r in segment.regions if not r.side]
+    if slabs.any() and lengths:
+        slabs = grow_along_part(np.asarray(segment.points_world), np.asarray(segment.principal_axis_world), slabs,
+                                float(np.median(lengths)))
+    return slabs | sides
 
 
 def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray,

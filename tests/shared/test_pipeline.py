@@ -14,6 +14,7 @@ class _Segment:
     """Six points in three regions of two points each."""
 
     points_world = np.zeros((6, 3), np.float32)
+    principal_axis_world = np.array([1.0, 0.0, 0.0])
     table_plane_world: np.ndarray | None = None
     regions = [Region(index=i, centre_world=np.zeros(3), point_indices=np.array([2 * i, 2 * i + 1], np.int32),
                       axial_start_m=0.0, axial_end_m=0.1, width_m=0.0, thickness_m=0.0, off_axis_m=0.0,
