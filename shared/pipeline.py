@@ -211,8 +211,11 @@ class Pipeline:
                 self.progress(stage, outcome, timings[stage])
 
     async def plan(self, frame: Frame | None, object_name: str, task_text: str,
-                   spot: HandoverSpot | None = None) -> PlanResult:
-        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose."""
+                   spot: HandoverSpot | None = None, *, allow_compromise: bool = True) -> PlanResult:
+        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose. Without
+        ``allow_compromise``, a grasp that is not task compliant is refused (``NOT_TASK_COMPLIANT``)
+        before the handover pose is sought (facing the person's part to them with the hand on it is
+        rarely reachable, and the search for it tries every roll)."""
         spot = spot or HandoverSpot()
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
@@ -264,6 +267,10 @@ class Pipeline:
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
+        if not grasp.task_compliant and not allow_compromise:
+            raise PipelineError("grasp_planning", "NOT_TASK_COMPLIANT", "no grasp leaves the person's part free "
+                                f"(the robot would hold the {', '.join(task.human_parts) or 'part the person holds'}); "
+                                "allow a compromise to hand it over anyway")
         handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
@@ -370,7 +377,8 @@ class PipelinePlanSource:
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
         spot = HandoverSpot(position=request.person_position_world, platform=self.platform)
-        result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot)
+        result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot,
+                                          allow_compromise=request.allow_compromise)
         g, width = result.grasp, float(result.grasp.width_m[0])
         T_grasp = result.T_world_grasp
         T_lift = T_grasp.copy()

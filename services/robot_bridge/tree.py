@@ -268,7 +268,8 @@ class RequestPlan(AsyncStep):
         request = PlanRequest(handover_id=ctx.command.handover_id, frame=ctx.frame,
                               object_name=ctx.command.object_name, task=ctx.command.task,
                               q_start=ctx.drivers.arm.state().q,
-                              person_position_world=ctx.command.person_position_world)
+                              person_position_world=ctx.command.person_position_world,
+                              allow_compromise=ctx.command.allow_compromise)
         plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
         if not plan.task_compliant and not ctx.command.allow_compromise:
             raise PlanFailed(NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot would hold "

@@ -116,7 +116,9 @@ class BridgeEvent(WireModel):
 
 class PlanRequest(WireModel):
     """What the bridge asks its plan source: plan a handover of ``object_name`` for ``task`` seen in
-    ``frame``, starting from ``q_start`` (7,) rad; ``person_position_world`` or ``None``."""
+    ``frame``, starting from ``q_start`` (7,) rad; ``person_position_world`` or ``None``;
+    ``allow_compromise``: plan the motion even when no grasp leaves the person's part free (else the
+    source may refuse before planning it)."""
 
     handover_id: str
     frame: Frame
@@ -124,6 +126,7 @@ class PlanRequest(WireModel):
     task: str
     q_start: Annotated[np.ndarray, Array("float64", (-1,))]
     person_position_world: Point | None = None
+    allow_compromise: bool = False
 
 
 class HandoverPlan(WireModel):
