@@ -23,6 +23,7 @@ from cli.stack import LocalStack
 from database.scenes import bundled_scene
 from shared.settings import free_port
 
+pytestmark = pytest.mark.slow  # one stack of five processes (about a minute to start) and a rendered scene
 FLASHLIGHT_TASK = ("flashlight", "look under the bed")
 
 
