@@ -4,14 +4,38 @@ motion when its commander goes stale or an offboard service leaves."""
 from __future__ import annotations
 
 import asyncio
+import time
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from services.robot_bridge.drivers.base import ArmDriver, ArmState
 from services.robot_bridge.events import EventLog
+from services.robot_bridge.kinematics import panda_tcp_pose
 from services.robot_bridge.safety import GateCode, GateConfig, Verdict, authorize, check_trajectory
 from services.robot_bridge.watchdog import ServiceWatch, Watchdog
 from shared.signing import Verifier
+from shared.wire.bridge import ServoPermit
 from shared.wire.common import JointTrajectory
+
+
+def servo_refusal(traj: JointTrajectory, permit: ServoPermit, admitted_id: str | None,
+                  now_ns: int | None = None) -> Verdict:
+    """Refuse a bridge-made segment unless ``permit`` is the one admitted for its plan
+    (``admitted_id``: its signature id), valid now, and every sample's TCP lies in its workspace
+    (within ``radius_m`` of ``centre_world``, above ``z_min_m``)."""
+    now_ns = time.time_ns() if now_ns is None else now_ns
+    if permit.signature is None or admitted_id != permit.signature.id or traj.plan_id != permit.plan_id:
+        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"no admitted servo permit for plan {traj.plan_id}")
+    if now_ns > permit.valid_until_ns:
+        return Verdict.refuse(GateCode.EXPIRED, "the servo permit expired")
+    for i, q in enumerate(np.asarray(traj.q)):
+        p = panda_tcp_pose(q)[:3, 3]
+        off = float(np.linalg.norm(p - permit.centre_world))
+        if off > permit.radius_m + 1e-6 or p[2] < permit.z_min_m - 1e-6:
+            return Verdict.refuse(GateCode.OUT_OF_WORKSPACE, f"sample {i}: the TCP leaves the permitted workspace "
+                                  f"({off:.3f} m from its centre, {p[2]:.3f} m high)", sample=i)
+    return Verdict(True)
 
 
 @dataclass(frozen=True)
@@ -40,12 +64,40 @@ class MotionController:
         self.watchdog = Watchdog(self.config.command_timeout_s)
         self._reported: tuple[str, str] | None = None
         self._label = ""
+        #: plan id -> signature id of the servo permits admitted (:meth:`admit_permit`).
+        self._permits: dict[str, str] = {}
+        #: Trajectories started (planned and servo segments).
+        self.segments = 0
 
     def submit(self, traj: JointTrajectory, *, key: str, source: str, commander: str) -> Verdict:
         """Start ``traj`` if it came on ``key`` signed by the planner and not started before, no watched
         service is gone and the gate passes it; a refusal is reported as a ``safety`` event and nothing
         moves. ``source`` (who the envelope says sent it) is only reported."""
         verdict = authorize(traj, key, self.robot, self.verifier, use=False)
+        return self._gate_and_start(traj, verdict, key=key, source=source, commander=commander)
+
+    def admit_permit(self, permit: ServoPermit, *, key: str) -> Verdict:
+        """Take the planner's servo permit (:class:`ServoPermit`) that came on ``key``: signed by the
+        planner, on the planner's keys, used once; afterwards :meth:`submit_servo` accepts the bridge's
+        own segments of its plan until it expires. A refusal is reported as a ``safety`` event."""
+        verdict = authorize(permit, key, self.robot, self.verifier)
+        if verdict.ok:
+            assert permit.signature is not None
+            self._permits[permit.plan_id] = permit.signature.id
+        else:
+            self.events.emit("safety", f"servo permit refused: {verdict.reason}", node=permit.plan_id,
+                             status=verdict.code, details={**verdict.details, "key": key})
+        return verdict
+
+    def submit_servo(self, traj: JointTrajectory, permit: ServoPermit, *, commander: str) -> Verdict:
+        """Start a segment the bridge made itself (re-targeting) under an admitted ``permit``: of the
+        permit's plan, before it expires, every sample's TCP inside its workspace; then the same
+        outage check and gate as :meth:`submit`."""
+        verdict = servo_refusal(traj, permit, self._permits.get(permit.plan_id))
+        return self._gate_and_start(traj, verdict, key="bridge/servo", source="robot-bridge", commander=commander)
+
+    def _gate_and_start(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str,
+                        commander: str) -> Verdict:
         if verdict.ok and self.watch.gone:
             verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
         if verdict.ok:
@@ -58,13 +110,15 @@ class MotionController:
                              status=verdict.code,
                              details={**verdict.details, "plan_id": traj.plan_id, "source": source, "key": key})
             return verdict
-        assert traj.signature is not None
-        self.verifier.use(traj.signature)  # checked unused just above, with no await in between
+        if traj.signature is not None:
+            self.verifier.use(traj.signature)  # checked unused just above, with no await in between
         self.arm.execute(traj, self.arm.now_s() + self.config.keepalive_s)
         self.watchdog.arm(commander)
         self._reported, self._label = None, traj.label
-        self.events.emit("motion", f"executing {traj.label or 'trajectory'} ({float(traj.t_s[-1]):.2f} s)",
-                         node=traj.label, status="started", details={"plan_id": traj.plan_id, "source": source})
+        if key != "bridge/servo":  # a servo segment every 0.1 s: its start is no news
+            self.events.emit("motion", f"executing {traj.label or 'trajectory'} ({float(traj.t_s[-1]):.2f} s)",
+                             node=traj.label, status="started", details={"plan_id": traj.plan_id, "source": source})
+        self.segments += 1
         return verdict
 
     def feed(self, commander: str) -> bool:

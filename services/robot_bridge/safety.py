@@ -77,6 +77,8 @@ class GateCode(StrEnum):
     INCONSISTENT = "TRAJECTORY_INCONSISTENT"
     DISCONTINUOUS = "TRAJECTORY_DISCONTINUOUS"
     OUTAGE = "OFFBOARD_OUTAGE"
+    #: A segment the bridge made under a servo permit leaves the permit's workspace.
+    OUT_OF_WORKSPACE = "OUT_OF_PERMITTED_WORKSPACE"
 
 
 #: The codes of a path outside the robot's limits.

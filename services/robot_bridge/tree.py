@@ -8,9 +8,12 @@
         pick (retry: re-plan)      capture frame -> request plan (retry) -> open -> approach -> grasp -> close
         lift -> check holding
         turn to the person         the plan's to_person trajectory
-        find hand (retry)          detect hand (timeout)
-        plan presentation (retry)  the pose aligned with the hand, and the retreat
-        present -> wait for pull (timeout) -> release -> retreat -> done
+        present                    with the planner's servo permit: follow the hand until the pull
+                                   (:mod:`.present`) -> release -> retreat; else once:
+          find hand (retry)          detect hand (timeout)
+          plan presentation (retry)  the pose aligned with the hand, and the retreat
+          present -> wait for pull (timeout) -> release -> retreat
+        done
       safe abort                   stop, hold position, keep the object, report why
 
 Failures: plan requests are retried with a back-off unless the plan source says retrying cannot
@@ -39,6 +42,7 @@ from py_trees.common import Status
 
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
+from services.robot_bridge.hand import HandTracker
 from services.robot_bridge.motion import MotionController
 from services.robot_bridge.safety import GateCode
 from shared.messages import ErrorCode
@@ -142,6 +146,8 @@ class HandoverContext:
     plan: HandoverPlan | None = None
     presentation: HandoverMotion | None = None
     hand_world: np.ndarray | None = None
+    #: The hand stream's latest hand (the service feeds it), for following the hand while presenting.
+    hands: HandTracker | None = None
     plan_requests: int = 0
     #: Set by a node whose failure no retry can fix (the plan source said so).
     fatal: str = ""
@@ -477,6 +483,8 @@ def _presentation(ctx: HandoverContext) -> HandoverMotion:
 
 def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     """The handover tree of the module docstring, bound to ``ctx``."""
+    from services.robot_bridge.present import presentation  # its nodes build on this module's
+
     cfg = ctx.config
     Sequence, Timeout = py_trees.composites.Sequence, py_trees.decorators.Timeout
 
@@ -501,13 +509,15 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
         Execute("lift", ctx, lambda c: (_plan(c).lift, _plan(c))),
         CheckHolding("check holding", ctx),
         Execute("turn to the person", ctx, lambda c: (_plan(c).to_person, _plan(c))),
-        retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
-              cfg.hand_attempts),
-        retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
-        Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
-        Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
-        gripper("release", lambda c: c.drivers.gripper.max_width_m),
-        Execute("retreat", ctx, lambda c: (_presentation(c).retreat, _presentation(c))),
+        presentation(ctx, once=[
+            retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
+                  cfg.hand_attempts),
+            retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
+            Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
+            Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
+            gripper("release", lambda c: c.drivers.gripper.max_width_m),
+            Execute("retreat", ctx, lambda c: (_presentation(c).retreat, _presentation(c))),
+        ], release=lambda: gripper("release", lambda c: c.drivers.gripper.max_width_m)),
         Finish("done", ctx),
     ])
     return py_trees.composites.Selector("handover", memory=True, children=[

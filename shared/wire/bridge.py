@@ -10,10 +10,59 @@ from pydantic import Field
 
 from shared.messages import Array, WireModel
 from shared.signing import Signature
-from shared.wire.common import Frame, JointTrajectory, Transform
+from shared.wire.common import Frame, JointTrajectory, Transform, Vector3
 
 #: A point in the world (robot base) frame, (3,) float64 metres.
 Point = Annotated[np.ndarray, Array("float64", (3,))]
+
+
+class HandPoint(WireModel):
+    """The person's hand, as a detector or a ROS 2 topic sees it: the palm centre ``position_m`` (3,)
+    in ``frame_id`` (the bridge takes its base frame, ``panda_link0``), the palm's outward normal
+    ``palm_normal`` (3,, any length) when known, the time of the observation ``stamp_ns`` (unix ns).
+
+    Anyone may publish it: a hand point only steers a presentation the planner permitted, inside
+    the permit's workspace and through the gate (see :class:`ServoPermit`)."""
+
+    frame_id: str = Field(min_length=1, max_length=64)
+    position_m: Vector3
+    palm_normal: Vector3 | None = None
+    stamp_ns: int = Field(ge=0, lt=2**63)
+    confidence: float = Field(default=1.0, ge=0.0, le=1.0)
+    source: str = Field(default="", max_length=64)
+
+
+class ServoPermit(WireModel):
+    """The planner's permission for the bridge to steer the presentation of ``plan_id`` itself (the
+    re-targeting's short segments are made on the robot, so no planner signs them): the TCP stays
+    within ``radius_m`` of ``centre_world`` and above ``z_min_m``, every segment passes the gate, and
+    the permit counts until ``valid_until_ns`` (unix ns) with the planner's ``signature``."""
+
+    plan_id: str = Field(min_length=1, max_length=64)
+    centre_world: Point
+    radius_m: float = Field(gt=0.0, le=0.6)
+    z_min_m: float = Field(ge=-0.5, le=2.0)
+    valid_until_ns: int = Field(ge=0, lt=2**63)
+    signature: Signature | None = None
+
+
+class HeldObject(WireModel):
+    """The object as it sits in the gripper (rigid): its centre ``centre_grip`` (3,) and the centre of
+    the person's part ``human_area_grip`` (3,, ``None``: none marked) in the gripper (TCP) frame, m."""
+
+    centre_grip: Vector3
+    human_area_grip: Vector3 | None = None
+
+
+class PoseConstraint(WireModel):
+    """An object-state constraint (:class:`shared.wire.reasoner.ObjectConstraint`) made concrete for
+    one grasp: ``axis_grip`` (3,) is, in the gripper frame, the object's up (``upright``) or the
+    direction from its centre to the dangerous ``part`` (``point_away``)."""
+
+    kind: Literal["upright", "point_away"]
+    bound_deg: float = Field(gt=0.0, lt=180.0)
+    axis_grip: Vector3
+    part: str = Field(default="", max_length=64)
 
 
 class HandoverRequest(WireModel):
@@ -152,6 +201,12 @@ class HandoverPlan(WireModel):
     details: dict[str, str] = {}
     task_compliant: bool = True
     robot_holds: str = Field(default="", max_length=200)
+    #: Where the object and the person's part sit in the gripper (for re-targeting), if known.
+    held: HeldObject | None = None
+    #: What the object's state must keep from lift to release (the reasoner's, made concrete).
+    constraints: list[PoseConstraint] = Field(default_factory=list, max_length=8)
+    #: The planner's permit to follow the hand while presenting (``None``: present once, as planned).
+    servo_permit: ServoPermit | None = None
 
 
 class HandoverMotion(WireModel):

@@ -13,7 +13,7 @@ then answers ``exemplar_id = None``. Such answers are replies, not errors: calle
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -68,6 +68,20 @@ class TaskRequest(WireModel):
     _clean = field_validator("known_part_names")(_clean_parts)
 
 
+class ObjectConstraint(WireModel):
+    """A state the object must keep while the robot carries and presents it.
+
+    ``upright``: the object's up (as it stood when grasped) stays within ``bound_deg`` of the world's
+    up (a mug with a drink in it); ``point_away``: the direction from the object's centre to
+    ``part`` (a blade, the tines) stays more than ``bound_deg`` from the direction to the person.
+    ``reason`` says what it was derived from."""
+
+    kind: Literal["upright", "point_away"]
+    bound_deg: float = Field(gt=0.0, lt=180.0)
+    part: PartName | None = None
+    reason: str = Field(default="", max_length=500)
+
+
 class TaskAnswer(WireModel):
     """How the task is done and which parts the person holds / must stay free."""
 
@@ -83,6 +97,8 @@ class TaskAnswer(WireModel):
     #: What the task needs the object's working part to do (``"strike"``, ``"pry"``, ``"pour"``),
     #: also when the object is unknown; ``None`` when the task was not understood.
     task_function: str | None = Field(default=None, max_length=64)
+    #: What the object's state must keep from lift to release (empty: nothing beyond the grasp).
+    constraints: list[ObjectConstraint] = Field(default_factory=list, max_length=8)
 
     _clean = field_validator("human_parts", "free_parts")(_clean_parts)
 

@@ -18,36 +18,13 @@ import numpy as np
 
 from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
 from services.robot_bridge.interpolation import cubic_hermite
+from services.robot_bridge.kinematics import panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES
 from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
 
 #: Franka's "ready" configuration, rad.
 PANDA_READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-
-#: Panda modified-DH parameters (Craig): a, d, alpha per joint (Franka's published kinematics).
-_PANDA_DH = np.array([
-    [0.0, 0.333, 0.0], [0.0, 0.0, -np.pi / 2], [0.0, 0.316, np.pi / 2], [0.0825, 0.0, np.pi / 2],
-    [-0.0825, 0.384, -np.pi / 2], [0.0, 0.0, np.pi / 2], [0.088, 0.0, np.pi / 2],
-])
-_FLANGE_D_M = 0.107
-_TCP_OFFSET_M = 0.1034
-
-
-def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
-    ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
-    return np.array([[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -d * sa],
-                     [st * sa, ct * sa, ca, d * ca], [0.0, 0.0, 0.0, 1.0]])
-
-
-def panda_tcp_pose(q: np.ndarray) -> np.ndarray:
-    """Forward kinematics of the Panda: ``q`` (7,) rad -> (4, 4) pose of the hand's TCP in the base."""
-    T = np.eye(4)
-    for (a, d, alpha), theta in zip(_PANDA_DH, q, strict=True):
-        T = T @ _mdh(a, d, alpha, theta)
-    T = T @ _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, _TCP_OFFSET_M, 0.0, -np.pi / 4)
-    return T
-
 
 def _follow(traj: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Where the arm is, and how fast it moves, ``t`` s into ``traj``: (J,) rad and rad/s."""
