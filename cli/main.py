@@ -18,6 +18,7 @@ from shared.service import package_version, setup_logging
 COMMAND_MODULES: list[str] = [
     "cli.stack",
     "cli.bench",
+    "cli.bench_handover",
     "cli.demo",
     "cli.certs",
     "cli.deploy",

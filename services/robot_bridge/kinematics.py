@@ -33,11 +33,22 @@ def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
 _TCP = _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, _TCP_OFFSET_M, 0.0, -np.pi / 4)
 
 
+_A, _D, _ALPHA = _PANDA_DH.T
+_CA, _SA = np.cos(_ALPHA), np.sin(_ALPHA)
+
+
 def _frames(q: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-    """The joint frames 1..7 (each (4, 4)) and the TCP pose in the base."""
-    T, frames = np.eye(4), []
-    for (a, d, alpha), theta in zip(_PANDA_DH, q, strict=True):
-        T = T @ _mdh(a, d, alpha, theta)
+    """The joint frames 1..7 (each (4, 4)) and the TCP pose in the base (the seven link transforms
+    built at once: this runs some hundred times per re-targeting step)."""
+    ct, st = np.cos(q), np.sin(q)
+    links = np.zeros((7, 4, 4))
+    links[:, 0, 0], links[:, 0, 1], links[:, 0, 3] = ct, -st, _A
+    links[:, 1, 0], links[:, 1, 1], links[:, 1, 2], links[:, 1, 3] = st * _CA, ct * _CA, -_SA, -_D * _SA
+    links[:, 2, 0], links[:, 2, 1], links[:, 2, 2], links[:, 2, 3] = st * _SA, ct * _SA, _CA, _D * _CA
+    links[:, 3, 3] = 1.0
+    T, frames = links[0], [links[0]]
+    for link in links[1:]:
+        T = T @ link
         frames.append(T)
     return frames, T @ _TCP
 
@@ -50,11 +61,12 @@ def panda_tcp_pose(q: np.ndarray) -> np.ndarray:
 def panda_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The TCP pose (4, 4) and the geometric Jacobian (6, 7) in the base frame (rows: linear, angular)."""
     frames, T = _frames(np.asarray(q, dtype=np.float64))
-    p = T[:3, 3]
+    F = np.stack(frames)
+    z, r = F[:, :3, 2], T[:3, 3] - F[:, :3, 3]  # (7, 3) joint axes, joint -> TCP
     J = np.empty((6, 7))
-    for i, F in enumerate(frames):
-        z = F[:3, 2]
-        J[:3, i], J[3:, i] = np.cross(z, p - F[:3, 3]), z
+    J[0], J[1], J[2] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1], z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2], \
+        z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+    J[3:] = z.T
     return T, J
 
 

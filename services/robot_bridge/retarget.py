@@ -41,6 +41,11 @@ from shared.object_state import margin_deg, worst_margin_deg
 from shared.wire.bridge import HeldObject, PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory
 
+#: Where the Panda's shoulder (joint 2) is in the base, and how far past it no TCP pose is
+#: reachable (the 0.855 m of Franka's datasheet, to the flange, plus the hand's 0.107 m), m.
+PANDA_SHOULDER_M = np.array([0.0, 0.0, 0.333])
+PANDA_MAX_REACH_M = 0.855 + 0.107
+
 Action = Literal["wait", "move", "hold", "pause", "lost", "retreat", "gave_up"]
 
 
@@ -151,11 +156,13 @@ def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
 class Retargeter:
     """Decides each step of a presentation that follows the hand (see the module docstring).
     ``q_home`` (7,): where the presentation began (the end of the turn to the person), the retreat's
-    goal. Clock: the driver's (s), given to :meth:`step`."""
+    goal; ``default_goal`` (4, 4): the planned handover pose, aimed at until the hand is seen.
+    Clock: the driver's (s), given to :meth:`step`."""
 
     def __init__(self, held: HeldObject, constraints: list[PoseConstraint], permit: ServoPermit, q_home: np.ndarray,
                  config: RetargetConfig = RetargetConfig(), limits: JointLimits = PANDA_LIMITS,
-                 start_s: float = 0.0) -> None:
+                 start_s: float = 0.0, default_goal: np.ndarray | None = None) -> None:
+        self.default_goal = None if default_goal is None else np.asarray(default_goal, dtype=np.float64)
         self.held, self.constraints, self.permit, self.config, self.limits = held, constraints, permit, config, limits
         self.q_home = np.asarray(q_home, dtype=np.float64)
         self._start_s = start_s
@@ -163,6 +170,7 @@ class Retargeter:
         self._goal: np.ndarray | None = None  # the presentation pose last aimed at
         self._final = False  # the last segment went to the presentation pose itself, not a step toward it
         self._fixed: np.ndarray | None = None  # one-shot: the pose computed once
+        self._q_reach: np.ndarray | None = None  # the IK solution of the last goal aimed at
         self._seen = False
         self._lost_since: float | None = None
         self._retreating = False
@@ -186,7 +194,9 @@ class Retargeter:
             if not self._seen:
                 if now_s - self._start_s > cfg.find_timeout_s:
                     return Decision("gave_up", f"no hand seen in {cfg.find_timeout_s:g} s")
-                return Decision("wait", "looking for the hand")
+                if self.default_goal is None:
+                    return Decision("wait", "looking for the hand")
+                return self._aim(q, qd, qdd, panda_tcp_pose(q), self.default_goal, None, "turning to the person")
             self._lost_since = now_s if self._lost_since is None else self._lost_since
             if now_s - self._lost_since <= cfg.retreat_after_s:
                 return Decision("lost", f"hand lost for {now_s - self._lost_since:.1f} s: holding still")
@@ -204,25 +214,38 @@ class Retargeter:
             goal = presentation_pose(T_now, self.held, hand.position_world, hand.palm_normal, self.constraints,
                                      cfg.standoff_m)
             person = hand.position_world
+        return self._aim(q, qd, qdd, T_now, goal, person, "following the hand")
+
+    def _aim(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, T_now: np.ndarray, goal: np.ndarray,
+             person: np.ndarray | None, doing: str) -> Decision:
+        """A segment toward the presentation pose ``goal`` (4, 4), or why the arm holds or pauses."""
+        cfg = self.config
         outside = in_permit(goal, self.permit)
         if outside:
-            return Decision("pause", f"hand outside the permitted workspace: {outside}", goal=goal)
+            return Decision("pause", f"outside the permitted workspace: {outside}", goal=goal)
         if self._goal is not None and self._final:
             dist, angle = _pose_distance(goal, self._goal)
             if dist <= cfg.deadband_m and angle <= cfg.deadband_deg:
-                return Decision("hold", "at the hand", goal=self._goal)
-        reach = panda_ik(goal, q, limits=self.limits)
+                return Decision("hold", "at the hand" if person is not None else "at the handover pose",
+                                goal=self._goal)
+        too_far = float(np.linalg.norm(goal[:3, 3] - PANDA_SHOULDER_M)) - PANDA_MAX_REACH_M
+        if too_far > 0:
+            return Decision("pause", f"out of reach ({too_far * 100:.0f} cm beyond the arm's reach)", goal=goal)
+        # warm-started from the last solution for a goal (the hand moves little between steps)
+        reach = panda_ik(goal, q if self._q_reach is None else self._q_reach, limits=self.limits, max_iterations=150)
+        if not reach.success and self._q_reach is not None:
+            reach = panda_ik(goal, q, limits=self.limits, max_iterations=150)
         if not reach.success:
-            return Decision("pause", f"hand out of reach ({reach.position_error_m * 100:.1f} cm, "
+            return Decision("pause", f"out of reach ({reach.position_error_m * 100:.1f} cm, "
                             f"{reach.rotation_error_deg:.0f} deg left)", goal=goal)
         T_step = step_toward(T_now, goal, cfg.max_step_m, cfg.max_step_deg)
-        final = T_step is goal or _pose_distance(T_step, goal)[0] < 1e-9
+        final = _pose_distance(T_step, goal)[0] < 1e-9 and _pose_distance(T_step, goal)[1] < 1e-6
         q_goal = reach.q if final else panda_ik(T_step, q, limits=self.limits).q
         traj, why = self.segment_to(q, qd, qdd, q_goal, person)
         if traj is None:
             return Decision("pause", why, goal=goal)
-        self._goal, self._final = goal, final
-        return Decision("move", "following the hand", traj, goal)
+        self._goal, self._final, self._q_reach = goal, final, reach.q
+        return Decision("move", doing, traj, goal)
 
     def _retreat(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Decision:
         traj, why = self.segment_to(q, qd, qdd, self.q_home)
