@@ -18,6 +18,7 @@ from shared.wire.bridge import (
     ExecuteRequest,
     HandoverReply,
     HandoverRequest,
+    HandPoint,
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
@@ -156,6 +157,10 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
                   "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
                   latest_only=True, max_bytes=64 * 1024),
+    StreamChannel("robot-bridge", "hand", HandPoint,
+                  "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only a "
+                  "presentation the planner permitted, inside its workspace and through the gate",
+                  latest_only=True, max_bytes=4 * 1024, queue_size=4),
     StreamChannel("robot-bridge", "events", BridgeEvent,
                   "every transition of the bridge: tree nodes, motion, safety refusals, outages",
                   max_bytes=256 * 1024, queue_size=1024),

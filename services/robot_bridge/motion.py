@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,19 +90,26 @@ class MotionController:
                              status=verdict.code, details={**verdict.details, "key": key})
         return verdict
 
-    def submit_servo(self, traj: JointTrajectory, permit: ServoPermit, *, commander: str) -> Verdict:
+    def submit_servo(self, traj: JointTrajectory, permit: ServoPermit, *, commander: str,
+                     rebase: Callable[[ArmState], JointTrajectory | None] | None = None) -> Verdict:
         """Start a segment the bridge made itself (re-targeting) under an admitted ``permit``: of the
         permit's plan, before it expires, every sample's TCP inside its workspace; then the same
-        outage check and gate as :meth:`submit`."""
+        outage check and gate as :meth:`submit`. ``rebase(state)`` remakes the segment from the
+        arm's state read here (the arm moved while it was computed; the gate checks the entry from
+        that state), ``None`` keeping ``traj``."""
+        state = self.arm.state()
+        if rebase is not None:
+            traj = rebase(state) or traj
         verdict = servo_refusal(traj, permit, self._permits.get(permit.plan_id))
-        return self._gate_and_start(traj, verdict, key="bridge/servo", source="robot-bridge", commander=commander)
+        return self._gate_and_start(traj, verdict, key="bridge/servo", source="robot-bridge", commander=commander,
+                                    state=state)
 
     def _gate_and_start(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str,
-                        commander: str) -> Verdict:
+                        commander: str, state: ArmState | None = None) -> Verdict:
         if verdict.ok and self.watch.gone:
             verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
         if verdict.ok:
-            state = self.arm.state()
+            state = self.arm.state() if state is None else state
             verdict = check_trajectory(traj, state.q, self.config.gate, qd_now=state.qd,
                                        interpolation=self.arm.interpolation,
                                        control_period_s=self.arm.control_period_s)

@@ -23,15 +23,19 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from services.robot_bridge.drivers.base import ArmState
 from services.robot_bridge.hand import HandObservation, HandTracker
 from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.retarget import Action, RetargetConfig, Retargeter
+from services.robot_bridge.safety import Verdict
 from services.robot_bridge.tree import HandoverContext, Step
 from shared.wire.common import JointTrajectory
 
 
 class Check(Step):
     """A condition on the context: SUCCESS when ``test`` holds, else FAILURE (no motion)."""
+
+    is_condition = True
 
     def __init__(self, name: str, ctx: HandoverContext, test: Callable[[HandoverContext], bool]) -> None:
         super().__init__(name, ctx)
@@ -85,6 +89,24 @@ class FollowHand(Step):
         t0, traj = self._last
         return cubic_hermite(traj.t_s, traj.q, traj.qd, np.array([now_s - t0]))[2][0]
 
+    def submit(self, traj: JointTrajectory) -> Verdict:
+        """Submit a servo segment, remade from the arm's state at the moment of submission."""
+        ctx, retargeter = self.ctx, self.retargeter
+        assert retargeter is not None and ctx.plan is not None and ctx.plan.servo_permit is not None
+        started: list[tuple[float, JointTrajectory]] = []
+
+        def rebase(state: ArmState) -> JointTrajectory | None:
+            moving = state.motion == "moving"
+            rebased, _ = retargeter.segment_to(state.q, state.qd, self._acceleration(state.t_s, moving),
+                                               np.asarray(traj.q[-1]), constrained=False)
+            started.append((state.t_s, rebased or traj))
+            return rebased
+
+        verdict = ctx.motion.submit_servo(traj, ctx.plan.servo_permit, commander=ctx.commander, rebase=rebase)
+        if verdict.ok:
+            self._last = started[-1]
+        return verdict
+
     def update(self) -> Status:
         ctx = self.ctx
         if self._failure:
@@ -108,10 +130,9 @@ class FollowHand(Step):
         decision = self.retargeter.step(state.t_s, state.q, state.qd, self._acceleration(state.t_s, moving), hand,
                                         moving)
         if decision.trajectory is not None:
-            verdict = ctx.motion.submit_servo(decision.trajectory, ctx.plan.servo_permit, commander=ctx.commander)
+            verdict = self.submit(decision.trajectory)
             if not verdict.ok:
                 return self.fail(f"segment refused, {verdict.code}: {verdict.reason}")
-            self._last = (ctx.drivers.arm.now_s(), decision.trajectory)
         if decision.action != self._action and decision.action != "move":
             ctx.events.emit("motion", decision.reason, node=self.name, status=decision.action)
         self._action = decision.action
@@ -143,7 +164,7 @@ class RetreatToStart(Step):
                                                  constrained=False)
         self._failure = why
         if traj is not None:
-            verdict = ctx.motion.submit_servo(traj, ctx.plan.servo_permit, commander=ctx.commander)
+            verdict = follow.submit(traj)
             self._failure = "" if verdict.ok else f"refused, {verdict.code}: {verdict.reason}"
 
     def update(self) -> Status:

@@ -22,6 +22,7 @@ from pydantic import create_model
 from services.robot_bridge.drivers import make_drivers
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
+from services.robot_bridge.hand import HandTracker
 from services.robot_bridge.motion import MotionConfig, MotionController
 from services.robot_bridge.safety import GateCode, GateConfig, authorize
 from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun, PlanSource, TreeConfig
@@ -81,6 +82,8 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     sim_pull_after_s: float = 0.5
     sim_miss_grasps: int = 0
     sim_gripper_speed_m_s: float = 0.1
+    #: The sim person's hand moves along a random reach (seeded) instead of appearing still.
+    sim_reach_seed: int | None = None
 
     def tree_config(self) -> TreeConfig:
         return TreeConfig(**{f.name: getattr(self, f.name) for f in fields(TreeConfig)})
@@ -94,7 +97,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
             return {}
         return {"scene": self.sim_scene, "hand_world": self.sim_hand_world, "appear_after_s": self.sim_appear_after_s,
                 "pull_after_s": self.sim_pull_after_s, "miss_grasps": self.sim_miss_grasps,
-                "gripper_speed_m_s": self.sim_gripper_speed_m_s}
+                "gripper_speed_m_s": self.sim_gripper_speed_m_s, "reach_seed": self.sim_reach_seed}
 
 
 def load_plan_source(path: str, bus: Any) -> PlanSource:
@@ -120,6 +123,7 @@ class RobotBridgeService(Service):
         self.event_signer = Signer.from_file(s.signing_key) if s.signing_key else None
         if not s.planner_key:
             log.warning("no planner key (AFT_BRIDGE_PLANNER_KEY): every motion command will be refused")
+        self.hands = HandTracker()
         self.motion = MotionController(self.drivers.arm, self.bus_settings.robot, self.events, self.watch,
                                        s.motion_config(), self.verifier)
         self.plan_source: PlanSource | None = None
@@ -147,7 +151,8 @@ class RobotBridgeService(Service):
             log.warning("%s; handover commands will be refused", self.plan_source_error)
         self._tasks = [asyncio.create_task(self.motion.supervise(), name="supervise"),
                        asyncio.create_task(self._publish_events(), name="events"),
-                       asyncio.create_task(self._take_heartbeats(), name="heartbeats")]
+                       asyncio.create_task(self._take_heartbeats(), name="heartbeats"),
+                       asyncio.create_task(self._take_hands(), name="hands")]
         self.bus.watch_alive(self._on_alive)
 
     async def teardown(self) -> None:
@@ -207,6 +212,14 @@ class RobotBridgeService(Service):
                 continue
             self.motion.feed(f"planner:{beat.plan_id}")
 
+    async def _take_hands(self) -> None:
+        """The hand stream into :attr:`hands` (untrusted: see :mod:`.hand`; refusals are counted)."""
+        assert self.bus is not None
+        async for point, _ in self.bus.subscribe(stream("robot-bridge", "hand")):
+            why = self.hands.take(point, self.drivers.arm.now_s())
+            if why:
+                log.debug("hand point ignored: %s", why)
+
     def _on_alive(self, alive: bool, service: str, instance: str) -> None:
         change = self.watch.update(alive, service, instance)
         if change == "gone":
@@ -241,7 +254,7 @@ class RobotBridgeService(Service):
                                   else np.asarray(request.person_position_world, dtype=np.float64),
                                   allow_compromise=request.allow_compromise)
         context = HandoverContext(command, self.drivers, self.motion, self.events, self.plan_source,
-                                  self.settings.tree_config())
+                                  self.settings.tree_config(), hands=self.hands)
         run = HandoverRun(context)
         self.runs[handover_id] = (context, run)
         while len(self.runs) > KEEP_RUNS:

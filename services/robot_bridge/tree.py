@@ -527,9 +527,10 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
 
 
 def first_failure(root: py_trees.behaviour.Behaviour) -> str:
-    """``node: why`` of the deepest failed node under ``root`` (children come before parents)."""
+    """``node: why`` of the deepest failed node under ``root`` (children come before parents); a
+    condition (``is_condition``) that fails only chooses a branch and is not a failure."""
     for node in root.iterate():
-        if node.status == Status.FAILURE:
+        if node.status == Status.FAILURE and not getattr(node, "is_condition", False):
             return f"{node.name}: {node.feedback_message}"
     return ""
 

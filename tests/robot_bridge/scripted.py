@@ -17,7 +17,16 @@ from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
 from services.robot_bridge.tree import PlanFailed
 from shared.signing import Signer, Verifier, write_keypair
-from shared.wire.bridge import HandoverMotion, HandoverPlan, MotionHeartbeat, PlannedMotion, PlanRequest
+from shared.wire.bridge import (
+    HandoverMotion,
+    HandoverPlan,
+    HeldObject,
+    MotionHeartbeat,
+    PlannedMotion,
+    PlanRequest,
+    PoseConstraint,
+    ServoPermit,
+)
 from shared.wire.common import JointTrajectory
 
 #: This test session's key pairs of the planner and the bridge (files as a deployment has them).
@@ -48,6 +57,17 @@ Q_PERSON = PANDA_READY_Q + np.array([0.8, 0.1, 0.0, 0.3, 0.0, 0.1, 0.0])
 Q_PRESENT = Q_PERSON + np.array([0.0, 0.15, 0.0, 0.2, 0.0, 0.0, 0.0])
 #: Where the scripted person's hand is: 10 cm beyond the presented TCP.
 HAND_WORLD = panda_tcp_pose(Q_PRESENT)[:3, 3] + np.array([0.0, 0.1, 0.0])
+#: The held object of the re-targeting tests: its centre 5 cm past the TCP, the person's part 6 cm
+#: beside it along the gripper's x.
+HELD = HeldObject(centre_grip=np.array([0.0, 0.0, 0.05]), human_area_grip=np.array([0.06, 0.0, 0.05]))
+
+
+def servo_permit(plan_id: str, signer: Signer | None = PLANNER_SIGNER, radius_m: float = 0.4,
+                 valid_for_s: float = 60.0) -> ServoPermit:
+    """A permit to follow the hand around :data:`HAND_WORLD`, signed by ``signer``."""
+    permit = ServoPermit(plan_id=plan_id, centre_world=HAND_WORLD, radius_m=radius_m, z_min_m=0.05,
+                         valid_until_ns=time.time_ns() + int(valid_for_s * 1e9))
+    return permit if signer is None else signer.signed(permit, valid_until_ns=permit.valid_until_ns)
 
 
 def min_jerk(q0: np.ndarray, q1: np.ndarray, duration_s: float = 0.2, n: int = 21, *, plan_id: str = "p",
@@ -85,6 +105,10 @@ class ScriptedPlanSource:
     signer: Signer | None = PLANNER_SIGNER
     #: The plans' grasps leave the person's part free (else they hold the handle, a compromise).
     task_compliant: bool = True
+    #: Plans carry a servo permit (signed by ``permit_signer``) and the held object: follow the hand.
+    follow: bool = False
+    permit_signer: Signer | None = PLANNER_SIGNER
+    constraints: list[PoseConstraint] = field(default_factory=list)
     plan_calls: int = 0
     handover_calls: int = 0
     motion_calls: int = 0
@@ -107,7 +131,9 @@ class ScriptedPlanSource:
             approach=leg(request.q_start, Q_PREGRASP, "approach"), grasp=leg(Q_PREGRASP, Q_GRASP, "grasp"),
             lift=leg(Q_GRASP, Q_LIFT, "lift"), to_person=leg(Q_LIFT, Q_PERSON, "to_person"),
             source=self.source, key=self.key, task_compliant=self.task_compliant,
-            robot_holds="" if self.task_compliant else "handle")
+            robot_holds="" if self.task_compliant else "handle",
+            held=HELD if self.follow else None, constraints=self.constraints,
+            servo_permit=servo_permit(pid, self.permit_signer) if self.follow else None)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         self.handover_calls += 1

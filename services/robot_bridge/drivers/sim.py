@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
+from services.robot_bridge.drivers.person import Reach, random_reach
 from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.kinematics import panda_tcp_pose
 from services.robot_bridge.safety import PANDA_JOINT_NAMES
@@ -160,15 +161,34 @@ class SceneCamera:
 class ScriptedPerson:
     """A person whose hand appears at ``hand_world`` (3,) m ``appear_after_s`` after the robot first
     looks for it while holding the object, and who pulls the object once the robot has held still for
-    ``pull_after_s`` with its TCP within ``reach_m`` of the hand. ``hand_world=None``: nobody comes."""
+    ``pull_after_s`` with its TCP within ``reach_m`` of the hand. ``hand_world=None``: nobody comes.
+    With a ``reach`` (:class:`.person.Reach`) the hand moves instead: the reach starts when the hand
+    appears, detections are noisy (seeded by ``seed``), and the person pulls only once it is over."""
 
     def __init__(self, arm: SimArm, gripper: SimGripper, hand_world: np.ndarray | None,
-                 appear_after_s: float = 0.5, pull_after_s: float = 0.5, reach_m: float = 0.35) -> None:
+                 appear_after_s: float = 0.5, pull_after_s: float = 0.5, reach_m: float = 0.35,
+                 reach: Reach | None = None, seed: int = 0) -> None:
         self._arm, self._gripper = arm, gripper
         self.hand_world = None if hand_world is None else np.asarray(hand_world, dtype=np.float64)
         self.appear_after_s, self.pull_after_s, self.reach_m = appear_after_s, pull_after_s, reach_m
+        self.reach = reach
+        self._rng = np.random.default_rng(seed)
         self._looked_at: float | None = None
         self._still_since: float | None = None
+
+    def _reach_s(self, now: float) -> float | None:
+        """Seconds since the hand appeared, or ``None`` while it is not there."""
+        if (self.hand_world is None and self.reach is None) or self._looked_at is None:
+            return None
+        t = now - self._looked_at - self.appear_after_s
+        return t if t >= 0 else None
+
+    def hand_now(self, now: float) -> np.ndarray | None:
+        """Where the hand truly is (3,), or ``None`` while it is not there."""
+        t = self._reach_s(now)
+        if t is None:
+            return None
+        return self.reach.position(t) if self.reach is not None else self.hand_world
 
     def hand_position(self) -> np.ndarray | None:
         now = self._arm.now_s()
@@ -177,15 +197,19 @@ class ScriptedPerson:
             return None
         if self._looked_at is None:
             self._looked_at = now
-        if self.hand_world is None or now - self._looked_at < self.appear_after_s:
+        t = self._reach_s(now)
+        if t is None:
             return None
+        if self.reach is not None:
+            return self.reach.observe(t, self._rng)
+        assert self.hand_world is not None
         return self.hand_world.copy()
 
     def pulling(self) -> bool:
         state = self._arm.state()
-        near = (self.hand_world is not None and self._looked_at is not None
-                and state.t_s - self._looked_at >= self.appear_after_s
-                and np.linalg.norm(panda_tcp_pose(state.q)[:3, 3] - self.hand_world) <= self.reach_m)
+        hand, t = self.hand_now(state.t_s), self._reach_s(state.t_s)
+        near = (hand is not None and t is not None and (self.reach is None or t >= self.reach.end_s)
+                and np.linalg.norm(panda_tcp_pose(state.q)[:3, 3] - hand) <= self.reach_m)
         if not near or state.motion == "moving" or not self._gripper.state().holding:
             self._still_since = None
             return False
@@ -196,10 +220,15 @@ class ScriptedPerson:
 
 def make_sim_drivers(scene: str | None = None, hand_world: np.ndarray | None = (0.5, 0.45, 0.45),
                      appear_after_s: float = 0.5, pull_after_s: float = 0.5, miss_grasps: int = 0,
-                     gripper_speed_m_s: float = 0.1, q0: np.ndarray | None = None) -> Drivers:
-    """The sim driver set on the real monotonic clock."""
+                     gripper_speed_m_s: float = 0.1, q0: np.ndarray | None = None,
+                     reach_seed: int | None = None) -> Drivers:
+    """The sim driver set on the real monotonic clock; ``reach_seed``: the person's hand moves along
+    a random reach toward ``hand_world`` (:func:`.person.random_reach`, seeded) instead of appearing there."""
     arm = SimArm(q0)
     gripper = SimGripper(speed_m_s=gripper_speed_m_s, miss_grasps=miss_grasps)
-    person = ScriptedPerson(arm, gripper, None if hand_world is None else np.asarray(hand_world, dtype=np.float64),
-                            appear_after_s=appear_after_s, pull_after_s=pull_after_s)
+    hand = None if hand_world is None else np.asarray(hand_world, dtype=np.float64)
+    reach = (None if reach_seed is None or hand is None else  # the person stands beyond the hand, seen from the base
+             random_reach(np.random.default_rng(reach_seed), hand, person_axis=(float(hand[0]), float(hand[1]), 0.0)))
+    person = ScriptedPerson(arm, gripper, hand, appear_after_s=appear_after_s, pull_after_s=pull_after_s,
+                            reach=reach, seed=reach_seed or 0)
     return Drivers("sim", arm, gripper, SceneCamera(scene), person)
