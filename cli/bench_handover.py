@@ -7,10 +7,15 @@ on the sim arm (virtual clock), alternating which goes first:
 
 - ``retarget``: :class:`services.robot_bridge.retarget.Retargeter` from the turn to the person
   until the pull, 10 Hz, the reasoner's constraints kept;
+- ``retarget_unconstrained``: the same without the constraints (the ablation: what they keep);
 - ``one_shot`` (today's): the turn to the planned handover pose as one joint-space segment, the
   hand detected once when the turn is over, the presentation computed for that hand and executed
   as one joint-space segment (what the planner's ``plan_handover`` + ``present`` do, with the
-  bridge's IK and quintic instead of pinocchio and toppra), no constraint checked.
+  bridge's IK and quintic instead of pinocchio and toppra), facing level toward the hand (it takes
+  no palm normal), no constraint checked.
+
+The receiving palm is turned up 10-40 deg, so facing it exactly would tip the mug: where the
+constraints matter.
 
 Every segment of both goes through the same path to the arm: the servo permit (signed, real
 Ed25519), the workspace check and the gate (:meth:`MotionController.submit_servo`). The person
@@ -51,7 +56,9 @@ from shared.signing import Signer, Verifier
 from shared.wire.bridge import HeldObject, PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory
 
-METHODS = ("retarget", "one_shot")
+METHODS = ("retarget", "one_shot", "retarget_unconstrained")
+#: The palm of a receiving hand, turned up this much (deg, drawn per reach).
+PALM_UP_DEG = (10.0, 40.0)
 ROBOT = "bench"
 PLANNER_KEY = f"aft/{ROBOT}/grasp-planner/rpc/plan_handover"
 #: Where the person's hand goes on average (world, m), and the planned handover pose's hand.
@@ -128,6 +135,7 @@ class Episode:
     refusals: list[str] = field(default_factory=list)
     segments: list[tuple[float, JointTrajectory]] = field(default_factory=list)
     violating_segments: int = 0
+    #: CPU time of each re-targeting step with its submission (the gate included), ms.
     step_ms: list[float] = field(default_factory=list)
     steps: int = 0
     pauses: int = 0
@@ -146,6 +154,8 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
                 verifier: Verifier, *, pull_after_s: float = 0.3, reach_m: float = 0.35,
                 max_s: float = 12.0) -> Episode:
     """One simulated presentation (see the module docstring)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     clock = VirtualClock()
     q_lift = _lift_q(case)
     arm = SimArm(q_lift, clock=clock)
@@ -162,7 +172,7 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
               else RetargetConfig())
     T_default = presentation_pose(panda_tcp_pose(q_lift), case.held, HAND_CENTRE, np.array([-1.0, 0.0, 0.0]),
                                   case.constraints)
-    retargeter = Retargeter(case.held, [] if one_shot else case.constraints, permit, q_lift, config,
+    retargeter = Retargeter(case.held, case.constraints if method == "retarget" else [], permit, q_lift, config,
                             default_goal=T_default)
     tracker = HandTracker()
     rng = np.random.default_rng(noise_seed)
@@ -185,13 +195,13 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
             out.distance_at_release_m = float(np.linalg.norm(presented[:3] - hand_true))
             break
         looking = t >= reach_delay_s and (not one_shot or (retargeter.steps > 0 and not moving and k > 1))
-        if looking:
-            tracker.observe(reach.observe(t - reach_delay_s, rng), reach.palm_normal(), t)
+        if looking:  # today's presentation takes the hand's position only
+            tracker.observe(reach.observe(t - reach_delay_s, rng), None if one_shot else reach.palm_normal(), t)
         if not retargeter.due(t):
             continue
         qdd = (np.zeros(7) if last is None or not moving
                else cubic_hermite(last[1].t_s, last[1].q, last[1].qd, np.array([t - last[0]]))[2][0])
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         decision = retargeter.step(t, state.q, state.qd, qdd, tracker.latest(t), moving)
         if decision.trajectory is not None:
             verdict = motion.submit_servo(decision.trajectory, permit, commander=commander)
@@ -200,7 +210,7 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
                 out.segments.append(last)
             else:
                 out.refusals.append(f"{verdict.code}: {verdict.reason}")
-        out.step_ms.append((time.perf_counter() - t0) * 1000)
+        out.step_ms.append((time.thread_time() - t0) * 1000)
         out.pauses += decision.action == "pause"
     out.steps = retargeter.steps
     _measure_path(out, case, reach, reach_delay_s, q_lift)
@@ -291,7 +301,7 @@ def summarise(episodes: list[Episode]) -> dict[str, Any]:
             "refusal_examples": sorted({r for e in eps for r in e.refusals})[:3],
             "segments_with_limit_violation": sum(e.violating_segments for e in eps),
             "pauses": sum(e.pauses for e in eps),
-            "step_ms": _stats(step_ms, digits=3),
+            "step_cpu_ms": _stats(step_ms, digits=3),
             "steps_per_s": round(sum(e.steps for e in eps) / max(sum(e.release_s for e in eps if e.released), 1e-9),
                                  2),
         }
@@ -309,7 +319,7 @@ def bench_handover(n_reaches: int = 50, seed: int = 0) -> dict[str, Any]:
     episodes: list[Episode] = []
     for i in range(n_reaches):
         case = cases[i % len(cases)]
-        reach = random_reach(rng, HAND_CENTRE)
+        reach = random_reach(rng, HAND_CENTRE, palm_up_deg=PALM_UP_DEG)
         delay = float(rng.uniform(0.0, 0.6))
         noise_seed = int(rng.integers(2**31))
         for method in (METHODS if i % 2 == 0 else METHODS[::-1]):

@@ -98,23 +98,28 @@ class IkResult:
 
 def panda_ik(T_goal: np.ndarray, q_start: np.ndarray, *, limits: JointLimits = PANDA_LIMITS,
              max_iterations: int = 60, damping: float = 0.05, max_step_rad: float = 0.2,
-             tolerance_m: float = 1e-3, tolerance_deg: float = 0.5, limit_margin_rad: float = 0.02) -> IkResult:
+             tolerance_m: float = 1e-3, tolerance_deg: float = 0.5, limit_margin_rad: float = 0.05) -> IkResult:
     """Damped least squares from ``q_start`` (7,) toward the TCP pose ``T_goal`` (4, 4), kept
     ``limit_margin_rad`` inside the joint limits; at most ``max_iterations`` steps of at most
-    ``max_step_rad`` each. Local: it stays on the branch of ``q_start``."""
-    q = np.array(q_start, dtype=np.float64)
+    ``max_step_rad`` each, stopping early when it stalls (a joint limit holds it). Local: it stays on
+    the branch of ``q_start``."""
     lo, hi = limits.q_min + limit_margin_rad, limits.q_max - limit_margin_rad
-    q = np.clip(q, lo, hi)
+    q = np.minimum(np.maximum(np.array(q_start, dtype=np.float64), lo), hi)
     ep = er = np.inf
+    damp = damping**2 * np.eye(6)
+    history: list[float] = []
     for k in range(max_iterations + 1):
         T, J = panda_jacobian(q)
         e = np.concatenate([T_goal[:3, 3] - T[:3, 3], rotation_error(T_goal[:3, :3], T[:3, :3])])
-        ep, er = float(np.linalg.norm(e[:3])), float(np.degrees(np.linalg.norm(e[3:])))
-        if (ep <= tolerance_m and er <= tolerance_deg) or k == max_iterations:
+        ep, er = float(np.sqrt(e[:3] @ e[:3])), float(np.degrees(np.sqrt(e[3:] @ e[3:])))
+        history.append(ep + 0.1 * np.radians(er))
+        # converged, out of iterations, or stalled (held by a joint limit): under 2 % better in 8 steps
+        if ((ep <= tolerance_m and er <= tolerance_deg) or k == max_iterations
+                or (k >= 8 and history[-1] > 0.98 * history[-9])):
             break
-        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e)
+        dq = J.T @ np.linalg.solve(J @ J.T + damp, e)
         step = float(np.abs(dq).max())
         if step > max_step_rad:
             dq *= max_step_rad / step
-        q = np.clip(q + dq, lo, hi)
+        q = np.minimum(np.maximum(q + dq, lo), hi)
     return IkResult(q, ep <= tolerance_m and er <= tolerance_deg, ep, er, k)

@@ -8,7 +8,8 @@ arm's state and decides:
    about the vertical when the object must stay upright); before the hand is first seen, the
    planned handover pose ``default_goal`` (so the arm turns to the person meanwhile);
 2. it must lie in the planner's permitted workspace (:class:`shared.wire.bridge.ServoPermit`) and
-   have an IK solution from the current joints, else the arm **pauses** (holds at rest) and waits;
+   have an IK solution from the current joints (else turned about the vertical by up to
+   ``facing_yaws_deg``, facing the palm less), else the arm **pauses** (holds at rest) and waits;
 3. the goal of this step is that pose, or a step of at most ``max_step_m`` / ``max_step_deg``
    toward it (so that a joint-space segment stays close to the straight Cartesian line);
 4. IK of the step's goal from the current joints, and a short segment from the current state to
@@ -45,6 +46,8 @@ from shared.wire.common import JointTrajectory
 #: reachable (the 0.855 m of Franka's datasheet, to the flange, plus the hand's 0.107 m), m.
 PANDA_SHOULDER_M = np.array([0.0, 0.0, 0.333])
 PANDA_MAX_REACH_M = 0.855 + 0.107
+#: An IK left this far from the point (m) has no turn worth trying: the point is out of reach.
+FAR_FROM_REACH_M = 0.08
 
 Action = Literal["wait", "move", "hold", "pause", "lost", "retreat", "gave_up"]
 
@@ -64,6 +67,9 @@ class RetargetConfig:
     find_timeout_s: float = 10.0
     segment_valid_s: float = 2.0
     one_shot: bool = False
+    #: Turns (deg) about the vertical tried, in order from the last one that worked, when the arm
+    #: cannot face the palm exactly: the human area stays at the palm, facing it less.
+    facing_yaws_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
     bounds: ServoBounds = field(default_factory=ServoBounds)
 
 
@@ -171,6 +177,8 @@ class Retargeter:
         self._final = False  # the last segment went to the presentation pose itself, not a step toward it
         self._fixed: np.ndarray | None = None  # one-shot: the pose computed once
         self._q_reach: np.ndarray | None = None  # the IK solution of the last goal aimed at
+        self._yaw = 0.0  # the turn from facing the palm that the last goal needed
+        self._unreachable: tuple[np.ndarray, str] | None = None  # the last goal out of reach, and why
         self._seen = False
         self._lost_since: float | None = None
         self._retreating = False
@@ -214,11 +222,16 @@ class Retargeter:
             goal = presentation_pose(T_now, self.held, hand.position_world, hand.palm_normal, self.constraints,
                                      cfg.standoff_m)
             person = hand.position_world
+            if hand.palm_normal is not None:  # facing the palm level is the fallback of facing it exactly
+                level = presentation_pose(T_now, self.held, hand.position_world, None, self.constraints,
+                                          cfg.standoff_m)
+                return self._aim(q, qd, qdd, T_now, goal, person, "following the hand", (level,))
         return self._aim(q, qd, qdd, T_now, goal, person, "following the hand")
 
     def _aim(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, T_now: np.ndarray, goal: np.ndarray,
-             person: np.ndarray | None, doing: str) -> Decision:
-        """A segment toward the presentation pose ``goal`` (4, 4), or why the arm holds or pauses."""
+             person: np.ndarray | None, doing: str, fallbacks: tuple[np.ndarray, ...] = ()) -> Decision:
+        """A segment toward the presentation pose ``goal`` (4, 4) (or one of ``fallbacks`` when it is
+        out of reach), or why the arm holds or pauses."""
         cfg = self.config
         outside = in_permit(goal, self.permit)
         if outside:
@@ -231,21 +244,55 @@ class Retargeter:
         too_far = float(np.linalg.norm(goal[:3, 3] - PANDA_SHOULDER_M)) - PANDA_MAX_REACH_M
         if too_far > 0:
             return Decision("pause", f"out of reach ({too_far * 100:.0f} cm beyond the arm's reach)", goal=goal)
-        # warm-started from the last solution for a goal (the hand moves little between steps)
-        reach = panda_ik(goal, q if self._q_reach is None else self._q_reach, limits=self.limits, max_iterations=150)
-        if not reach.success and self._q_reach is not None:
-            reach = panda_ik(goal, q, limits=self.limits, max_iterations=150)
-        if not reach.success:
-            return Decision("pause", f"out of reach ({reach.position_error_m * 100:.1f} cm, "
-                            f"{reach.rotation_error_deg:.0f} deg left)", goal=goal)
-        T_step = step_toward(T_now, goal, cfg.max_step_m, cfg.max_step_deg)
-        final = _pose_distance(T_step, goal)[0] < 1e-9 and _pose_distance(T_step, goal)[1] < 1e-6
-        q_goal = reach.q if final else panda_ik(T_step, q, limits=self.limits).q
+        if self._unreachable is not None:  # the same goal as the last one out of reach: no new IK
+            dist, angle = _pose_distance(goal, self._unreachable[0])
+            if dist <= cfg.deadband_m and angle <= cfg.deadband_deg:
+                return Decision("pause", self._unreachable[1], goal=goal)
+        found: tuple[np.ndarray, np.ndarray, float] | str = ""
+        for candidate in (goal, *fallbacks):
+            found = self._reachable(candidate, q)
+            if not isinstance(found, str):
+                break
+        if isinstance(found, str):
+            self._unreachable = (goal, found)
+            return Decision("pause", found, goal=goal)
+        self._unreachable = None
+        q_reach, reachable, yaw = found
+        T_step = step_toward(T_now, reachable, cfg.max_step_m, cfg.max_step_deg)
+        final = _pose_distance(T_step, reachable)[0] < 1e-9 and _pose_distance(T_step, reachable)[1] < 1e-6
+        q_goal = q_reach if final else panda_ik(T_step, q, limits=self.limits).q
         traj, why = self.segment_to(q, qd, qdd, q_goal, person)
         if traj is None:
             return Decision("pause", why, goal=goal)
-        self._goal, self._final, self._q_reach = goal, final, reach.q
-        return Decision("move", doing, traj, goal)
+        self._goal, self._final, self._q_reach, self._yaw = goal, final, q_reach, yaw
+        return Decision("move", doing + (f" (turned {yaw:+.0f} deg from facing it: the arm cannot face it)"
+                                         if yaw else ""), traj, reachable)
+
+    def _reachable(self, goal: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | str:
+        """IK for ``goal`` (4, 4), else for it turned about the vertical through the presented point by
+        the next of ``facing_yaws_deg`` (the point stays at the palm, an upright object stays upright;
+        the last turn that worked is tried first): ``(q, pose, yaw_deg)``, or why none is reachable.
+        Warm-started from the last solution (the hand moves little between steps)."""
+        p_grip, _ = presented_point_grip(self.held)
+        point = goal[:3, :3] @ p_grip + goal[:3, 3]
+        last = None
+        for k, yaw in enumerate(sorted(self.config.facing_yaws_deg, key=lambda a: abs(a - self._yaw))):
+            T = np.array(goal, dtype=np.float64)
+            if yaw:
+                T[:3, :3] = axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(yaw)) @ goal[:3, :3]
+                T[:3, 3] = point - T[:3, :3] @ p_grip
+            if in_permit(T, self.permit):
+                continue
+            for seed in ([q] if self._q_reach is None else [self._q_reach, q])[: 2 if k == 0 else 1]:
+                last = panda_ik(T, seed, limits=self.limits, max_iterations=150 if k == 0 else 40)
+                if last.success:
+                    return last.q, T, float(yaw)
+            if last is not None and last.position_error_m > FAR_FROM_REACH_M:
+                break  # the point itself is out of reach: no turn brings it back
+        if last is None:
+            return "out of reach: no turn of the presentation lies in the permitted workspace"
+        return (f"out of reach ({last.position_error_m * 100:.1f} cm, {last.rotation_error_deg:.0f} deg left at "
+                "the last turn tried)")
 
     def _retreat(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Decision:
         traj, why = self.segment_to(q, qd, qdd, self.q_home)
@@ -264,6 +311,9 @@ class Retargeter:
         if seg is None:
             return None, "the arm moves faster than a servo segment may start"
         t, qs, qds, qdds = seg
+        margin = 1e-3  # the quintic may overshoot its goal when it starts moving: never past a limit
+        if ((qs < self.limits.q_min + margin) | (qs > self.limits.q_max - margin)).any():
+            return None, "the segment would run into a joint limit"
         if constrained and self.constraints:
             poses = [panda_tcp_pose(x) for x in qs[::2]] + [panda_tcp_pose(qs[-1])]
             worst, which = worst_margin_deg(poses, self.constraints, self.held, person)

@@ -33,6 +33,8 @@ class Reach:
     change_at_s: float = 0.8
     second_duration_s: float = 0.7
     noise_m: float = 0.003
+    #: How far the palm is turned up from facing level along the reach, deg (a receiving hand).
+    palm_up_deg: float = 0.0
 
     @property
     def end_s(self) -> float:
@@ -45,10 +47,13 @@ class Reach:
         return p + min_jerk((t_s - self.change_at_s) / self.second_duration_s) * (self.second - self.first)
 
     def palm_normal(self) -> np.ndarray:
-        """The palm's outward normal (3,): level, along the reach (the palm faces where it reaches)."""
+        """The palm's outward normal (3,): along the reach (the palm faces where it reaches), turned up
+        by ``palm_up_deg``."""
         n = self.second - self.start
         n[2] = 0.0
-        return n / max(float(np.linalg.norm(n)), 1e-9)
+        n /= max(float(np.linalg.norm(n)), 1e-9)
+        a = np.radians(self.palm_up_deg)
+        return np.cos(a) * n + np.sin(a) * np.array([0.0, 0.0, 1.0])
 
     def observe(self, t_s: float, rng: np.random.Generator) -> np.ndarray:
         """A noisy observation of the palm centre at ``t_s``."""
@@ -58,10 +63,12 @@ class Reach:
 def random_reach(rng: np.random.Generator, centre: np.ndarray, *, spread_m: float = 0.08,
                  change_m: tuple[float, float] = (0.04, 0.12),
                  person_axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
-                 start_back_m: float = 0.35, noise_m: float = 0.003) -> Reach:
+                 start_back_m: float = 0.35, noise_m: float = 0.003,
+                 palm_up_deg: tuple[float, float] = (0.0, 0.0)) -> Reach:
     """A reach toward a point within ``spread_m`` of ``centre`` (3,), starting ``start_back_m`` back
     along ``person_axis`` (from the robot toward the person) and lower, changing its mind late by a
-    distance drawn from ``change_m`` in a random direction (mostly sideways and vertical)."""
+    distance drawn from ``change_m`` in a random direction (mostly sideways and vertical), the palm
+    turned up by an angle drawn from ``palm_up_deg``."""
     first = centre + rng.uniform(-spread_m, spread_m, 3) * np.array([0.5, 1.0, 0.6])
     direction = rng.normal(size=3) * np.array([0.4, 1.0, 0.7])
     second = first + rng.uniform(*change_m) * direction / np.linalg.norm(direction)
@@ -70,4 +77,4 @@ def random_reach(rng: np.random.Generator, centre: np.ndarray, *, spread_m: floa
     duration = rng.uniform(0.9, 1.4)
     return Reach(start=start, first=first, second=second, duration_s=duration,
                  change_at_s=duration * rng.uniform(0.55, 0.8), second_duration_s=rng.uniform(0.5, 0.8),
-                 noise_m=noise_m)
+                 noise_m=noise_m, palm_up_deg=float(rng.uniform(*palm_up_deg)))
