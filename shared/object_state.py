@@ -72,6 +72,17 @@ def worst_margin_deg(poses: Iterable[np.ndarray], constraints: Iterable[PoseCons
     return worst, which
 
 
+def held_object(T_world_grasp: np.ndarray, object_points: np.ndarray, human_area: np.ndarray | None) -> HeldObject:
+    """Where the object (the mean of ``object_points`` (N, 3)) and the person's part (the mean of the
+    points ``human_area`` (N,) bool marks, if any) sit in the gripper grasping at ``T_world_grasp``."""
+    T = np.asarray(T_world_grasp, dtype=np.float64)
+    points = np.asarray(object_points, dtype=np.float64)
+    area = None if human_area is None else np.asarray(human_area, dtype=bool)
+    to_grip = T[:3, :3].T
+    human = None if area is None or not area.any() else to_grip @ (points[area].mean(axis=0) - T[:3, 3])
+    return HeldObject(centre_grip=to_grip @ (points.mean(axis=0) - T[:3, 3]), human_area_grip=human)
+
+
 def pose_constraints(constraints: Iterable[ObjectConstraint], T_world_grasp: np.ndarray,
                      object_centre_world: np.ndarray, part_centres_world: Mapping[str, np.ndarray],
                      up_world: np.ndarray | None = None) -> tuple[list[PoseConstraint], list[str]]:

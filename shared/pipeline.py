@@ -23,6 +23,7 @@ from shared.bus import Bus, BusError
 from shared.channels import rpc
 from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
 from shared.messages import WireModel
+from shared.object_state import held_object, pose_constraints
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
@@ -395,11 +396,18 @@ class PipelinePlanSource:
             q = np.asarray(reply.trajectory.q[-1])
         plan_id = request.handover_id
         self._results[plan_id] = result
+        centre = np.asarray(result.segment.points_world).mean(axis=0)
+        constraints, missing = pose_constraints(result.task.constraints, T_grasp, centre,
+                                                result.localise.part_centres, table_normal(result.segment))
+        if missing:
+            log.warning("object-state constraints not kept (parts not located): %s", "; ".join(missing))
         return HandoverPlan(plan_id=plan_id, T_world_grasp=T_grasp, width_m=width,
                             T_world_handover=np.asarray(result.handover.T_world_grasp_at_handover),
                             source=source, key=key, details={"exemplar": str(result.match.exemplar_id),
                                                              "human_parts": ",".join(result.task.human_parts)},
-                            task_compliant=result.task_compliant, robot_holds=result.robot_holds, **trajectories)
+                            task_compliant=result.task_compliant, robot_holds=result.robot_holds,
+                            held=held_object(T_grasp, result.segment.points_world, result.human_area),
+                            constraints=constraints, **trajectories)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         result = self._results.get(plan.plan_id)

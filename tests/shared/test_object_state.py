@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 
 from shared.geometry import axis_angle
-from shared.object_state import margin_deg, pointing_angle_deg, pose_constraints, tilt_deg, worst_margin_deg
+from shared.object_state import (
+    held_object,
+    margin_deg,
+    pointing_angle_deg,
+    pose_constraints,
+    tilt_deg,
+    worst_margin_deg,
+)
 from shared.wire.bridge import HeldObject, PoseConstraint
 from shared.wire.reasoner import ObjectConstraint
 
@@ -61,3 +68,12 @@ def test_pose_constraints_for_a_top_grasp() -> None:
     assert np.allclose(made[0].axis_grip, [0.0, 0.0, -1.0])  # world up seen from a gripper pointing down
     assert np.allclose(made[1].axis_grip, [0.0, -1.0, 0.0])  # world +y is the gripper's -y
     assert missing == ["point_away tines: the part was not located on the object"]
+
+
+def test_held_object_in_the_gripper_frame() -> None:
+    T = pose(np.diag([1.0, -1.0, -1.0]), (0.4, 0.0, 0.2))  # pointing down at (0.4, 0, 0.2)
+    points = np.array([[0.4, 0.0, 0.1], [0.4, 0.0, 0.14], [0.4, 0.1, 0.12]])
+    held = held_object(T, points, np.array([False, False, True]))
+    assert np.allclose(held.centre_grip, [0.0, -0.1 / 3, 0.08])
+    assert held.human_area_grip is not None and np.allclose(held.human_area_grip, [0.0, -0.1, 0.08])
+    assert held_object(T, points, np.zeros(3, dtype=bool)).human_area_grip is None
