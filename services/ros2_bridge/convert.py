@@ -9,6 +9,7 @@ import numpy as np
 from shared import ros_msgs
 from shared.geometry import BASE_FRAME
 from shared.pipeline import PlanResult
+from shared.wire.bridge import HandPoint
 from shared.wire.common import Frame, JointTrajectory
 
 #: Drawing sizes of the gripper symbol in RViz (a schematic, not the hand's collision geometry).
@@ -97,3 +98,22 @@ def frame_of(rgb_msg: Any, depth_msg: Any, info_msg: Any, T_world_camera: np.nda
                                        "to the colour-aligned depth (align_depth.enable:=true)")
     return Frame(rgb=rgb, depth=depth, K=ros_msgs.intrinsics(info_msg), T_world_camera=T_world_camera,
                  stamp_ns=ros_msgs.stamp_ns_of(rgb_msg.header), camera=rgb_msg.header.frame_id)
+
+
+#: The hand topics (under the prefix) and their types: the palm centre alone, or the palm as a pose
+#: whose z axis is the palm's outward normal.
+HAND_TOPICS = {"hand": "geometry_msgs/msg/PointStamped", "hand_pose": "geometry_msgs/msg/PoseStamped"}
+
+
+def hand_point(message: Any, msgtype: str, T_base_frame: np.ndarray, source: str = "ros2") -> HandPoint:
+    """The person's hand from a ``PointStamped`` (the palm centre) or a ``PoseStamped`` (the palm
+    centre; its z axis the palm's outward normal) in the frame of its header, carried into the base
+    frame by ``T_base_frame`` (4, 4): the bridge's hand stream message."""
+    T = np.asarray(T_base_frame, dtype=np.float64)
+    if msgtype == HAND_TOPICS["hand"]:
+        p, normal = np.array([message.point.x, message.point.y, message.point.z]), None
+    else:
+        palm = ros_msgs.matrix_of_pose(message.pose)
+        p, normal = palm[:3, 3], T[:3, :3] @ palm[:3, 2]
+    return HandPoint(frame_id=BASE_FRAME, position_m=T[:3, :3] @ p + T[:3, 3], palm_normal=normal,
+                     stamp_ns=ros_msgs.stamp_ns_of(message.header), source=source)

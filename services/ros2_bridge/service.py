@@ -4,6 +4,9 @@ Subscribes (realsense2_camera's default names, settable): colour image, colour-a
 colour camera info, ``/tf_static`` and ``/tf`` for the camera's pose in ``panda_link0``, and
 ``/joint_states`` for where trajectories start; every assembled frame also goes to perception's
 ``frames`` stream (at most ``frames_max_hz``), so a RealSense on a ROS 2 robot drives the stack.
+The person's hand on ``<prefix>/hand`` (``geometry_msgs/PointStamped``, the palm centre) or
+``<prefix>/hand_pose`` (``geometry_msgs/PoseStamped``, z axis = the palm's outward normal), in any
+frame tf connects to the base, goes to the robot bridge's ``hand`` stream in ``panda_link0``.
 
 Takes a request on ``<prefix>/request`` (``std_msgs/String``, JSON ``{"object": ..., "task": ...}``),
 plans on the latest frame and publishes, in ``panda_link0``: ``<prefix>/grasp_pose`` and
@@ -104,7 +107,8 @@ class Ros2BridgeService(Service):
                 (s.info_topic, CAMERA_INFO, self._keep("info")), ("/tf", "tf2_msgs/msg/TFMessage", self.tf.add),
                 ("/tf_static", "tf2_msgs/msg/TFMessage", self.tf.add),
                 ("/joint_states", "sensor_msgs/msg/JointState", self._on_joints),
-                (f"{s.prefix.rstrip('/')}/request", STRING, self._on_request)):
+                (f"{s.prefix.rstrip('/')}/request", STRING, self._on_request),
+                *((f"{s.prefix.rstrip('/')}/{name}", t, self._on_hand(t)) for name, t in convert.HAND_TOPICS.items())):
             self.node.subscribe(topic, msgtype, self._on_loop(handler), transient_local=topic == "/tf_static")
         self._spawn(self._forward_events())
 
@@ -175,6 +179,22 @@ class Ros2BridgeService(Service):
         index = {name: k for k, name in enumerate(state.name)}
         if all(j in index for j in PANDA_JOINTS) and len(state.position) == len(state.name):
             self.q_now = np.array([state.position[index[j]] for j in PANDA_JOINTS], dtype=np.float64)
+
+    def _on_hand(self, msgtype: str) -> Any:
+        """A hand topic's message onto the bridge's hand stream, in the base frame (via tf)."""
+        def forward(message: Any) -> None:
+            s: Ros2Settings = self.settings  # type: ignore[assignment]
+            frame = message.header.frame_id or s.base_frame
+            try:
+                T = np.eye(4) if frame == s.base_frame else self.tf.lookup(s.base_frame, frame)
+                point = convert.hand_point(message, msgtype, T)
+            except (ros_msgs.RosMessageError, ValueError) as exc:
+                self.counts["errors"] += 1
+                log.warning("hand refused: %s", exc)
+                return
+            assert self.bus is not None
+            self._spawn(self.bus.publish(stream("robot-bridge", "hand"), point))
+        return forward
 
     # ---- requests -----------------------------------------------------------------------------------
 
