@@ -483,7 +483,8 @@ def _presentation(ctx: HandoverContext) -> HandoverMotion:
 
 def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     """The handover tree of the module docstring, bound to ``ctx``."""
-    from services.robot_bridge.present import presentation  # its nodes build on this module's
+    from services.robot_bridge.keep_state import KeepsObjectState  # their nodes build on this module's
+    from services.robot_bridge.present import presentation
 
     cfg = ctx.config
     Sequence, Timeout = py_trees.composites.Sequence, py_trees.decorators.Timeout
@@ -506,13 +507,16 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     main = Sequence("main", memory=True, children=[
         ReceiveCommand("receive command", ctx),
         retry("pick (re-plan)", pick, cfg.grasp_attempts),
+        KeepsObjectState("lift keeps the object's state", ctx, lambda c: _plan(c).lift),
         Execute("lift", ctx, lambda c: (_plan(c).lift, _plan(c))),
         CheckHolding("check holding", ctx),
+        KeepsObjectState("turn keeps the object's state", ctx, lambda c: _plan(c).to_person),
         Execute("turn to the person", ctx, lambda c: (_plan(c).to_person, _plan(c))),
         presentation(ctx, once=[
             retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
                   cfg.hand_attempts),
             retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
+            KeepsObjectState("presentation keeps the object's state", ctx, lambda c: _presentation(c).present),
             Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
             Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
             gripper("release", lambda c: c.drivers.gripper.max_width_m),

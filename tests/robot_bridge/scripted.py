@@ -132,7 +132,7 @@ class ScriptedPlanSource:
             lift=leg(Q_GRASP, Q_LIFT, "lift"), to_person=leg(Q_LIFT, Q_PERSON, "to_person"),
             source=self.source, key=self.key, task_compliant=self.task_compliant,
             robot_holds="" if self.task_compliant else "handle",
-            held=HELD if self.follow else None, constraints=self.constraints,
+            held=HELD if self.follow or self.constraints else None, constraints=self.constraints,
             servo_permit=servo_permit(pid, self.permit_signer) if self.follow else None)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
