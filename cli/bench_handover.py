@@ -40,6 +40,7 @@ import numpy as np
 
 from cli.main import command_group
 from database.knowledge import load_knowledge
+from services.llm_reasoner.constraints import constraints_for
 from services.llm_reasoner.providers.offline import reason_task
 from services.robot_bridge.drivers.person import Reach, random_reach
 from services.robot_bridge.drivers.sim import PANDA_READY_Q, SimArm
@@ -89,8 +90,10 @@ def _case(name: str, task: str, grasp_world: np.ndarray, centre_below_m: float, 
     T[:3, 3] = grasp_world
     centre = grasp_world - np.array([0.0, 0.0, centre_below_m])
     centres = {k: centre + v for k, v in parts.items()}
-    answer = reason_task(load_knowledge()[0], name, task)
-    constraints, missing = pose_constraints(answer.constraints, T, centre, centres)
+    table = load_knowledge()[0]
+    answer = reason_task(table, name, task)
+    constraints, missing = pose_constraints(constraints_for(table, answer.object_class, answer.task_function), T,
+                                            centre, centres)
     if missing:
         raise RuntimeError(f"{name}: {missing}")
     R, t = T[:3, :3], T[:3, 3]

@@ -50,3 +50,9 @@ def derive_constraints(table: KnowledgeTable, parts: Iterable[PartInfo],
                 kind="point_away", bound_deg=POINT_AWAY_BOUND_DEG, part=p.name,
                 reason=f"the {p.name} can {' and '.join(sharp)}: never point it at the person"))
     return out
+
+
+def constraints_for(table: KnowledgeTable, object_class: str | None, function: str | None) -> list[ObjectConstraint]:
+    """:func:`derive_constraints` for a class of ``table`` (none for a class it does not know)."""
+    info = table.objects.get(object_class or "")
+    return [] if info is None else derive_constraints(table, info.parts, function)

@@ -35,6 +35,7 @@ from shared.wire.reasoner import (
     MatchAnswer,
     MatchReply,
     MatchRequest,
+    ObjectConstraint,
     Provenance,
     TaskAnswer,
     TaskReply,
@@ -91,7 +92,8 @@ class Reasoner:
         if not request.known_part_names:
             request = request.model_copy(update={"known_part_names": await self.object_parts(request.object_name)})
         answer, prov = await self._run("task", request, TaskAnswer, remaining_s)
-        return TaskReply(**answer.model_dump(), **prov.model_dump(), object_name=request.object_name)
+        return TaskReply(**answer.model_dump(), **prov.model_dump(), object_name=request.object_name,
+                         constraints=self.object_constraints(answer))
 
     async def localise(self, request: LocaliseRequest, remaining_s: float | None = None) -> LocaliseReply:
         answer, prov = await self._run("localise", request, LocaliseAnswer, remaining_s)
@@ -104,15 +106,29 @@ class Reasoner:
         answer, prov = await self._run("match", request, MatchAnswer, remaining_s)
         return MatchReply(**answer.model_dump(), **prov.model_dump())
 
+    def _table(self) -> Any:
+        """The knowledge table (``None`` where the database package is not installed)."""
+        try:
+            from database.knowledge import load_knowledge
+        except ImportError:
+            return None
+        return load_knowledge(self.settings.knowledge, exclude_classes=self.settings.exclude_classes)[0]
+
+    def object_constraints(self, answer: TaskAnswer) -> list[ObjectConstraint]:
+        """The object-state constraints of the answer's class and task function (:mod:`.constraints`)."""
+        table = self._table()
+        if table is None:
+            return []
+        from services.llm_reasoner.constraints import constraints_for  # it needs the database package
+        return constraints_for(table, answer.object_class, answer.task_function)
+
     async def object_parts(self, object_name: str) -> list[str]:
         """The part names of the object ``object_name`` names, from the knowledge table's entry and the
         library's exemplars of that class; empty when neither knows the object (the answer is then not
         checked against parts)."""
-        try:
-            from database.knowledge import load_knowledge
-        except ImportError:
+        table = self._table()
+        if table is None:
             return []
-        table, _ = load_knowledge(self.settings.knowledge, exclude_classes=self.settings.exclude_classes)
         resolved = table.resolve_object(object_name)
         if resolved is None:
             return []

@@ -6,7 +6,8 @@ else present once as planned.
     present (sequence)
       follow the hand (selector)     succeeds at once without a servo permit
         no servo permit?
-        follow (sequence)            follow hand (re-targeting until the pull) -> release -> retreat
+        follow (sequence)            follow hand (re-targeting until the pull; at most the tree's hand
+                                     and release timeouts together) -> release -> retreat
       present once (selector)        succeeds at once when the hand was followed
         hand followed?
         once (sequence)              the nodes the tree had: find hand -> plan -> present -> pull -> release -> retreat
@@ -184,7 +185,10 @@ def presentation(ctx: HandoverContext, once: list[py_trees.behaviour.Behaviour],
     hand's detection to the retreat), ``release`` makes a gripper-release node."""
     Sequence, Selector = py_trees.composites.Sequence, py_trees.composites.Selector
     follow = FollowHand("follow hand", ctx, config)
-    followed = Sequence("follow", memory=True, children=[follow, release(), RetreatToStart("retreat", ctx, follow)])
+    limit_s = ctx.config.hand_timeout_s + ctx.config.release_timeout_s  # as long as finding + waiting for the pull
+    followed = Sequence("follow", memory=True, children=[
+        py_trees.decorators.Timeout("follow hand (timeout)", follow, limit_s), release(),
+        RetreatToStart("retreat", ctx, follow)])
     return Sequence("present", memory=True, children=[
         Selector("follow the hand", memory=True, children=[
             Check("no servo permit?", ctx, lambda c: not can_follow(c)), followed]),

@@ -97,8 +97,6 @@ class TaskAnswer(WireModel):
     #: What the task needs the object's working part to do (``"strike"``, ``"pry"``, ``"pour"``),
     #: also when the object is unknown; ``None`` when the task was not understood.
     task_function: str | None = Field(default=None, max_length=64)
-    #: What the object's state must keep from lift to release (empty: nothing beyond the grasp).
-    constraints: list[ObjectConstraint] = Field(default_factory=list, max_length=8)
 
     _clean = field_validator("human_parts", "free_parts")(_clean_parts)
 
@@ -109,9 +107,12 @@ class TaskAnswer(WireModel):
 
 
 class TaskReply(TaskAnswer, Provenance):
-    """Task reasoning plus provenance."""
+    """Task reasoning plus provenance, and the object-state constraints the reasoner derives from
+    the knowledge table for the answer's object class and task function, whichever provider answered
+    (safety rules, not a model's opinion; empty when the table does not know the class)."""
 
     object_name: str
+    constraints: list[ObjectConstraint] = Field(default_factory=list, max_length=8)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from database.knowledge import PartInfo, load_knowledge
-from services.llm_reasoner.constraints import derive_constraints
+from services.llm_reasoner.constraints import constraints_for, derive_constraints
 from services.llm_reasoner.providers.offline import reason_task
 
 
@@ -21,16 +21,18 @@ from services.llm_reasoner.providers.offline import reason_task
     ("spoon", "stir the soup", []),
     ("screwdriver", "drive a screw", []),
 ])
-def test_offline_answers_carry_the_constraints(obj: str, task: str, expected: list[tuple[str, str]]) -> None:
-    answer = reason_task(load_knowledge()[0], obj, task)
-    assert [(c.kind, c.part) for c in answer.constraints] == expected
-    assert all(c.reason for c in answer.constraints)
+def test_constraints_of_the_offline_answers(obj: str, task: str, expected: list[tuple[str, str]]) -> None:
+    table = load_knowledge()[0]
+    answer = reason_task(table, obj, task)
+    constraints = constraints_for(table, answer.object_class, answer.task_function)
+    assert [(c.kind, c.part) for c in constraints] == expected
+    assert all(c.reason for c in constraints)
 
 
 def test_bounds_are_the_issue_s() -> None:
     table = load_knowledge()[0]
-    by_kind = {c.kind: c.bound_deg for o, t in (("mug", "drink"), ("knife", "cut"))
-               for c in reason_task(table, o, t).constraints}
+    by_kind = {c.kind: c.bound_deg for o, f in (("mug", "drink"), ("knife", "cut"))
+               for c in constraints_for(table, o, f)}
     assert by_kind == {"upright": 15.0, "point_away": 60.0}
 
 
@@ -43,3 +45,14 @@ def test_parts_outside_the_table() -> None:
     assert [(c.kind, c.part) for c in derive_constraints(table, kettle, "pour")] == [("upright", "belly")]
     assert derive_constraints(table, kettle, "strike") == []
     assert [(c.kind, c.part) for c in derive_constraints(table, saw, None)] == [("point_away", "teeth")]
+    assert constraints_for(table, None, "pour") == []  # an object the table does not know
+
+
+async def test_the_reasoner_service_replies_with_them(tmp_path) -> None:
+    from services.llm_reasoner.reasoner import Reasoner
+    from services.llm_reasoner.settings import ReasonerSettings
+    from shared.wire.reasoner import TaskRequest
+
+    reasoner = Reasoner.from_settings(ReasonerSettings(provider="offline", cache_dir=str(tmp_path), audit_log="off"))
+    reply = await reasoner.task(TaskRequest(object_name="mug", task_text="drink some tea"))
+    assert [(c.kind, c.part, c.bound_deg) for c in reply.constraints] == [("upright", "body", 15.0)]

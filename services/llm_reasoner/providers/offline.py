@@ -26,7 +26,6 @@ import asyncio
 from dataclasses import dataclass
 
 from database.knowledge import KnowledgeTable, PartInfo, Resolved, TaskReading, jaccard, load_knowledge
-from services.llm_reasoner.constraints import derive_constraints
 from services.llm_reasoner.localisation import region_features, segment_regions
 from services.llm_reasoner.providers import Deadline, ProviderResult, register_provider
 from services.llm_reasoner.settings import ReasonerSettings
@@ -177,8 +176,7 @@ def reason_task(table: KnowledgeTable, object_name: str, task_text: str) -> Task
                           rationale=f"No use of a {obj.key} is known and {_needs(table, reading)}.")
     return TaskAnswer(object_class=obj.key, how_task_is_done=use.how, human_parts=use.human,
                       free_parts=use.free, rationale=use.rationale, confidence=round(use.confidence, 3),
-                      task_function=reading.function,
-                      constraints=derive_constraints(table, table.objects[obj.key].parts, reading.function))
+                      task_function=reading.function)
 
 
 # --------------------------------------------------------------------------------------------------
