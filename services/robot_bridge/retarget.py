@@ -4,7 +4,8 @@ Every ``period_s`` (10 Hz by default) :meth:`Retargeter.step` takes the hand (:m
 arm's state and decides:
 
 1. the presentation pose for the hand now (:func:`presentation_pose`): the person's part (the
-   human area) at the palm, turned to face it (the smallest turn of the current orientation; only
+   human area) at the palm, turned to face it (the smallest turn of the planned handover
+   orientation; only
    about the vertical when the object must stay upright); before the hand is first seen, the
    planned handover pose ``default_goal`` (so the arm turns to the person meanwhile);
 2. it must lie in the planner's permitted workspace (:class:`shared.wire.bridge.ServoPermit`) and
@@ -171,6 +172,9 @@ class Retargeter:
         self.default_goal = None if default_goal is None else np.asarray(default_goal, dtype=np.float64)
         self.held, self.constraints, self.permit, self.config, self.limits = held, constraints, permit, config, limits
         self.q_home = np.asarray(q_home, dtype=np.float64)
+        #: The orientation presentations turn from (the planned handover pose, else where it began), so
+        #: a goal depends on the hand only, not on where the arm is on its way (no drift in roll).
+        self._T_ref = panda_tcp_pose(self.q_home) if self.default_goal is None else self.default_goal
         self._start_s = start_s
         self._last_step_s = -np.inf
         self._goal: np.ndarray | None = None  # the presentation pose last aimed at
@@ -214,16 +218,16 @@ class Retargeter:
         if cfg.one_shot:
             if self._fixed is None:
                 assert hand is not None
-                self._fixed = presentation_pose(T_now, self.held, hand.position_world, hand.palm_normal,
+                self._fixed = presentation_pose(self._T_ref, self.held, hand.position_world, hand.palm_normal,
                                                 self.constraints, cfg.standoff_m)
             goal, person = self._fixed, None if hand is None else hand.position_world
         else:
             assert hand is not None
-            goal = presentation_pose(T_now, self.held, hand.position_world, hand.palm_normal, self.constraints,
+            goal = presentation_pose(self._T_ref, self.held, hand.position_world, hand.palm_normal, self.constraints,
                                      cfg.standoff_m)
             person = hand.position_world
             if hand.palm_normal is not None:  # facing the palm level is the fallback of facing it exactly
-                level = presentation_pose(T_now, self.held, hand.position_world, None, self.constraints,
+                level = presentation_pose(self._T_ref, self.held, hand.position_world, None, self.constraints,
                                           cfg.standoff_m)
                 return self._aim(q, qd, qdd, T_now, goal, person, "following the hand", (level,))
         return self._aim(q, qd, qdd, T_now, goal, person, "following the hand")
