@@ -67,6 +67,8 @@ HAND_CENTRE = np.array([0.62, 0.0, 0.40])
 #: Tick of the simulated bridge (its tree ticks at 50 Hz), s.
 TICK_S = 0.02
 AT_HAND_M = 0.03
+#: A hand still moving this long after the one-shot presentation looked at it, s.
+MOVING_AFTER_LOOK_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,9 @@ class Episode:
 
     method: str
     case: str
+    reach_index: int = 0
+    #: When the hand was first looked at (one-shot: once the turn was over), s.
+    first_look_s: float = float("nan")
     released: bool = False
     release_s: float = float("nan")
     distance_at_release_m: float = float("nan")
@@ -155,7 +160,7 @@ def _lift_q(case: Case) -> np.ndarray:
 
 def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noise_seed: int, signer: Signer,
                 verifier: Verifier, *, pull_after_s: float = 0.3, reach_m: float = 0.35,
-                max_s: float = 12.0) -> Episode:
+                max_s: float = 12.0, reach_index: int = 0) -> Episode:
     """One simulated presentation (see the module docstring)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
@@ -179,7 +184,7 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
                             default_goal=T_default)
     tracker = HandTracker()
     rng = np.random.default_rng(noise_seed)
-    out = Episode(method, case.name, hand_stop_s=reach_delay_s + reach.end_s)
+    out = Episode(method, case.name, reach_index, hand_stop_s=reach_delay_s + reach.end_s)
     p_grip, _ = presented_point_grip(case.held)
     still_since: float | None = None
     commander = f"bench:{plan_id}"
@@ -198,6 +203,8 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
             out.distance_at_release_m = float(np.linalg.norm(presented[:3] - hand_true))
             break
         looking = t >= reach_delay_s and (not one_shot or (retargeter.steps > 0 and not moving and k > 1))
+        if looking and not np.isfinite(out.first_look_s):
+            out.first_look_s = t
         if looking:  # today's presentation takes the hand's position only
             tracker.observe(reach.observe(t - reach_delay_s, rng), None if one_shot else reach.palm_normal(), t)
         if not retargeter.due(t):
@@ -326,8 +333,12 @@ def bench_handover(n_reaches: int = 50, seed: int = 0) -> dict[str, Any]:
         delay = float(rng.uniform(0.0, 0.6))
         noise_seed = int(rng.integers(2**31))
         for method in (METHODS if i % 2 == 0 else METHODS[::-1]):
-            episodes.append(run_episode(case, reach, delay, method, noise_seed, signer, verifier))
+            episodes.append(run_episode(case, reach, delay, method, noise_seed, signer, verifier, reach_index=i))
     report = summarise(episodes)
+    # the reaches where today's presentation looked at a hand still moving (the case it cannot follow)
+    moving = {e.reach_index for e in episodes
+              if e.method == "one_shot" and e.first_look_s < e.hand_stop_s - MOVING_AFTER_LOOK_S}
+    subset = summarise([e for e in episodes if e.reach_index in moving])
     r, o = report.get("retarget"), report.get("one_shot")
     targets = None
     if r and o:
@@ -340,6 +351,9 @@ def bench_handover(n_reaches: int = 50, seed: int = 0) -> dict[str, Any]:
                                            or r["knife_min_blade_angle_to_person_deg"] >= 60.0),
         }
     return {"reaches": n_reaches, "seed": seed, "methods": report, "targets": targets,
+            "hand_moving_when_one_shot_looked": {
+                "reaches": len(moving), "distance_at_release_cm": {
+                    m: subset[m]["distance_at_release_cm"] for m in subset}},
             "cases": [{"object": c.name, "task": c.task,
                        "constraints": [{"kind": k.kind, "part": k.part, "bound_deg": k.bound_deg}
                                        for k in c.constraints]} for c in cases],
@@ -353,16 +367,19 @@ def cmd_bench_handover(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    print(f"{report['reaches']} simulated reaches (seed {report['seed']}), both methods on each, alternating; "
-          f"{report['wall_s']} s; load average {report['load_average']['before']} -> "
+    print(f"{report['reaches']} simulated reaches (seed {report['seed']}), every method on each, alternating "
+          f"which goes first; {report['wall_s']} s; load average {report['load_average']['before']} -> "
           f"{report['load_average']['after']}")
-    print(f"{'method':<10} {'release cm p50/p95':>19} {'at hand s p50/p95 (never)':>26} {'mug tilt':>9} "
+    print(f"{'method':<22} {'release cm p50/p95':>19} {'at hand s p50/p95 (never)':>26} {'mug tilt':>9} "
           f"{'blade':>7} {'segments':>9} {'refused':>8} {'violations':>11}")
     for method, m in report["methods"].items():
         d, h = m["distance_at_release_cm"], m["hand_stop_to_at_hand_s"]
-        print(f"{method:<10} {d['median']!s:>9}/{d['p95']!s:<9} {h['median']!s:>11}/{h['p95']!s:<6} "
+        print(f"{method:<22} {d['median']!s:>9}/{d['p95']!s:<9} {h['median']!s:>11}/{h['p95']!s:<6} "
               f"({h['never_within_3cm']}) {m['mug_max_tilt_deg']!s:>9} {m['knife_min_blade_angle_to_person_deg']!s:>7} "
               f"{m['segments']:>9} {m['gate_refusals']:>8} {m['segments_with_limit_violation']:>11}")
+    sub = report["hand_moving_when_one_shot_looked"]
+    print(f"{sub['reaches']} reaches where the hand still moved when the one-shot looked, release cm p50/p95: "
+          + ", ".join(f"{m} {d['median']}/{d['p95']}" for m, d in sub["distance_at_release_cm"].items()))
     if report["targets"]:
         print("targets: " + ", ".join(f"{k} {'met' if v else 'NOT met'}" for k, v in report["targets"].items()))
     return 0
