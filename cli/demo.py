@@ -40,7 +40,7 @@ def ground_truth_check(scene, result, object_name: str, human_part: str) -> tupl
     pix = np.asarray(seg.pixel_index)
     inst = scene.instance_ids.reshape(-1)[pix]
     part = scene.part_ids.reshape(-1)[pix]
-    from services.grasp_planner.gripper import FRANKA_HAND
+    from shared.robot import FRANKA_HAND
 
     inside = FRANKA_HAND.closing_region(seg.points_world, result.T_world_grasp, float(result.grasp.width_m[0]))
     on_object = inside & (inst == index + 1)

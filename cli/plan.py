@@ -136,7 +136,7 @@ def gripper_lines(T: np.ndarray, width_m: float) -> list[np.ndarray]:
 
     Convention: origin at the TCP between the finger pads, y closing, z approach.
     """
-    from services.grasp_planner.gripper import FRANKA_HAND as hand
+    from shared.robot import FRANKA_HAND as hand
 
     h, tip, base = width_m / 2, hand.tip_z_m, hand.finger_base_z_m
     local = [np.array([[0, -h, tip], [0, -h, base], [0, h, base], [0, h, tip]]),  # fingers + palm bar

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from shared.geometry import BASE_FRAME
+from shared.robot import FRANKA_HAND
 
 APP_ID = "aft-handover"
 
@@ -117,8 +118,8 @@ def log_trajectory(rec: Any, reply: Any, tcp_poses: np.ndarray | None = None) ->
         for j, name in enumerate(traj.joint_names):
             rec.log(f"trajectory/q/{name}", rr.Scalars(float(q[k, j])))
         if tcp_poses is not None:
-            rec.log("world/trajectory/gripper", rr.LineStrips3D(gripper_lines(tcp_poses[k], 0.08),
-                                                                colors=[90, 90, 255], radii=0.0015))
+            lines = gripper_lines(tcp_poses[k], FRANKA_HAND.max_width_m)
+            rec.log("world/trajectory/gripper", rr.LineStrips3D(lines, colors=[90, 90, 255], radii=0.0015))
     for label, t_w in zip(reply.waypoint_labels, np.asarray(reply.waypoint_t_s), strict=True):
         rec.set_time("trajectory", duration=float(t_w))
         rec.log("trajectory/waypoint", rr.TextLog(label))

@@ -15,13 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.geometry import TOOL_FRAME
+from shared.robot import PANDA_FINGER_JOINT_NAMES, PANDA_JOINT_NAMES, PANDA_READY_Q
+
 log = logging.getLogger(__name__)
 
-TOOL_FRAME = "panda_hand_tcp"
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
-#: A comfortable configuration (the Panda's "ready" pose), rad.
-Q_READY = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
 #: Joint acceleration limits, rad/s^2 (Franka datasheet; the URDF carries none).
 ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 _URDF_IN_SHARE = Path("example-robot-data/robots/panda_description/urdf/panda.urdf")
@@ -58,12 +56,12 @@ class PandaKinematics:
 
         self._pin = pin
         full = pin.buildModelFromUrdf(str(urdf or panda_urdf_path()))
-        lock = [full.getJointId(name) for name in FINGER_JOINTS]
+        lock = [full.getJointId(name) for name in PANDA_FINGER_JOINT_NAMES]
         self.model = pin.buildReducedModel(full, lock, pin.neutral(full))
         self.data = self.model.createData()
         self.frame_id = self.model.getFrameId(TOOL_FRAME)
         self.joint_names = [self.model.names[i] for i in range(1, self.model.njoints)]
-        if tuple(self.joint_names) != ARM_JOINTS:
+        if tuple(self.joint_names) != PANDA_JOINT_NAMES:
             raise RuntimeError(f"unexpected Panda joints {self.joint_names}")
         self.lower = np.array(self.model.lowerPositionLimit, dtype=float)
         self.upper = np.array(self.model.upperPositionLimit, dtype=float)
@@ -105,15 +103,15 @@ class PandaKinematics:
            damping: float = 1e-2, seed: int = 0) -> IkResult:
         """Tool-frame pose (4, 4) -> joint configuration within limits.
 
-        Tries ``q_seed`` (default :data:`Q_READY`), then :data:`Q_READY`, then random
+        Tries ``q_seed`` (default :data:`shared.robot.PANDA_READY_Q`), then the ready pose, then random
         configurations (``restarts`` in all, reproducible by ``seed``); returns the first success
         or the best failure.
         """
         pin = self._pin
         target = pin.SE3(np.asarray(T_target, dtype=float))
-        seeds = [Q_READY if q_seed is None else np.asarray(q_seed, dtype=float)]
+        seeds = [PANDA_READY_Q if q_seed is None else np.asarray(q_seed, dtype=float)]
         if q_seed is not None:
-            seeds.append(Q_READY)
+            seeds.append(PANDA_READY_Q)
         rng = np.random.default_rng(seed)
         while len(seeds) < 1 + restarts:
             seeds.append(rng.uniform(self.lower, self.upper))

@@ -22,7 +22,7 @@ import numpy as np
 from services.grasp_planner.antipodal import ObservedScene, SamplerConfig, sample_grasps
 from services.grasp_planner.checks import PlannerInputError, check_cloud, check_direction, check_pose
 from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
-from services.grasp_planner.kinematics import Q_READY, PandaKinematics, panda
+from services.grasp_planner.kinematics import PandaKinematics, panda
 from services.grasp_planner.scorers import GraspScorer
 from services.grasp_planner.selection import (
     DEFAULT_WEIGHTS,
@@ -36,6 +36,7 @@ from services.grasp_planner.selection import (
     rank,
     select_distinct,
 )
+from shared.robot import PANDA_READY_Q, PREGRASP_OFFSET_M, offset_along_approach
 from shared.wire.planner import PlannerErrorCode
 
 
@@ -66,17 +67,10 @@ class GraspPlan:
         return len(self.width_m) > 0 and int(self.human_overlap[0]) == 0
 
 
-def pregrasp_pose(T_world_grasp: np.ndarray, offset_m: float) -> np.ndarray:
-    """The pose ``offset_m`` back along the approach axis (-z)."""
-    out = np.array(T_world_grasp, dtype=float, copy=True)
-    out[..., :3, 3] -= offset_m * out[..., :3, 2]
-    return out
-
-
 def reach_grasp(kin: PandaKinematics, T_world_grasp: np.ndarray, offset_m: float,
                 q_seed: np.ndarray | None = None, restarts: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
     """(q_pregrasp, q_grasp) when both are reachable within the joint limits, else ``None``."""
-    pre = kin.ik(pregrasp_pose(T_world_grasp, offset_m), q_seed, restarts=restarts)
+    pre = kin.ik(offset_along_approach(T_world_grasp, offset_m), q_seed, restarts=restarts)
     if not pre.success:
         return None
     grasp = kin.ik(T_world_grasp, pre.q, restarts=restarts)
@@ -90,7 +84,7 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
                 table: tuple[np.ndarray, float] | None = None,
                 scene_points: np.ndarray | None = None, platform: Literal["fixed", "legged"] = "fixed",
                 T_world_ee: np.ndarray | None = None, weights: Weights = DEFAULT_WEIGHTS, max_candidates: int = 2000,
-                top_k: int = 10, seed: int = 0, pregrasp_offset_m: float = 0.10, max_ik_checks: int = 60,
+                top_k: int = 10, seed: int = 0, pregrasp_offset_m: float = PREGRASP_OFFSET_M, max_ik_checks: int = 60,
                 hand: ParallelJawHand = FRANKA_HAND, config: SamplerConfig | None = None,
                 kin: PandaKinematics | None = None) -> GraspPlan:
     """Rank grasps on the object cloud ``points`` (N, 3) world with ``normals`` (N, 3) toward the camera,
@@ -137,7 +131,7 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
 
         def reachable(i: int) -> bool:
             for pose in (T[i], flip_about_approach(T[i])):
-                found = reach_grasp(kin, pose, pregrasp_offset_m, Q_READY)
+                found = reach_grasp(kin, pose, pregrasp_offset_m, PANDA_READY_Q)
                 if found is not None:
                     T[i] = pose
                     reached[i] = found

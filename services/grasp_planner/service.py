@@ -22,12 +22,13 @@ from services.grasp_planner.handover import (
     human_area_centre,
     legged_target,
 )
-from services.grasp_planner.kinematics import ARM_JOINTS, panda
+from services.grasp_planner.kinematics import panda
 from services.grasp_planner.planning import GraspPlan, plan_grasps
 from services.grasp_planner.scorers import GraspScorer, ScorerUnavailable, available_scorers, make_scorer
 from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext, ServiceError
+from shared.robot import PANDA_JOINT_NAMES, PREGRASP_OFFSET_M
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer
@@ -53,7 +54,7 @@ class GraspPlannerSettings(EnvSettings):
 
     ENV_PREFIX = "AFT_GRASP_"
     scorer: str = "analytic"
-    pregrasp_offset_m: float = Field(default=0.10, gt=0.0, le=0.3)
+    pregrasp_offset_m: float = Field(default=PREGRASP_OFFSET_M, gt=0.0, le=0.3)
     max_ik_checks: int = Field(default=60, ge=1, le=1000)
     handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION.tolist(),
                                            min_length=3, max_length=3)
@@ -172,8 +173,8 @@ class GraspPlannerService(Service):
     async def plan_trajectory(self, request: PlanTrajectoryRequest, ctx: RequestContext) -> PlanTrajectoryReply:
         t0 = time.perf_counter()
         plan = await self._run(_trajectory, request)
-        trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(ARM_JOINTS), t_s=plan.t_s, q=plan.q,
-                                     qd=plan.qd, qdd=plan.qdd,
+        trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(PANDA_JOINT_NAMES), t_s=plan.t_s,
+                                     q=plan.q, qd=plan.qd, qdd=plan.qdd,
                                      valid_until_ns=time.time_ns() + int(request.valid_for_s * 1e9),
                                      gripper_width_m=request.gripper_width_m, label=request.label)
         if self.signer is not None:  # signed as the answer to this request: the bridge runs it only on its plans

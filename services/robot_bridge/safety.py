@@ -11,9 +11,10 @@ differences a 1 kHz controller sees, from the state the arm is in before the sta
 end, against :data:`PANDA_LIMITS`; and it refuses samples whose ``qd``/``qdd`` disagree with the
 finite differences of ``q`` (a driver that interpolates with them would follow another path).
 
-The gate keeps its own copy of the robot's limits on purpose: the planner times its trajectories
-with the limits of its kinematic model (the URDF via pinocchio), and a check that read the same
-numbers from the same place would share its mistakes.
+The gate keeps its own copy of the robot's limits on purpose, an independent check: the planner
+times its trajectories with the limits of its kinematic model (the URDF via pinocchio), and a check
+that read the same numbers from the same place would share its mistakes. So :data:`PANDA_LIMITS`
+stays here, not in the kernel's robot model (:mod:`shared.robot`), which gives only the joint names.
 
 Pure functions over numpy; no kinematics library (the bridge must stay light). Every check returns a
 :class:`Verdict` with a code a caller can report instead of raising.
@@ -29,13 +30,12 @@ import numpy as np
 
 from services.robot_bridge.interpolation import Interpolation, cubic_hermite
 from shared.messages import WireModel
+from shared.robot import PANDA_JOINT_NAMES
 from shared.signing import SignatureCode, SignatureError, Verifier
 from shared.wire.common import JointTrajectory
 
 #: The planner, the only service that may command motion.
 MOTION_SOURCE_SERVICE = "grasp-planner"
-
-PANDA_JOINT_NAMES: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 
 
 @dataclass(frozen=True)

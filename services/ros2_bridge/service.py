@@ -35,6 +35,7 @@ from shared.channels import stream
 from shared.geometry import BASE_FRAME, matrix_from_pose
 from shared.pipeline import Pipeline, PipelineError
 from shared.preview import plan_preview
+from shared.robot import PANDA_JOINT_NAMES
 from shared.rosbag_input import DEPTH_TOPIC, INFO_TOPIC, RGB_TOPIC
 from shared.service import Service
 from shared.settings import EnvSettings
@@ -43,7 +44,6 @@ from shared.wire.common import Frame
 log = logging.getLogger(__name__)
 
 IMAGE, CAMERA_INFO, STRING = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "std_msgs/msg/String"
-PANDA_JOINTS = tuple(f"panda_joint{k}" for k in range(1, 8))
 #: What a request may carry (characters of the JSON string); requests wait their turn, this many at most.
 MAX_REQUEST_CHARS = 4096
 MAX_WAITING_REQUESTS = 4
@@ -173,8 +173,8 @@ class Ros2BridgeService(Service):
 
     def _on_joints(self, state: Any) -> None:
         index = {name: k for k, name in enumerate(state.name)}
-        if all(j in index for j in PANDA_JOINTS) and len(state.position) == len(state.name):
-            self.q_now = np.array([state.position[index[j]] for j in PANDA_JOINTS], dtype=np.float64)
+        if all(j in index for j in PANDA_JOINT_NAMES) and len(state.position) == len(state.name):
+            self.q_now = np.array([state.position[index[j]] for j in PANDA_JOINT_NAMES], dtype=np.float64)
 
     # ---- requests -----------------------------------------------------------------------------------
 

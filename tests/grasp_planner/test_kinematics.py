@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.grasp_planner.kinematics import ARM_JOINTS, Q_READY, panda_urdf_path
-from services.grasp_planner.planning import plan_grasps, pregrasp_pose, reach_grasp
+from services.grasp_planner.kinematics import panda_urdf_path
+from services.grasp_planner.planning import plan_grasps, reach_grasp
 from services.grasp_planner.synthetic import box_cloud
+from shared.robot import PANDA_JOINT_NAMES, PANDA_READY_Q, offset_along_approach
 from tests.grasp_planner.conftest import TABLE
 
 
 def test_model_is_the_seven_joint_arm_with_the_tcp(kin):
     assert panda_urdf_path().name == "panda.urdf"
-    assert kin.joint_names == list(ARM_JOINTS) and kin.model.nq == 7
-    T = kin.fk(Q_READY)
+    assert kin.joint_names == list(PANDA_JOINT_NAMES) and kin.model.nq == 7
+    T = kin.fk(PANDA_READY_Q)
     # ready pose: flange 0.107 below link 7 and TCP 0.1034 further, pointing down
     assert np.allclose(T[:3, 3], [0.3069, 0.0, 0.4866], atol=1e-3)
     assert np.allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-5)
@@ -23,7 +24,7 @@ def test_model_is_the_seven_joint_arm_with_the_tcp(kin):
 def test_ik_reaches_sampled_reachable_poses(kin):
     rng = np.random.default_rng(7)
     for _ in range(20):
-        q_true = np.clip(Q_READY + rng.uniform(-0.6, 0.6, 7), kin.lower, kin.upper)
+        q_true = np.clip(PANDA_READY_Q + rng.uniform(-0.6, 0.6, 7), kin.lower, kin.upper)
         target = kin.fk(q_true)
         res = kin.ik(target)
         assert res.success
@@ -43,7 +44,7 @@ def test_ik_reports_unreachable_poses(kin):
     grasp[:3, :3] = np.diag([1.0, -1.0, -1.0])
     grasp[:3, 3] = [0.5, 0.0, 0.05]
     q_pre, q_grasp = reach_grasp(kin, grasp, 0.10)
-    assert np.allclose(kin.fk(q_pre)[:3, 3], pregrasp_pose(grasp, 0.10)[:3, 3], atol=1e-3)
+    assert np.allclose(kin.fk(q_pre)[:3, 3], offset_along_approach(grasp, 0.10)[:3, 3], atol=1e-3)
     assert np.allclose(kin.fk(q_pre)[:3, 3], [0.5, 0.0, 0.15], atol=1e-3)
     assert np.allclose(kin.fk(q_grasp)[:3, 3], grasp[:3, 3], atol=1e-3)
 

@@ -7,12 +7,12 @@ import asyncio
 import numpy as np
 import pytest
 
-from services.grasp_planner.kinematics import Q_READY
 from services.grasp_planner.service import GraspPlannerService, GraspPlannerSettings
 from services.grasp_planner.synthetic import box_cloud
 from shared.bus import Bus, RemoteError
 from shared.channels import rpc
 from shared.messages import encode
+from shared.robot import PANDA_READY_Q
 from shared.wire.planner import (
     PlanGraspRequest,
     PlanHandoverRequest,
@@ -68,7 +68,7 @@ async def test_grasp_handover_trajectory_over_the_router(router_endpoint):
                      Waypoint(label="lift", T_world_grasp=lift),
                      Waypoint(label="handover", q=handover.q_handover)]
         reply = await bus.call(PLAN_TRAJECTORY, PlanTrajectoryRequest(
-            q_start=Q_READY, waypoints=waypoints, gripper_width_m=float(grasp.width_m[0]), label="handover"),
+            q_start=PANDA_READY_Q, waypoints=waypoints, gripper_width_m=float(grasp.width_m[0]), label="handover"),
             timeout_s=10.0)
         traj = reply.trajectory
         assert traj.joint_names[0] == "panda_joint1" and traj.q.shape[1] == 7
@@ -89,7 +89,8 @@ async def test_grasp_handover_trajectory_over_the_router(router_endpoint):
             T_world_grasp=unnormalised, object_points=request.points,
             human_area=request.human_area)) == PlannerErrorCode.INVALID_POSE
         assert await remote_code(bus, PLAN_TRAJECTORY, PlanTrajectoryRequest(
-            q_start=Q_READY, waypoints=waypoints[:1], gripper_width_m=0.12)) == PlannerErrorCode.WIDTH_OUT_OF_RANGE
+            q_start=PANDA_READY_Q, waypoints=waypoints[:1],
+            gripper_width_m=0.12)) == PlannerErrorCode.WIDTH_OUT_OF_RANGE
         # NaN never reaches the handler: the bus refuses it at the wire
         nan_points = request.points.copy()
         nan_points[0, 0] = np.nan
@@ -104,9 +105,9 @@ async def test_service_runs_as_its_own_process(router_endpoint):
     try:
         async with await Bus.open(client_settings(router_endpoint), "test") as bus:
             await wait_healthy(bus, "grasp-planner", timeout_s=30.0)
-            goal = Q_READY + 0.2
+            goal = PANDA_READY_Q + 0.2
             reply = await bus.call(PLAN_TRAJECTORY, PlanTrajectoryRequest(
-                q_start=Q_READY, waypoints=[Waypoint(label="home", q=goal)]), timeout_s=10.0)
+                q_start=PANDA_READY_Q, waypoints=[Waypoint(label="home", q=goal)]), timeout_s=10.0)
             assert np.allclose(reply.trajectory.q[-1], goal, atol=1e-6)
     finally:
         assert stop_process(proc) == 0

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q, panda_tcp_pose
-from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS
+from services.robot_bridge.drivers.sim import panda_tcp_pose
+from services.robot_bridge.safety import PANDA_LIMITS
 from services.robot_bridge.tree import PlanFailed
+from shared.robot import PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.signing import Signer, Verifier, write_keypair
 from shared.wire.bridge import HandoverMotion, HandoverPlan, MotionHeartbeat, PlannedMotion, PlanRequest
 from shared.wire.common import JointTrajectory

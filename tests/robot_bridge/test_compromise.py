@@ -7,8 +7,8 @@ import asyncio
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.tree import NOT_TASK_COMPLIANT, HandoverRun
+from shared.robot import PANDA_READY_Q
 from tests.robot_bridge.conftest import Bench
 from tests.robot_bridge.scripted import ScriptedPlanSource
 

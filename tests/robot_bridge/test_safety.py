@@ -8,10 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.safety import (
     LIMIT_CODES,
-    PANDA_JOINT_NAMES,
     PANDA_LIMITS,
     GateCode,
     GateConfig,
@@ -19,6 +17,7 @@ from services.robot_bridge.safety import (
     check_consistency,
     check_trajectory,
 )
+from shared.robot import PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import MotionHeartbeat
 from shared.wire.common import JointTrajectory

@@ -7,14 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.robot_bridge.drivers.sim import (
-    PANDA_READY_Q,
-    SceneCamera,
-    SimArm,
-    SimGripper,
-    panda_tcp_pose,
-)
+from services.robot_bridge.drivers.sim import SceneCamera, SimArm, SimGripper, panda_tcp_pose
 from services.robot_bridge.interpolation import cubic_hermite
+from shared.robot import PANDA_READY_Q
 from shared.scene import SceneError
 from tests.robot_bridge.scripted import Q_PERSON, min_jerk
 

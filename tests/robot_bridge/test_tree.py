@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.tree import HandoverRun
+from shared.robot import PANDA_READY_Q
 from shared.signing import Signer
 from tests.robot_bridge.conftest import FAST_TREE, Bench
 from tests.robot_bridge.scripted import Q_PERSON, ScriptedPlanSource

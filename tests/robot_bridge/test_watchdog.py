@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.motion import MotionConfig
 from services.robot_bridge.watchdog import ServiceWatch, Watchdog
+from shared.robot import PANDA_READY_Q
 from tests.robot_bridge.scripted import PLANNER_KEY, PLANNER_SOURCE, Q_PERSON, min_jerk
 
 

@@ -18,12 +18,9 @@ import numpy as np
 
 from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
 from services.robot_bridge.interpolation import cubic_hermite
-from services.robot_bridge.safety import PANDA_JOINT_NAMES
+from shared.robot import FRANKA_HAND, PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
-
-#: Franka's "ready" configuration, rad.
-PANDA_READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 #: Panda modified-DH parameters (Craig): a, d, alpha per joint (Franka's published kinematics).
 _PANDA_DH = np.array([
@@ -31,7 +28,6 @@ _PANDA_DH = np.array([
     [-0.0825, 0.384, -np.pi / 2], [0.0, 0.0, np.pi / 2], [0.088, 0.0, np.pi / 2],
 ])
 _FLANGE_D_M = 0.107
-_TCP_OFFSET_M = 0.1034
 
 
 def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
@@ -45,7 +41,7 @@ def panda_tcp_pose(q: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     for (a, d, alpha), theta in zip(_PANDA_DH, q, strict=True):
         T = T @ _mdh(a, d, alpha, theta)
-    T = T @ _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, _TCP_OFFSET_M, 0.0, -np.pi / 4)
+    T = T @ _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, FRANKA_HAND.tcp_from_flange_m, 0.0, -np.pi / 4)
     return T
 
 
@@ -134,7 +130,7 @@ class SimGripper:
     """A parallel gripper moving at ``speed_m_s``; a grasp holds the object unless scripted to miss
     (the first ``miss_grasps`` grasps close on nothing)."""
 
-    def __init__(self, max_width_m: float = 0.08, speed_m_s: float = 0.1, miss_grasps: int = 0,
+    def __init__(self, max_width_m: float = FRANKA_HAND.max_width_m, speed_m_s: float = 0.1, miss_grasps: int = 0,
                  clock: Clock = time.monotonic) -> None:
         self.max_width_m = max_width_m
         self._speed = speed_m_s
