@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.pipeline import LIFT_M, Pipeline, PipelineError, PlanResult
+from shared.pipeline import Pipeline, PipelineError, PlanResult
+from shared.robot import lift_pose
 from shared.wire.planner import PlanTrajectoryReply, Waypoint
 
 
@@ -13,10 +14,8 @@ def plan_waypoints(result: PlanResult, with_pregrasp: bool) -> list[Waypoint]:
     """Grasp and lift along straight lines, then the handover pose in joint space; the planner's
     pre-grasp configuration first when ``with_pregrasp``."""
     T_grasp = result.T_world_grasp
-    T_lift = T_grasp.copy()
-    T_lift[2, 3] += LIFT_M
     waypoints = [Waypoint(label="grasp", T_world_grasp=T_grasp, linear=True),
-                 Waypoint(label="lift", T_world_grasp=T_lift, linear=True),
+                 Waypoint(label="lift", T_world_grasp=lift_pose(T_grasp), linear=True),
                  Waypoint(label="handover", T_world_grasp=np.asarray(result.handover.T_world_grasp_at_handover),
                           linear=False)]
     if with_pregrasp and result.grasp.q_pregrasp is not None:

@@ -60,7 +60,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     ENV_PREFIX = "AFT_BRIDGE_"
 
     driver: str = "sim"
-    plan_source: str = "shared.pipeline:PipelinePlanSource"
+    plan_source: str = "services.robot_bridge.plan_source:PipelinePlanSource"
     #: Offboard services whose departure stops motion.
     watch_services: list[str] = ["perception", "llm-reasoner", "transfer", "grasp-planner"]
     command_timeout_s: float = 0.5

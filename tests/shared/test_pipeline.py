@@ -54,21 +54,6 @@ def test_pipeline_refuses_an_unknown_area_source():
         Pipeline(None, area_source="regions")  # type: ignore[arg-type]
 
 
-def test_retreat_poses_back_off_then_toward_the_base_then_up():
-    from shared.pipeline import RETREAT_BACK_M, retreat_poses
-
-    T = np.eye(4)
-    T[:3, :3] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]  # approach (z) along world +x
-    T[:3, 3] = [0.6, 0.0, 0.4]
-    poses = retreat_poses(T)
-    moves = [p[:3, 3] - T[:3, 3] for p in poses]
-    np.testing.assert_allclose(moves[0], [-RETREAT_BACK_M, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(moves[1], [-RETREAT_BACK_M / 2, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(moves[2], [-RETREAT_BACK_M, 0.0, 0.0], atol=1e-12)  # toward the origin, level
-    np.testing.assert_allclose(moves[3], [0.0, 0.0, RETREAT_BACK_M], atol=1e-12)
-    assert all(np.array_equal(p[:3, :3], T[:3, :3]) for p in poses)
-
-
 def test_the_transfer_is_told_the_tables_normal_when_perception_fitted_one():
     segment = _Segment()
     assert table_normal(segment) is None  # type: ignore[arg-type]
