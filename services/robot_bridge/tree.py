@@ -31,6 +31,7 @@ import logging
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
+from enum import Enum, auto
 from typing import Any, Protocol
 
 import numpy as np
@@ -311,6 +312,15 @@ class MoveGripper(Step):
         return Status.SUCCESS
 
 
+class ExecuteMode(Enum):
+    """Where an :class:`Execute` node stands: its trajectory running, paused until the offboard
+    services are back, or the rest of it being planned."""
+
+    MOVING = auto()
+    PAUSED = auto()
+    RESUMING = auto()
+
+
 class Execute(Step):
     """Execute one trajectory through the motion controller.
 
@@ -327,7 +337,7 @@ class Execute(Step):
         super().__init__(name, ctx)
         self.select = select
         self._goal: JointTrajectory | None = None
-        self._mode = "moving"
+        self._mode = ExecuteMode.MOVING
         self._failure = ""
         self._resumes = 0
         self._paused_at = 0.0
@@ -341,7 +351,7 @@ class Execute(Step):
     def _start(self, traj: JointTrajectory, key: str, source: str) -> None:
         verdict = self.ctx.motion.submit(traj, key=key, source=source, commander=self.ctx.commander)
         if verdict.ok:
-            self._mode = "moving"
+            self._mode = ExecuteMode.MOVING
         elif verdict.code in self.RESUMABLE:
             self._pause(f"refused, {verdict.code}: {verdict.reason}")
         else:
@@ -351,13 +361,13 @@ class Execute(Step):
         if self._resumes >= self.ctx.config.resume_attempts:
             self._failure = f"{why} ({self._resumes} resumes spent)"
             return
-        self._mode, self._paused_at = "paused", time.monotonic()
+        self._mode, self._paused_at = ExecuteMode.PAUSED, time.monotonic()
         self.feedback_message = f"paused: {why}"
         self.ctx.events.emit("motion", why, node=self.name, status="paused")
 
     def update(self) -> Status:
         ctx = self.ctx
-        if self._mode == "moving" and not self._failure:
+        if self._mode is ExecuteMode.MOVING and not self._failure:
             ctx.motion.feed(ctx.commander)
             state = ctx.motion.supervise_once()
             if state.motion == "moving":
@@ -365,21 +375,21 @@ class Execute(Step):
             if state.motion == "finished":
                 return Status.SUCCESS
             self._pause(f"stopped: {state.stop_reason or state.motion}")
-        elif self._mode == "paused":
+        elif self._mode is ExecuteMode.PAUSED:
             if ctx.motion.watch.gone:
                 if time.monotonic() - self._paused_at > ctx.config.outage_timeout_s:
                     self._failure = f"offboard services still gone: {', '.join(ctx.motion.watch.gone)}"
             else:
                 assert self._goal is not None
                 self._resumes += 1
-                self._mode = "resuming"
+                self._mode = ExecuteMode.RESUMING
                 self._task = asyncio.get_running_loop().create_task(asyncio.wait_for(
                     ctx.source.plan_motion(ctx.drivers.arm.state().q, self._goal.q[-1], self._goal.label),
                     ctx.config.plan_timeout_s))
                 self.feedback_message = f"resuming ({self._resumes})"
                 ctx.events.emit("motion", f"planning the rest of {self._goal.label or self.name}", node=self.name,
                                 status="resuming")
-        elif self._mode == "resuming":
+        elif self._mode is ExecuteMode.RESUMING:
             assert self._task is not None
             if self._task.done():
                 exc = self._task.exception()
@@ -395,7 +405,7 @@ class Execute(Step):
             return
         if self._task is not None and not self._task.done():
             self._task.cancel()
-        if self._mode == "moving":
+        if self._mode is ExecuteMode.MOVING:
             self.ctx.motion.stop(f"{self.name} interrupted")
 
 
