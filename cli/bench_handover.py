@@ -43,7 +43,7 @@ from database.knowledge import load_knowledge
 from services.llm_reasoner.constraints import constraints_for
 from services.llm_reasoner.providers.offline import reason_task
 from services.robot_bridge.drivers.person import Reach, random_reach
-from services.robot_bridge.drivers.sim import PANDA_READY_Q, SimArm
+from services.robot_bridge.drivers.sim import SimArm
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.hand import HandTracker
 from services.robot_bridge.interpolation import cubic_hermite
@@ -53,6 +53,7 @@ from services.robot_bridge.retarget import RetargetConfig, Retargeter, presentat
 from services.robot_bridge.safety import PANDA_LIMITS
 from services.robot_bridge.watchdog import ServiceWatch
 from shared.object_state import pointing_angle_deg, pose_constraints, tilt_deg
+from shared.robot import PANDA_READY_Q, lift_pose
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import HeldObject, PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory
@@ -150,9 +151,7 @@ class Episode:
 
 
 def _lift_q(case: Case) -> np.ndarray:
-    T = case.T_grasp.copy()
-    T[2, 3] += 0.12
-    res = panda_ik(T, PANDA_READY_Q, max_iterations=200)
+    res = panda_ik(lift_pose(case.T_grasp), PANDA_READY_Q, max_iterations=200)
     if not res.success:
         raise RuntimeError(f"{case.name}: the lift pose has no IK solution")
     return res.q

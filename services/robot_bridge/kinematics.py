@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.robot_bridge.safety import PANDA_LIMITS, JointLimits
+from shared.robot import FRANKA_HAND
 
 #: Panda modified-DH parameters (Craig): a, d, alpha per joint (Franka's published kinematics).
 _PANDA_DH = np.array([
@@ -21,7 +22,6 @@ _PANDA_DH = np.array([
     [-0.0825, 0.384, -np.pi / 2], [0.0, 0.0, np.pi / 2], [0.088, 0.0, np.pi / 2],
 ])
 _FLANGE_D_M = 0.107
-_TCP_OFFSET_M = 0.1034
 
 
 def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
@@ -30,7 +30,7 @@ def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
                      [st * sa, ct * sa, ca, d * ca], [0.0, 0.0, 0.0, 1.0]])
 
 
-_TCP = _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, _TCP_OFFSET_M, 0.0, -np.pi / 4)
+_TCP = _mdh(0.0, _FLANGE_D_M, 0.0, 0.0) @ _mdh(0.0, FRANKA_HAND.tcp_from_flange_m, 0.0, -np.pi / 4)
 
 
 _A, _D, _ALPHA = _PANDA_DH.T

@@ -36,10 +36,11 @@ import numpy as np
 
 from services.robot_bridge.hand import HandObservation
 from services.robot_bridge.kinematics import panda_ik, panda_tcp_pose, rotation_error
-from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS, JointLimits
+from services.robot_bridge.safety import PANDA_LIMITS, JointLimits
 from services.robot_bridge.servo import ServoBounds, acceleration_bound, rest_segment
 from shared.geometry import axis_angle, rotation_between
 from shared.object_state import margin_deg, worst_margin_deg
+from shared.robot import PANDA_JOINT_NAMES
 from shared.wire.bridge import HeldObject, PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.kinematics import panda_ik, panda_jacobian, panda_tcp_pose, rotation_error
 from shared.geometry import axis_angle
+from shared.robot import PANDA_READY_Q
 
 
 def test_ready_pose_tcp_is_franka_s() -> None:

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
-from services.robot_bridge.safety import PANDA_JOINT_NAMES, PANDA_LIMITS, GateConfig, check_trajectory
+from services.robot_bridge.safety import PANDA_LIMITS, GateConfig, check_trajectory
 from services.robot_bridge.servo import ServoBounds, acceleration_bound, rest_segment
+from shared.robot import PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.wire.common import JointTrajectory
 
 

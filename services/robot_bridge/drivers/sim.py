@@ -20,12 +20,10 @@ from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
 from services.robot_bridge.drivers.person import Reach, random_reach
 from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.kinematics import panda_tcp_pose
-from services.robot_bridge.safety import PANDA_JOINT_NAMES
+from shared.robot import FRANKA_HAND, PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
 
-#: Franka's "ready" configuration, rad.
-PANDA_READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 def _follow(traj: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Where the arm is, and how fast it moves, ``t`` s into ``traj``: (J,) rad and rad/s."""
@@ -112,7 +110,7 @@ class SimGripper:
     """A parallel gripper moving at ``speed_m_s``; a grasp holds the object unless scripted to miss
     (the first ``miss_grasps`` grasps close on nothing)."""
 
-    def __init__(self, max_width_m: float = 0.08, speed_m_s: float = 0.1, miss_grasps: int = 0,
+    def __init__(self, max_width_m: float = FRANKA_HAND.max_width_m, speed_m_s: float = 0.1, miss_grasps: int = 0,
                  clock: Clock = time.monotonic) -> None:
         self.max_width_m = max_width_m
         self._speed = speed_m_s
