@@ -109,11 +109,12 @@ class Service:
         if self.stop_event is not None:
             self.stop_event.set()
 
-    async def run(self, stop: asyncio.Event | None = None) -> None:
-        """Join the bus, serve until ``stop`` is set (or SIGTERM/SIGINT), then shut down cleanly."""
+    async def run(self, stop: asyncio.Event | None = None, *, handle_signals: bool = True) -> None:
+        """Join the bus, serve until ``stop`` is set (or SIGTERM/SIGINT, unless ``handle_signals`` is
+        off: several services in one process leave the signals to it), then shut down cleanly."""
         self.stop_event = stop or asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in (signal.SIGTERM, signal.SIGINT) if handle_signals else ():
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.request_stop)
         bus = await Bus.open(self.bus_settings, name=self.name)

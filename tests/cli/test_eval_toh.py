@@ -20,7 +20,6 @@ from cli.evaluation.toh import (
     TohSettings,
     Trial,
     area_scores,
-    closing_region_box,
     closing_region_counts,
     failure_cause,
     is_success,
@@ -44,9 +43,12 @@ def _pose(R: np.ndarray, t: tuple[float, float, float]) -> np.ndarray:
 
 
 def test_closing_region_is_the_volume_between_the_finger_pads():
-    box = closing_region_box(0.04)
-    assert box[0].tolist() == pytest.approx([-0.011, -0.02, FRANKA_HAND.tip_z_m - FRANKA_HAND.finger_length_m])
-    assert box[1].tolist() == pytest.approx([0.011, 0.02, FRANKA_HAND.tip_z_m])
+    # the box (min, max corners) between the pads at a 4 cm opening: a micrometre in, it holds; out, it does not
+    lo = np.array([-0.011, -0.02, FRANKA_HAND.tip_z_m - FRANKA_HAND.finger_length_m])
+    hi = np.array([0.011, 0.02, FRANKA_HAND.tip_z_m])
+    step = 1e-6 * np.eye(3)  # one axis at a time
+    corners = np.array([lo + 1e-6, hi - 1e-6, *(lo - step), *(hi + step)])
+    assert closing_region_counts(np.eye(4), 0.04, corners, np.zeros(8, bool)) == (2, 0)
     # in the grasp frame: centre, beyond the opening, beside the fingers, behind the finger base, past the tips
     local = np.array([[0, 0, 0], [0, 0.019, -0.04], [0, 0.021, 0], [0.012, 0, 0], [0, 0, -0.046], [0, 0, 0.01]])
     human = np.array([False, True, True, True, True, True])
