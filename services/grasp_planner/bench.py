@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from services.grasp_planner.planning import plan_grasps
+from services.grasp_planner.planning import GraspQuery, PlannerConfig, plan_grasps
 from services.grasp_planner.scorers import make_scorer
 from services.grasp_planner.synthetic import box_cloud
 
@@ -24,8 +24,8 @@ def bench_plan_grasp(n_points: int = 3000, repeats: int = 5, scorer: str = "anal
 
     def once() -> tuple[float, dict[str, float], int]:
         t0 = time.perf_counter()
-        plan = plan_grasps(cloud.points, cloud.normals, heat, area, cloud.camera_position, scorer=grasp_scorer,
-                           table=table, top_k=10)
+        plan = plan_grasps(GraspQuery(cloud.points, cloud.normals, heat, area, cloud.camera_position, table=table),
+                           scorer=grasp_scorer, config=PlannerConfig(top_k=10))
         return (time.perf_counter() - t0) * 1e3, plan.timings_ms, len(plan.J)
 
     once()

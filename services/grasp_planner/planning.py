@@ -19,8 +19,9 @@ from typing import Literal
 
 import numpy as np
 
-from services.grasp_planner.antipodal import ObservedScene, SamplerConfig, sample_grasps
+from services.grasp_planner.antipodal import sample_grasps
 from services.grasp_planner.checks import PlannerInputError, check_cloud, check_direction, check_pose
+from services.grasp_planner.frames import ObservedScene, SamplerConfig
 from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
 from services.grasp_planner.kinematics import Q_READY, PandaKinematics, panda
 from services.grasp_planner.scorers import GraspScorer
@@ -85,37 +86,69 @@ def reach_grasp(kin: PandaKinematics, T_world_grasp: np.ndarray, offset_m: float
     return pre.q, grasp.q
 
 
-def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray, human_area: np.ndarray,
-                camera_position: np.ndarray, *, scorer: GraspScorer,
-                table: tuple[np.ndarray, float] | None = None,
-                scene_points: np.ndarray | None = None, platform: Literal["fixed", "legged"] = "fixed",
-                T_world_ee: np.ndarray | None = None, weights: Weights = DEFAULT_WEIGHTS, max_candidates: int = 2000,
-                top_k: int = 10, seed: int = 0, pregrasp_offset_m: float = 0.10, max_ik_checks: int = 60,
-                hand: ParallelJawHand = FRANKA_HAND, config: SamplerConfig | None = None,
+@dataclass(frozen=True)
+class GraspQuery:
+    """What to plan on, world frame: the object cloud ``points`` (N, 3) with ``normals`` (N, 3) toward
+    the camera, the affordance ``human_heat`` (N,) and ``human_area`` (N,), the ``camera_position``
+    (3,); ``table`` = (normal (3,), offset) of the plane ``normal · p = offset`` or ``None``;
+    ``scene_points`` (M, 3) other obstacles; the platform and, legged, its current end-effector pose
+    ``T_world_ee`` (4, 4)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    human_heat: np.ndarray
+    human_area: np.ndarray
+    camera_position: np.ndarray
+    table: tuple[np.ndarray, float] | None = None
+    scene_points: np.ndarray | None = None
+    platform: Literal["fixed", "legged"] = "fixed"
+    T_world_ee: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How to plan: the Eq. 1 ``weights``, at most ``max_candidates`` sampled (with ``seed``), ``top_k``
+    distinct grasps kept, at most ``max_ik_checks`` IK checks, the pre-grasp ``pregrasp_offset_m``
+    back along -z, the hand and the sampler's settings (``None``: its defaults)."""
+
+    weights: Weights = DEFAULT_WEIGHTS
+    max_candidates: int = 2000
+    top_k: int = 10
+    seed: int = 0
+    pregrasp_offset_m: float = 0.10
+    max_ik_checks: int = 60
+    hand: ParallelJawHand = FRANKA_HAND
+    sampler: SamplerConfig | None = None
+
+
+def plan_grasps(query: GraspQuery, *, scorer: GraspScorer, config: PlannerConfig = PlannerConfig(),
                 kin: PandaKinematics | None = None) -> GraspPlan:
-    """Rank grasps on the object cloud ``points`` (N, 3) world with ``normals`` (N, 3) toward the camera,
-    the affordance ``human_heat`` (N,) and ``human_area`` (N,); ``table`` = (normal (3,), offset) of the
-    plane ``normal · p = offset`` or ``None``; raises :class:`PlannerInputError`."""
+    """Rank grasps on the ``query``'s cloud with the ``scorer``'s quality (``kin``: the Panda's
+    kinematics, loaded once when ``None``); raises :class:`PlannerInputError`."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    unit_normals = check_cloud(points, normals, ("human_heat", human_heat), ("human_area", human_area))
-    if platform == "legged":
+    points, human_heat, human_area, table = query.points, query.human_heat, query.human_area, query.table
+    hand, weights = config.hand, config.weights
+    unit_normals = check_cloud(points, query.normals, ("human_heat", human_heat), ("human_area", human_area))
+    T_world_ee = query.T_world_ee
+    if query.platform == "legged":
         if T_world_ee is None:
             raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "the legged platform needs current_ee_pose",
                                     {"field": "current_ee_pose"})
         T_world_ee = check_pose(T_world_ee, "current_ee_pose")
     table_normal = None if table is None else check_direction(table[0], "table.normal")
-    scene = ObservedScene(np.asarray(points, dtype=float), unit_normals, np.asarray(camera_position, dtype=float),
-                          np.zeros((0, 3)) if scene_points is None else np.asarray(scene_points, dtype=float),
-                          table_normal, 0.0 if table is None else float(table[1]))
+    obstacles = np.zeros((0, 3)) if query.scene_points is None else np.asarray(query.scene_points, dtype=float)
+    scene = ObservedScene(np.asarray(points, dtype=float), unit_normals, np.asarray(query.camera_position, dtype=float),
+                          obstacles, table_normal, 0.0 if table is None else float(table[1]))
 
-    sampled = sample_grasps(scene, max_candidates=max_candidates, hand=hand, config=config, seed=seed)
+    sampled = sample_grasps(scene, max_candidates=config.max_candidates, hand=hand, config=config.sampler,
+                           seed=config.seed)
     cands = sampled.candidates
     t1 = time.perf_counter()
     timings["sample_ms"] = (t1 - t0) * 1e3
     quality = np.clip(np.asarray(scorer.score(scene, cands), dtype=float), 0.0, 1.0)
     T = cands.T_world_grasp
-    if platform == "legged":
+    if query.platform == "legged":
         assert T_world_ee is not None
         feasibility, T = legged_feasibility(T, T_world_ee)
         quality = quality * feasibility
@@ -131,24 +164,24 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     timings["select_ms"] = (t3 - t2) * 1e3
 
     q_grasp = q_pregrasp = None
-    if platform == "fixed":
+    if query.platform == "fixed":
         kin = kin or panda()
         reached: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
         def reachable(i: int) -> bool:
             for pose in (T[i], flip_about_approach(T[i])):
-                found = reach_grasp(kin, pose, pregrasp_offset_m, Q_READY)
+                found = reach_grasp(kin, pose, config.pregrasp_offset_m, Q_READY)
                 if found is not None:
                     T[i] = pose
                     reached[i] = found
                     return True
             return False
 
-        chosen = select_distinct(T, order, top_k, accept=reachable, max_checks=max_ik_checks)
+        chosen = select_distinct(T, order, config.top_k, accept=reachable, max_checks=config.max_ik_checks)
         q_pregrasp = np.array([reached[i][0] for i in chosen.kept]).reshape(-1, 7)
         q_grasp = np.array([reached[i][1] for i in chosen.kept]).reshape(-1, 7)
     else:
-        chosen = select_distinct(T, order, top_k)
+        chosen = select_distinct(T, order, config.top_k)
     timings["ik_ms"] = (time.perf_counter() - t3) * 1e3
     timings["total_ms"] = (time.perf_counter() - t0) * 1e3
     k = np.asarray(chosen.kept, dtype=np.int64)

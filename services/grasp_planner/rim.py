@@ -29,16 +29,11 @@ The far face is not observed, so these are half-antipodal candidates; the approa
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from services.grasp_planner.cloud import piece_around_zero, piece_from_largest, segment_reduce
-from services.grasp_planner.frames import FrameCandidates
+from services.grasp_planner.frames import FrameCandidates, SamplerConfig
 from services.grasp_planner.gripper import ParallelJawHand
-
-if TYPE_CHECKING:
-    from services.grasp_planner.antipodal import SamplerConfig
 
 
 def wall_frames(normals: np.ndarray, up: np.ndarray) -> np.ndarray:

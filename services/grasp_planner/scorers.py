@@ -16,15 +16,15 @@ options and returning a :class:`GraspScorer`) is listed and loaded on request; t
 
 from __future__ import annotations
 
-import importlib.metadata
 import logging
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from services.grasp_planner.antipodal import GraspCandidates, ObservedScene
+from services.grasp_planner.frames import GraspCandidates, ObservedScene
 from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
+from shared.registry import Registry
 
 log = logging.getLogger(__name__)
 
@@ -67,34 +67,18 @@ class AnalyticScorer:
 
 
 ScorerFactory = Callable[..., GraspScorer]
-_FACTORIES: dict[str, ScorerFactory] = {"analytic": AnalyticScorer}
-
-
-def register_scorer(name: str, factory: ScorerFactory) -> None:
-    """Make ``factory(**options) -> GraspScorer`` available as ``name`` (replaces a previous one)."""
-    _FACTORIES[name] = factory
-
-
-def _plugin_entry_points() -> dict[str, importlib.metadata.EntryPoint]:
-    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
-def available_scorers() -> list[str]:
-    """Registered names plus installed plug-ins (not loaded)."""
-    return sorted(set(_FACTORIES) | set(_plugin_entry_points()))
+#: The scorers by name: ``analytic`` and the installed plug-ins of :data:`ENTRY_POINT_GROUP`.
+SCORERS: Registry[ScorerFactory] = Registry("grasp scorer", entry_points=ENTRY_POINT_GROUP)
+SCORERS.register("analytic", AnalyticScorer)
 
 
 def make_scorer(name: str = "analytic", **options: Any) -> GraspScorer:
-    """Build the scorer ``name``; ``KeyError`` if unknown, :class:`ScorerUnavailable` if it cannot load."""
-    factory = _FACTORIES.get(name)
-    if factory is None:
-        ep = _plugin_entry_points().get(name)
-        if ep is None:
-            raise KeyError(f"no grasp scorer {name!r} (available: {', '.join(available_scorers())})")
-        try:
-            factory = ep.load()
-        except ImportError as exc:
-            raise ScorerUnavailable(f"grasp scorer {name!r} cannot be imported: {exc}") from exc
+    """Build the scorer ``name``; :class:`~shared.registry.UnknownName` (a ``KeyError``,
+    ``UNKNOWN_GRASP_SCORER``) if unknown, :class:`ScorerUnavailable` if it cannot load."""
+    try:
+        factory = SCORERS.get(name)
+    except ImportError as exc:
+        raise ScorerUnavailable(f"grasp scorer {name!r} cannot be imported: {exc}") from exc
     scorer = factory(**options)
     if not isinstance(scorer, GraspScorer):
         raise TypeError(f"factory of {name!r} returned {type(scorer).__name__}, not a GraspScorer")

@@ -23,8 +23,8 @@ from services.grasp_planner.handover import (
     legged_target,
 )
 from services.grasp_planner.kinematics import ARM_JOINTS, panda
-from services.grasp_planner.planning import GraspPlan, plan_grasps
-from services.grasp_planner.scorers import GraspScorer, ScorerUnavailable, available_scorers, make_scorer
+from services.grasp_planner.planning import GraspPlan, GraspQuery, PlannerConfig, plan_grasps
+from services.grasp_planner.scorers import SCORERS, GraspScorer, ScorerUnavailable, make_scorer
 from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext, ServiceError
@@ -121,7 +121,7 @@ class GraspPlannerService(Service):
             self.scorer = make_scorer(name)
         except (KeyError, ScorerUnavailable) as exc:
             raise RuntimeError(f"grasp scorer {name!r} cannot be used: {exc} "
-                               f"(available: {', '.join(available_scorers())})") from exc
+                               f"(available: {', '.join(SCORERS.names())})") from exc
         await asyncio.to_thread(_warm_up)
 
     def health_details(self) -> dict[str, str]:
@@ -142,13 +142,13 @@ class GraspPlannerService(Service):
         s = self.planner_settings
         table = None if request.table is None else (request.table.normal, request.table.offset_m)
         w = request.weights
-        plan: GraspPlan = await self._run(
-            plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
-            request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
-            platform=request.platform, T_world_ee=request.current_ee_pose,
-            weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first, w.clearance_m),
-            max_candidates=request.max_candidates, top_k=request.top_k, seed=request.seed,
-            pregrasp_offset_m=s.pregrasp_offset_m, max_ik_checks=s.max_ik_checks)
+        query = GraspQuery(request.points, request.normals, request.human_heat, request.human_area,
+                           request.camera_position, table=table, scene_points=request.scene_points,
+                           platform=request.platform, T_world_ee=request.current_ee_pose)
+        config = PlannerConfig(weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first, w.clearance_m),
+                               max_candidates=request.max_candidates, top_k=request.top_k, seed=request.seed,
+                               pregrasp_offset_m=s.pregrasp_offset_m, max_ik_checks=s.max_ik_checks)
+        plan: GraspPlan = await self._run(plan_grasps, query, scorer=self.scorer, config=config)
         counts = GraspCounts(n_sampled=plan.n_sampled, n_rejected=plan.n_rejected, n_ranked=plan.n_ranked,
                              n_ik_checked=plan.n_ik_checked, n_unreachable=plan.n_unreachable)
         return PlanGraspReply(T_world_grasp=plan.T_world_grasp, width_m=plan.width_m, s_heat=plan.s_heat,

@@ -42,17 +42,12 @@ false); the approach normal is the mean normal of the piece's top, which the pal
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from services.grasp_planner.cloud import piece_around_zero, segment_reduce
-from services.grasp_planner.frames import FrameCandidates
+from services.grasp_planner.frames import FrameCandidates, SamplerConfig
 from services.grasp_planner.gripper import ParallelJawHand
-
-if TYPE_CHECKING:
-    from services.grasp_planner.antipodal import SamplerConfig
 
 
 def plane_basis(up: np.ndarray) -> np.ndarray:

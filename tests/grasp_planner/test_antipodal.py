@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.grasp_planner.antipodal import SamplerConfig, sample_grasps
+from services.grasp_planner.antipodal import sample_grasps
 from services.grasp_planner.cloud import ZBuffer, farthest_point_sampling, voxel_downsample
+from services.grasp_planner.frames import SamplerConfig
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners, points_in_boxes
+from services.grasp_planner.planning import PlannerConfig
 from services.grasp_planner.synthetic import box_cloud, cylinder_cloud
 from tests.grasp_planner.conftest import plan_without_human, scene_of
 
@@ -14,7 +16,7 @@ from tests.grasp_planner.conftest import plan_without_human, scene_of
 def test_box_is_grasped_across_its_narrow_side(scorer, kin):
     yaw = 0.4
     cloud = box_cloud((0.06, 0.04, 0.10), yaw_rad=yaw, noise_m=0.0005)
-    plan = plan_without_human(cloud, scorer, kin, top_k=5)
+    plan = plan_without_human(cloud, scorer, kin, PlannerConfig(top_k=5))
     assert len(plan.J) == 5
     short_axis = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
     closing = plan.T_world_grasp[:, :3, 1]
@@ -28,7 +30,7 @@ def test_box_is_grasped_across_its_narrow_side(scorer, kin):
 
 def test_cylinder_is_grasped_across_its_diameter(scorer, kin):
     cloud = cylinder_cloud(0.025, 0.12, noise_m=0.0005)
-    plan = plan_without_human(cloud, scorer, kin, top_k=5)
+    plan = plan_without_human(cloud, scorer, kin, PlannerConfig(top_k=5))
     assert len(plan.J) == 5
     T = plan.T_world_grasp
     assert np.all(np.abs(T[:, 2, 1]) < 0.2)  # closing horizontal: across, not along the 12 cm axis

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from services.grasp_planner.checks import PlannerInputError, check_pose, check_width
-from services.grasp_planner.planning import plan_grasps
+from services.grasp_planner.planning import GraspQuery, plan_grasps
 from shared.wire.planner import PlannerErrorCode
 
 
@@ -24,18 +24,21 @@ def cloud(n: int):
 
 
 def test_plan_grasps_input_errors(scorer):
-    assert code_of(plan_grasps, *cloud(0), scorer=scorer) == PlannerErrorCode.CLOUD_TOO_SMALL
+    def plan(*args, **kw):
+        return plan_grasps(GraspQuery(*args, **kw), scorer=scorer)
+
+    assert code_of(plan, *cloud(0)) == PlannerErrorCode.CLOUD_TOO_SMALL
     pts, nrm, heat, area, cam = cloud(50)
-    assert code_of(plan_grasps, pts, nrm[:-1], heat, area, cam, scorer=scorer) == PlannerErrorCode.LENGTH_MISMATCH
-    assert code_of(plan_grasps, pts, nrm, heat[:3], area, cam, scorer=scorer) == PlannerErrorCode.LENGTH_MISMATCH
-    assert code_of(plan_grasps, pts, np.zeros_like(nrm), heat, area, cam, scorer=scorer) == PlannerErrorCode.ZERO_VECTOR
-    assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer,
+    assert code_of(plan, pts, nrm[:-1], heat, area, cam) == PlannerErrorCode.LENGTH_MISMATCH
+    assert code_of(plan, pts, nrm, heat[:3], area, cam) == PlannerErrorCode.LENGTH_MISMATCH
+    assert code_of(plan, pts, np.zeros_like(nrm), heat, area, cam) == PlannerErrorCode.ZERO_VECTOR
+    assert code_of(plan, pts, nrm, heat, area, cam,
                    platform="legged") == PlannerErrorCode.MISSING_FIELD
     sheared = np.eye(4)
     sheared[0, 1] = 0.3
-    assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer, platform="legged",
+    assert code_of(plan, pts, nrm, heat, area, cam, platform="legged",
                    T_world_ee=sheared) == PlannerErrorCode.INVALID_POSE
-    assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer,
+    assert code_of(plan, pts, nrm, heat, area, cam,
                    table=(np.zeros(3), 0.0)) == PlannerErrorCode.ZERO_VECTOR
 
 

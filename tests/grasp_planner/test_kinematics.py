@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.grasp_planner.kinematics import ARM_JOINTS, Q_READY, panda_urdf_path
-from services.grasp_planner.planning import plan_grasps, pregrasp_pose, reach_grasp
+from services.grasp_planner.planning import GraspQuery, PlannerConfig, plan_grasps, pregrasp_pose, reach_grasp
 from services.grasp_planner.synthetic import box_cloud
 from tests.grasp_planner.conftest import TABLE
 
@@ -51,8 +51,9 @@ def test_ik_reports_unreachable_poses(kin):
 def test_grasps_out_of_reach_are_dropped_and_counted(scorer, kin):
     cloud = box_cloud((0.06, 0.04, 0.10), centre_xy=(1.3, 0.0), camera=np.array([0.8, -0.45, 0.55]))
     n = len(cloud.points)
-    plan = plan_grasps(cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool),
-                       cloud.camera_position, scorer=scorer, table=TABLE, kin=kin, max_ik_checks=5)
+    plan = plan_grasps(GraspQuery(cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool),
+                                  cloud.camera_position, table=TABLE), scorer=scorer, kin=kin,
+                       config=PlannerConfig(max_ik_checks=5))
     assert plan.n_ranked > 0
     assert len(plan.J) == 0 and plan.q_grasp is not None and plan.q_grasp.shape == (0, 7)
     assert plan.n_ik_checked == plan.n_unreachable == 5
@@ -61,8 +62,9 @@ def test_grasps_out_of_reach_are_dropped_and_counted(scorer, kin):
 def test_chosen_grasps_come_with_their_joint_configurations(scorer, kin):
     cloud = box_cloud((0.06, 0.04, 0.10))
     n = len(cloud.points)
-    plan = plan_grasps(cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool),
-                       cloud.camera_position, scorer=scorer, table=TABLE, kin=kin, top_k=4)
+    plan = plan_grasps(GraspQuery(cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool),
+                                  cloud.camera_position, table=TABLE), scorer=scorer, kin=kin,
+                       config=PlannerConfig(top_k=4))
     assert plan.q_grasp.shape == plan.q_pregrasp.shape == (4, 7)
     for T, qg, qp in zip(plan.T_world_grasp, plan.q_grasp, plan.q_pregrasp, strict=True):
         assert np.allclose(kin.fk(qg)[:3, 3], T[:3, 3], atol=1e-3)

@@ -9,7 +9,7 @@ import pytest
 
 from services.grasp_planner.cloud import voxel_downsample
 from services.grasp_planner.gripper import FRANKA_HAND, points_in_boxes
-from services.grasp_planner.planning import plan_grasps
+from services.grasp_planner.planning import GraspQuery, PlannerConfig, plan_grasps
 from tests.grasp_planner.conftest import TABLE
 
 pytestmark = pytest.mark.data
@@ -58,8 +58,8 @@ def single_view(data, object_id: str, n_points: int = 3000, camera: np.ndarray =
                                        "contactdb_mug", "contactdb_cup"])
 def test_real_tools_get_collision_free_reachable_grasps(shared_data, scorer, kin, object_id):
     points, normals, human = single_view(shared_data, object_id)
-    plan = plan_grasps(points, normals, human.astype(np.float32), human, CAMERA, scorer=scorer, table=TABLE,
-                       kin=kin, top_k=3)
+    plan = plan_grasps(GraspQuery(points, normals, human.astype(np.float32), human, CAMERA, table=TABLE),
+                       scorer=scorer, kin=kin, config=PlannerConfig(top_k=3))
     assert len(plan.J) >= 1
     assert np.all(plan.width_m <= FRANKA_HAND.max_width_m)
     seen, _ = voxel_downsample(points, 0.004)
@@ -95,8 +95,8 @@ def test_a_real_wrench_or_spatula_lying_flat_is_held_off_its_handle_or_the_plan_
     """Lying in its stable pose, seen from two sides: the chosen grasp holds the head or blade and no
     sample of the handle (the unseen side counted), or the plan is not task compliant."""
     points, normals, human = single_view(shared_data, object_id, camera=camera, resting=True)
-    plan = plan_grasps(points, normals, human.astype(np.float32), human, camera, scorer=scorer, table=TABLE,
-                       kin=kin, top_k=3)
+    plan = plan_grasps(GraspQuery(points, normals, human.astype(np.float32), human, camera, table=TABLE),
+                       scorer=scorer, kin=kin, config=PlannerConfig(top_k=3))
     assert len(plan.J) >= 1
     if not plan.task_compliant:
         assert plan.human_overlap[0] > 0

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.grasp_planner.antipodal import SamplerConfig
+from services.grasp_planner.frames import SamplerConfig
 from services.grasp_planner.gripper import FRANKA_HAND
 from services.grasp_planner.rim import lean_toward_horizontal, rim_candidates, wall_frames
 

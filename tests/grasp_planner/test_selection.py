@@ -5,15 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.grasp_planner.antipodal import GraspCandidates, ObservedScene
-from services.grasp_planner.planning import plan_grasps
-from services.grasp_planner.scorers import (
-    AnalyticScorer,
-    ScorerUnavailable,
-    available_scorers,
-    make_scorer,
-    register_scorer,
-)
+from services.grasp_planner.frames import GraspCandidates, ObservedScene
+from services.grasp_planner.planning import GraspQuery, PlannerConfig, plan_grasps
+from services.grasp_planner.scorers import SCORERS, AnalyticScorer, ScorerUnavailable, make_scorer
 from services.grasp_planner.selection import (
     Weights,
     contact_tiers,
@@ -115,16 +109,17 @@ class WidestFirst:
 
 
 def test_scorer_registry_and_plug_in_slot(kin):
-    assert "analytic" in available_scorers()
+    assert "analytic" in SCORERS.names()
     with pytest.raises(KeyError, match="no grasp scorer"):
         make_scorer("no-such-scorer")
-    register_scorer("widest", WidestFirst)
-    assert "widest" in available_scorers()
+    SCORERS.register("widest", WidestFirst)
+    assert "widest" in SCORERS.names()
     cloud = box_cloud((0.06, 0.04, 0.10))
     n = len(cloud.points)
     args = (cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool), cloud.camera_position)
-    default = plan_grasps(*args, scorer=make_scorer("analytic"), table=TABLE, kin=kin, top_k=3)
-    widest = plan_grasps(*args, scorer=make_scorer("widest"), table=TABLE, kin=kin, top_k=3)
+    query, top3 = GraspQuery(*args, table=TABLE), PlannerConfig(top_k=3)
+    default = plan_grasps(query, scorer=make_scorer("analytic"), kin=kin, config=top3)
+    widest = plan_grasps(query, scorer=make_scorer("widest"), kin=kin, config=top3)
     assert default.width_m[0] < 0.065  # the analytic score keeps headroom: across the 4 cm side
     assert widest.width_m[0] > 0.075  # the plug-in's own ranking: across the 6 cm side
 
@@ -134,14 +129,17 @@ def test_legged_platform_prefers_grasps_aligned_with_the_current_hand(scorer):
     n = len(cloud.points)
     args = (cloud.points, cloud.normals, np.zeros(n, np.float32), np.zeros(n, bool), cloud.camera_position)
     ee_down = top_down(0.4, z=0.3)
-    plan = plan_grasps(*args, scorer=scorer, table=TABLE, platform="legged", T_world_ee=ee_down, top_k=5)
+    top5 = PlannerConfig(top_k=5)
+    plan = plan_grasps(GraspQuery(*args, table=TABLE, platform="legged", T_world_ee=ee_down), scorer=scorer,
+                       config=top5)
     assert plan.q_grasp is None and plan.n_ik_checked == 0
     assert plan.T_world_grasp[0, 2, 2] < -0.95  # from above, like the hand now
     feasibility, _ = legged_feasibility(plan.T_world_grasp, ee_down)
     assert np.all(plan.q <= feasibility + 1e-12)  # quality x feasibility
     side = np.eye(4)
     side[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach along +x
-    sideways = plan_grasps(*args, scorer=scorer, table=TABLE, platform="legged", T_world_ee=side, top_k=5)
+    sideways = plan_grasps(GraspQuery(*args, table=TABLE, platform="legged", T_world_ee=side), scorer=scorer,
+                           config=top5)
     assert sideways.T_world_grasp[0, 0, 2] > plan.T_world_grasp[0, 0, 2]
 
 
@@ -161,7 +159,7 @@ def test_installed_plug_ins_are_found_by_entry_point_and_loaded_only_when_presen
         "edge_grasp_fake = tests.grasp_planner.test_selection:needs_weights\n"
         "broken = no_such_module_anywhere:make\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    assert {"widest_plugin", "edge_grasp_fake", "broken"} <= set(available_scorers())
+    assert {"widest_plugin", "edge_grasp_fake", "broken"} <= set(SCORERS.names())
     assert make_scorer("widest_plugin").name == "widest"
     with pytest.raises(ScorerUnavailable, match="no weights"):
         make_scorer("edge_grasp_fake")

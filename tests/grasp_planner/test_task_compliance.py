@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners
-from services.grasp_planner.planning import GraspPlan, plan_grasps
+from services.grasp_planner.planning import GraspPlan, GraspQuery, PlannerConfig, plan_grasps
 from services.grasp_planner.selection import rank
 from services.grasp_planner.synthetic import (
     PartsCloud,
@@ -26,8 +26,8 @@ HANDLE = 0  # the part the person holds in every scene below
 def plan_for_the_person(tool: PartsCloud, scorer, kin) -> GraspPlan:
     c = tool.cloud
     area = tool.part == HANDLE
-    return plan_grasps(c.points, c.normals, area.astype(np.float32), area, c.camera_position, scorer=scorer,
-                       table=TABLE, kin=kin, top_k=5)
+    return plan_grasps(GraspQuery(c.points, c.normals, area.astype(np.float32), area, c.camera_position, table=TABLE),
+                       scorer=scorer, kin=kin, config=PlannerConfig(top_k=5))
 
 
 def held(tool: PartsCloud, plan: GraspPlan, k: int = 0) -> tuple[int, int]:
@@ -101,8 +101,8 @@ def test_no_grasp_at_all_is_not_task_compliant(scorer, kin):
     far = c.points + np.array([3.0, 0.0, 0.0])  # out of the arm's reach
     area = tool.part == HANDLE
     shift = np.array([3.0, 0.0, 0.0])
-    plan = plan_grasps(far, c.normals, area.astype(np.float32), area, c.camera_position + shift,
-                       scorer=scorer, table=TABLE, kin=kin, top_k=3, max_ik_checks=3)
+    plan = plan_grasps(GraspQuery(far, c.normals, area.astype(np.float32), area, c.camera_position + shift,
+                                  table=TABLE), scorer=scorer, kin=kin, config=PlannerConfig(top_k=3, max_ik_checks=3))
     assert len(plan.width_m) == 0 and plan.n_unreachable == 3 and not plan.task_compliant
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.grasp_planner.antipodal import SamplerConfig, sample_grasps
+from services.grasp_planner.antipodal import sample_grasps
 from services.grasp_planner.cloud import farthest_point_sampling
-from services.grasp_planner.frames import FrameCandidates
+from services.grasp_planner.frames import FrameCandidates, SamplerConfig
 from services.grasp_planner.gripper import FRANKA_HAND, box_corners
-from services.grasp_planner.planning import plan_grasps
+from services.grasp_planner.planning import GraspQuery, PlannerConfig, plan_grasps
 from services.grasp_planner.synthetic import PartialCloud, box_cloud, cylinder_cloud, rod_cloud
 from services.grasp_planner.topdown import (
     local_axis_angles,
@@ -62,7 +62,7 @@ def test_thin_rod_on_the_table_is_taken_from_above_across_it(scorer, kin, yaw):
     # 6 mm + 2 x 1 cm margin, plus at most the few mm the rod may run on unseen behind its far edge
     assert np.all((c.width_m > 0.026) & (c.width_m < 0.034))
     assert c.n_width + c.n_grip + len(c.width_m) == c.n_sampled
-    plan = plan_without_human(cloud, scorer, kin, top_k=3)
+    plan = plan_without_human(cloud, scorer, kin, PlannerConfig(top_k=3))
     assert len(plan.J) == 3
     check_across_from_above(plan.T_world_grasp, yaw, np.array([0.5, 0.0]))
     # half antipodal (the sides are not seen), and the 6 mm rod rises 5 mm up the pads: a smaller contact
@@ -72,7 +72,7 @@ def test_thin_rod_on_the_table_is_taken_from_above_across_it(scorer, kin, yaw):
 @pytest.mark.parametrize("yaw", YAWS)
 def test_flat_blade_on_the_table_is_taken_from_above_across_it(scorer, kin, yaw):
     cloud = box_cloud((0.15, 0.02, 0.002), yaw_rad=yaw, noise_m=0.0003)
-    plan = plan_without_human(cloud, scorer, kin, top_k=3)
+    plan = plan_without_human(cloud, scorer, kin, PlannerConfig(top_k=3))
     assert len(plan.J) == 3
     check_across_from_above(plan.T_world_grasp, yaw, np.array([0.5, 0.0]))
     assert np.all((plan.width_m > 0.039) & (plan.width_m < 0.050))  # 2 cm (a little more when turned) + margins
@@ -194,8 +194,8 @@ def test_every_part_of_a_thin_tool_gets_a_grasp_that_avoids_the_other(perceived,
     points, normals, camera, table, part, part_names = perceived[name]
     for person in range(len(part_names)):
         area = part == person
-        plan = plan_grasps(points, normals, area.astype(np.float32), area, camera, scorer=scorer, table=table,
-                           kin=kin, top_k=1)
+        plan = plan_grasps(GraspQuery(points, normals, area.astype(np.float32), area, camera, table=table),
+                           scorer=scorer, kin=kin, config=PlannerConfig(top_k=1))
         assert len(plan.J) == 1, f"{name}: no grasp when the person holds the {part_names[person]}"
         held = part[FRANKA_HAND.closing_region(points, plan.T_world_grasp[0], plan.width_m[0])]
         assert plan.s_heat[0] == 0.0
