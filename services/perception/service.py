@@ -11,7 +11,7 @@ import numpy as np
 
 from services.perception.errors import PerceptionError
 from services.perception.pipeline import segment_frame
-from services.perception.segmenters import Segmenter, create, names
+from services.perception.segmenters import SEGMENTERS, Segmenter, create
 from services.perception.settings import PerceptionSettings
 from shared.bus import RequestContext, ServiceError, Subscription
 from shared.channels import stream
@@ -79,7 +79,7 @@ class PerceptionService(Service):
                 await self._frames_task
 
     def health_details(self) -> dict[str, str]:
-        details = {"segmenter": self.settings.segmenter, "segmenters": ",".join(names()),
+        details = {"segmenter": self.settings.segmenter, "segmenters": ",".join(SEGMENTERS.names()),
                    "loaded": ",".join(sorted(self._segmenters)), "frames_received": str(self._frames_received)}
         if self._latest is not None:
             details["latest_frame_age_s"] = f"{time.monotonic() - self._latest[1]:.2f}"

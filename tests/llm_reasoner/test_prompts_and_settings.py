@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from services.llm_reasoner import providers
 from services.llm_reasoner.answers import AnswerError, extract_json, parse_answer, strict_json_schema
 from services.llm_reasoner.cache import cache_key
 from services.llm_reasoner.prompts import PromptTemplate, available_versions, load_prompts
-from services.llm_reasoner.providers import make_provider, provider_names, register_provider
+from services.llm_reasoner.providers import PROVIDERS, make_provider
 from services.llm_reasoner.providers.chat import retry_after_s
 from services.llm_reasoner.settings import ReasonerSettings
 from shared.settings import load_settings
@@ -96,12 +95,13 @@ def test_api_key_file(tmp_path):
 
 
 def test_registry(monkeypatch):
-    monkeypatch.setattr(providers, "_REGISTRY", dict(providers._REGISTRY))
-    assert {"offline", "openai", "ollama"} <= set(provider_names())
+    PROVIDERS.get("offline")  # imported (and registered) before the copy, not into it: later tests need it
+    monkeypatch.setattr(PROVIDERS, "_factories", dict(PROVIDERS._factories))
+    assert {"offline", "openai", "ollama"} <= set(PROVIDERS.names())
     with pytest.raises(KeyError, match="known: "):
         make_provider("magic", ReasonerSettings())
 
-    @register_provider("echo-offline")
+    @PROVIDERS.register("echo-offline")
     def echo(settings):
         return make_provider("offline", settings)
 

@@ -1,18 +1,18 @@
 """Reasoning providers behind one :class:`Provider` protocol, chosen by name from a registry.
 
 ``offline`` reasons from the knowledge table; ``openai`` and ``ollama`` ask an LLM over HTTP.
-Add one with ``@register_provider("name")`` on a class taking ``(settings)``.
+Add one with ``@PROVIDERS.register("name")`` on a class taking ``(settings)``.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 from shared.messages import RETRYABLE_CODES, WireModel
+from shared.registry import Registry
 from shared.wire.reasoner import (
     LocaliseAnswer,
     LocaliseRequest,
@@ -101,29 +101,14 @@ class Provider(Protocol):
 
 
 ProviderFactory = Callable[["ReasonerSettings"], Provider]
-_REGISTRY: dict[str, ProviderFactory] = {}
-#: Built-in providers, imported on first use so ``offline`` never imports httpx.
-_BUILTIN = {"offline": "services.llm_reasoner.providers.offline",
-            "openai": "services.llm_reasoner.providers.openai",
-            "ollama": "services.llm_reasoner.providers.ollama"}
-
-
-def register_provider(name: str) -> Callable[[ProviderFactory], ProviderFactory]:
-    def add(factory: ProviderFactory) -> ProviderFactory:
-        _REGISTRY[name] = factory
-        return factory
-
-    return add
-
-
-def provider_names() -> list[str]:
-    return sorted({*_BUILTIN, *_REGISTRY})
+#: The providers by name; the built-in ones are imported on first use so ``offline`` never imports httpx.
+PROVIDERS: Registry[ProviderFactory] = Registry("LLM provider", builtin={
+    "offline": "services.llm_reasoner.providers.offline",
+    "openai": "services.llm_reasoner.providers.openai",
+    "ollama": "services.llm_reasoner.providers.ollama"})
 
 
 def make_provider(name: str, settings: ReasonerSettings) -> Provider:
-    """Build the provider registered as ``name``; ``KeyError`` names the known ones."""
-    if name not in _REGISTRY and name in _BUILTIN:
-        importlib.import_module(_BUILTIN[name])
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown LLM provider {name!r}; known: {', '.join(provider_names())}")
-    return _REGISTRY[name](settings)
+    """Build the provider registered as ``name``; an unknown name raises
+    :class:`~shared.registry.UnknownName` (``UNKNOWN_LLM_PROVIDER``) naming the known ones."""
+    return PROVIDERS.get(name)(settings)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from database.knowledge import KnowledgeTable, PartInfo, Resolved, TaskReading, jaccard, load_knowledge
 from services.llm_reasoner.localisation import region_features, segment_regions
-from services.llm_reasoner.providers import Deadline, ProviderResult, register_provider
+from services.llm_reasoner.providers import PROVIDERS, Deadline, ProviderResult
 from services.llm_reasoner.settings import ReasonerSettings
 from shared.wire.common import PartPair
 from shared.wire.reasoner import (
@@ -324,7 +324,7 @@ def match_exemplar(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
 # --------------------------------------------------------------------------------------------------
 
 
-@register_provider("offline")
+@PROVIDERS.register("offline")
 class OfflineProvider:
     """Knowledge table + lexical similarity + shape priors; deterministic, no network."""
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from services.llm_reasoner.providers import register_provider
+from services.llm_reasoner.providers import PROVIDERS
 from services.llm_reasoner.providers.chat import ChatProvider, ChatReply, Message, b64
 
 
-@register_provider("ollama")
+@PROVIDERS.register("ollama")
 class OllamaProvider(ChatProvider):
     name = "ollama"
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from services.llm_reasoner.providers import Deadline, ProviderError, ProviderResult, register_provider
+from services.llm_reasoner.providers import PROVIDERS, Deadline, ProviderError, ProviderResult
 from services.llm_reasoner.providers.chat import ChatProvider, ChatReply, Message, b64
 from services.llm_reasoner.settings import ReasonerSettings
 
@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 _DOWNGRADE = {"json_schema": "json_object", "json_object": "none"}
 
 
-@register_provider("openai")
+@PROVIDERS.register("openai")
 class OpenAIProvider(ChatProvider):
     name = "openai"
 

@@ -1,4 +1,4 @@
-"""The segmenter interface and its registry."""
+"""The segmenter interface and its registry (:data:`SEGMENTERS`)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
 from services.perception.settings import PerceptionSettings
+from shared.registry import Registry
 from shared.wire.perception import Candidate, PerceptionErrorCode
 
 
@@ -48,30 +49,13 @@ class Segmenter(Protocol):
 
 
 SegmenterFactory = Callable[[PerceptionSettings], Segmenter]
-
-_REGISTRY: dict[str, SegmenterFactory] = {}
-
-
-def register(name: str) -> Callable[[SegmenterFactory], SegmenterFactory]:
-    """Register a factory ``(settings) -> Segmenter`` under ``name``."""
-
-    def add(factory: SegmenterFactory) -> SegmenterFactory:
-        _REGISTRY[name] = factory
-        return factory
-
-    return add
-
-
-def names() -> list[str]:
-    """Registered segmenter names."""
-    return sorted(_REGISTRY)
+#: The segmenters by name (each module of this package registers its own); an unknown name is a
+#: :class:`PerceptionError` ``UNKNOWN_SEGMENTER``.
+SEGMENTERS: Registry[SegmenterFactory] = Registry("segmenter", code=PerceptionErrorCode.UNKNOWN_SEGMENTER,
+                                                  error=PerceptionError)
 
 
 def create(name: str, settings: PerceptionSettings) -> Segmenter:
     """Build the segmenter ``name``; raises ``UNKNOWN_SEGMENTER`` or the factory's own
     ``SEGMENTER_UNAVAILABLE``."""
-    factory = _REGISTRY.get(name)
-    if factory is None:
-        raise PerceptionError(PerceptionErrorCode.UNKNOWN_SEGMENTER,
-                              f"no segmenter {name!r}; known: {', '.join(names())}", known=names())
-    return factory(settings)
+    return SEGMENTERS.get(name)(settings)

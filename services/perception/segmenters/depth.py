@@ -13,7 +13,7 @@ from services.perception.clusters import label_clusters
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
 from services.perception.plane import SupportPlane, fit_support_plane, robust_sigma, smooth_over_pixels
-from services.perception.segmenters.base import Query, Segmentation, register
+from services.perception.segmenters.base import SEGMENTERS, Query, Segmentation
 from services.perception.settings import PerceptionSettings
 from shared.wire.perception import PerceptionErrorCode
 
@@ -194,6 +194,6 @@ class DepthSegmenter:
                             chosen=choice.chosen, reason=reason, ambiguous=choice.ambiguous)
 
 
-@register("depth")
+@SEGMENTERS.register("depth")
 def _make(settings: PerceptionSettings) -> DepthSegmenter:
     return DepthSegmenter(settings)

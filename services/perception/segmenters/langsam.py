@@ -22,7 +22,7 @@ from services.perception.clusters import label_clusters
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
 from services.perception.plane import SupportPlane
-from services.perception.segmenters.base import Query, Segmentation, register
+from services.perception.segmenters.base import SEGMENTERS, Query, Segmentation
 from services.perception.segmenters.depth import NOISE_SIGMAS, table_plane
 from services.perception.segmenters.mask import rows_in_mask
 from services.perception.settings import PerceptionSettings
@@ -129,6 +129,6 @@ def segmentation_from_masks(view: FrameView, masks: np.ndarray, scores: np.ndarr
                         reason=f"{source}: the most confident of {len(candidates)} masks (score {best_score:.2f})")
 
 
-@register("langsam")
+@SEGMENTERS.register("langsam")
 def _make(settings: PerceptionSettings) -> LangSamSegmenter:
     return LangSamSegmenter(settings)

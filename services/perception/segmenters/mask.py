@@ -7,7 +7,7 @@ import numpy as np
 from services.perception.candidates import summarise
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
-from services.perception.segmenters.base import Query, Segmentation, register
+from services.perception.segmenters.base import SEGMENTERS, Query, Segmentation
 from services.perception.segmenters.depth import table_plane
 from services.perception.settings import PerceptionSettings
 from shared.wire.perception import PerceptionErrorCode
@@ -44,6 +44,6 @@ class MaskSegmenter:
                             candidates=[candidate], chosen=0, reason="the mask given with the frame")
 
 
-@register("mask")
+@SEGMENTERS.register("mask")
 def _make(settings: PerceptionSettings) -> MaskSegmenter:
     return MaskSegmenter(settings)
