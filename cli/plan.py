@@ -131,19 +131,6 @@ def write_outputs(result, frame, out: Path) -> None:
     draw_result(result, frame, out / "result.png")
 
 
-def gripper_lines(T: np.ndarray, width_m: float) -> list[np.ndarray]:
-    """Polylines of the Franka hand in world coordinates: two finger pads, the palm bar, the stem.
-
-    Convention: origin at the TCP between the finger pads, y closing, z approach.
-    """
-    from services.grasp_planner.gripper import FRANKA_HAND as hand
-
-    h, tip, base = width_m / 2, hand.tip_z_m, hand.finger_base_z_m
-    local = [np.array([[0, -h, tip], [0, -h, base], [0, h, base], [0, h, tip]]),  # fingers + palm bar
-             np.array([[0, 0, base], [0, 0, base - 0.06]])]  # stem toward the wrist
-    return [(T[:3, :3] @ p.T).T + T[:3, 3] for p in local]
-
-
 def draw_result(result, frame, path: Path, top: int = 5) -> None:
     """Two panels: the image with the object's points coloured by human-grasp heat and the grasps
     projected; a 3-D view of the cloud with the chosen grasp (solid) and the next ones (faded)."""
@@ -151,6 +138,8 @@ def draw_result(result, frame, path: Path, top: int = 5) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from cli.rerun_view import gripper_lines
 
     seg, g = result.segment, result.grasp
     heat = np.asarray(result.human_heat)

@@ -31,6 +31,19 @@ from shared.geometry import BASE_FRAME
 APP_ID = "aft-handover"
 
 
+def gripper_lines(T: np.ndarray, width_m: float) -> list[np.ndarray]:
+    """Polylines of the Franka hand in world coordinates: two finger pads, the palm bar, the stem.
+
+    Convention: origin at the TCP between the finger pads, y closing, z approach.
+    """
+    from services.grasp_planner.gripper import FRANKA_HAND as hand
+
+    h, tip, base = width_m / 2, hand.tip_z_m, hand.finger_base_z_m
+    local = [np.array([[0, -h, tip], [0, -h, base], [0, h, base], [0, h, tip]]),  # fingers + palm bar
+             np.array([[0, 0, base], [0, 0, base - 0.06]])]  # stem toward the wrist
+    return [(T[:3, :3] @ p.T).T + T[:3, 3] for p in local]
+
+
 def open_recording(path: str | None = None, connect: str | None = None) -> Any:
     """A recording stream saving to ``path`` (.rrd) and/or streaming to a viewer at ``connect``
     (a ``rerun+http://host:port/proxy`` URL, or ``host:port``)."""
@@ -75,7 +88,6 @@ def log_plan(rec: Any, result: Any, frame: Any, top: int = 5) -> None:
     """The frame, the heat-coloured cloud, candidates, chosen grasp and handover pose."""
     import rerun as rr
 
-    from cli.plan import gripper_lines
 
     log_frame(rec, frame)
     g = result.grasp
@@ -105,7 +117,6 @@ def log_trajectory(rec: Any, reply: Any, tcp_poses: np.ndarray | None = None) ->
     of each sample, the tool's path and the gripper moving along it."""
     import rerun as rr
 
-    from cli.plan import gripper_lines
 
     traj = reply.trajectory
     t, q = np.asarray(traj.t_s), np.asarray(traj.q)

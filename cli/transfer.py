@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 from cli.main import command_group
+from database.weights import MODELS_DIR
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS_DIR = REPO / "database" / "models"
 CACHE_DIR = Path.home() / ".cache" / "aft-handover"
 
 
@@ -53,7 +53,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from services.transfer.evaluation import QUICK, EvalSettings, available_models, evaluate, markdown
+    from database.weights import available_models
+    from services.transfer.evaluation import QUICK, EvalSettings, evaluate, markdown
     from shared.settings import default_data_dir
 
     torch.set_num_threads(args.threads)

@@ -6,6 +6,7 @@
   data in ``database/exemplars/<id>/``;
 - :mod:`database.real`: readers for the real evaluation data in ``../shared/data``;
 - :mod:`database.scenes`: the bundled demo scenes (``bundled_scene``);
-- ``database.knowledge`` (the offline reasoner's table) and ``database/models/`` (network weights)
-  belong to their services.
+- :mod:`database.weights`: where the transfer network's trained weights are (``trained_weights``,
+  ``available_models``), data in ``database/models/``;
+- ``database.knowledge`` (the offline reasoner's table) belongs to its service.
 """

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.transfer.service import MODELS_DIR
+from database.weights import trained_weights
 
 
 def bench_transfer(n_points: int = 3000, repeats: int = 3, weights: Path | None = None,
@@ -23,7 +23,7 @@ def bench_transfer(n_points: int = 3000, repeats: int = 3, weights: Path | None 
     from shared.threads import thread_budget
 
     torch.set_num_threads(thread_budget(threads=threads))
-    weights = weights or MODELS_DIR / "transfer_xyz.pt"
+    weights = weights or trained_weights()
     exemplar = generated_shape("hammer", EXEMPLAR_SEED, cache_root)
     query = generated_shape("hammer", TEST_SEED, cache_root)
     t = Transferer(weights, device=device)

@@ -84,7 +84,7 @@ def similarity(d: float) -> float:
 def view_signatures(vertices: np.ndarray, faces: np.ndarray, n_views: int = N_VIEWS,
                     seed: int = 0) -> list[ShapeSignature]:
     """Signatures of ``n_views`` ray-cast partial views of a mesh (V, 3), (F, 3), metres."""
-    from services.transfer.evaluation import render_partial
+    from services.transfer.partial_views import render_partial
     from services.transfer.training import LabelledShape
 
     shape = LabelledShape("view", "", np.asarray(vertices, np.float64), np.asarray(faces, np.int64),

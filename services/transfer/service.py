@@ -16,6 +16,7 @@ from typing import Literal
 
 import numpy as np
 
+from database.weights import trained_weights
 from shared.bus import RequestContext, ServiceError
 from shared.messages import ErrorCode
 from shared.service import Service, handles
@@ -32,15 +33,13 @@ from shared.wire.transfer import (
 
 log = logging.getLogger(__name__)
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "database" / "models"
-
-
 class TransferSettings(EnvSettings):
     """``AFT_TRANSFER_*``: weights, device, operator cache, which exemplars to load, lookup method."""
 
     ENV_PREFIX = "AFT_TRANSFER_"
 
-    weights: Path = MODELS_DIR / "transfer_xyz.pt"
+    #: Default: the library's trained network (:func:`database.weights.trained_weights`).
+    weights: Path = trained_weights()
     device: Literal["auto", "cpu", "cuda"] = "auto"
     cache_dir: Path = Path.home() / ".cache" / "aft-handover" / "operators"
     #: Exemplar ids to load; empty = the whole library.

@@ -60,10 +60,10 @@ def test_canonical_condition_undoes_the_random_pose() -> None:
 
 
 def test_quick_evaluation_with_the_committed_weights(tmp_path) -> None:
-    from services.transfer.evaluation import QUICK, available_models, evaluate, markdown
-    from services.transfer.service import MODELS_DIR
+    from database.weights import available_models
+    from services.transfer.evaluation import QUICK, evaluate, markdown
 
-    models = available_models(MODELS_DIR)
+    models = available_models()
     assert "xyz" in models
     report, records = evaluate(QUICK, {"xyz": models["xyz"]}, None, cache_root=tmp_path)
     s = report["summary"]["procedural"]
