@@ -15,10 +15,11 @@ Conventions, used by every module here and by ``shared.wire.planner``:
 - **Joints**: ``panda_joint1..7`` (fingers locked); limits from the URDF of example-robot-data,
   acceleration limits from the Franka datasheet (:mod:`.kinematics`).
 
-Modules: :mod:`.gripper` (Franka hand boxes), :mod:`.cloud` (voxels, FPS, z-buffer),
-:mod:`.antipodal` (edge candidates and the hand tests), :mod:`.topdown` (top-down candidates on
-thin parts lying flat), :mod:`.scorers` (quality: analytic default, plug-in slot),
-:mod:`.selection` (Eq. 1, NMS), :mod:`.kinematics` (pinocchio FK/IK), :mod:`.planning`
-(``plan_grasps``), :mod:`.handover`, :mod:`.trajectory` (toppra), :mod:`.checks` (coded input
+Modules: :mod:`.gripper` (Franka hand boxes), :mod:`.cloud` (voxels, FPS, z-buffer), :mod:`.frames`
+(the sampler's settings, inputs and candidate types), :mod:`.antipodal` (edge candidates and the
+hand tests), :mod:`.topdown` (top-down candidates on thin parts lying flat), :mod:`.rim` (candidates
+on thin walls), :mod:`.scorers` (quality: analytic default, plug-in slot), :mod:`.selection` (Eq. 1,
+NMS), :mod:`.kinematics` (pinocchio FK/IK), :mod:`.planning` (``plan_grasps`` on a ``GraspQuery``
+with a ``PlannerConfig``), :mod:`.handover`, :mod:`.trajectory` (toppra), :mod:`.checks` (coded input
 errors), :mod:`.synthetic` (primitive clouds), :mod:`.bench`, :mod:`.service`.
 """
