@@ -6,7 +6,7 @@ rendered (:mod:`database.render`) with procedural shapes and, when ``../shared/d
 the real scans of its class, from several random viewpoints, with fixed seeds.
 
 A trial succeeds when the chosen grasp's closing region (the volume between the finger pads of the
-grasp planner's hand, :meth:`services.grasp_planner.gripper.ParallelJawHand.closing_region`) holds no
+grasp planner's hand, :meth:`shared.robot.ParallelJawHand.closing_region`) holds no
 point of the person's part and holds the object: the test uses dense samples of the whole placed mesh
 with their ground-truth part, so the unseen side of the object counts too.
 

@@ -19,7 +19,7 @@ from cli.evaluation.toh.methods import Evaluator, Outcome
 from cli.evaluation.toh.pairs import TohSettings, Trial, trials
 from cli.evaluation.toh.report import summarise
 from cli.evaluation.toh.truth import MIN_HELD_POINTS, render_trial
-from services.grasp_planner.gripper import FRANKA_HAND
+from shared.robot import FRANKA_HAND
 from shared.service import Service
 
 #: Seconds one service may take to start (its ``setup`` loads and warms its models up; minutes on a

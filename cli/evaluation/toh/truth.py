@@ -2,7 +2,7 @@
 whether a grasp's closing region holds the object and none of the person's part.
 
 The closing region is the grasp planner hand's own
-(:meth:`services.grasp_planner.gripper.ParallelJawHand.closing_region`: the volume between the finger
+(:meth:`shared.robot.ParallelJawHand.closing_region`: the volume between the finger
 pads at the commanded opening), so the test and the planner agree on what the hand holds; the
 samples cover the unseen side of the object too.
 """
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from cli.evaluation.toh.pairs import Trial
-from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
+from shared.robot import FRANKA_HAND, ParallelJawHand
 
 #: Surface samples per square metre of the ground-truth mesh (one per 2 mm^2).
 SAMPLES_PER_M2 = 5e5
