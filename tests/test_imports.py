@@ -5,6 +5,7 @@ cycle inside any package (lazy and ``TYPE_CHECKING`` imports count too), the ker
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 from tests.helpers import REPO
@@ -17,9 +18,10 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+@functools.cache
 def import_graph() -> dict[str, set[str]]:
     """Module -> the project modules it names in any ``import`` (the deepest that is a module: ``from
-    a.b import c`` is ``a.b.c`` where that is a module, else ``a.b``)."""
+    a.b import c`` is ``a.b.c`` where that is a module, else ``a.b``); read once per session."""
     files = {_module_name(p): p for root in ROOTS for p in (REPO / root).rglob("*.py")}
     graph: dict[str, set[str]] = {}
     for name, path in files.items():
