@@ -11,8 +11,8 @@ from collections.abc import Callable
 import numpy as np
 from py_trees.common import Status
 
+from services.robot_bridge.context import HandoverContext, Step
 from services.robot_bridge.kinematics import panda_tcp_pose
-from services.robot_bridge.tree import HandoverContext, Step
 from shared.object_state import worst_margin_deg
 from shared.wire.bridge import HandoverPlan
 from shared.wire.common import JointTrajectory

@@ -24,12 +24,12 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from services.robot_bridge.context import HandoverContext, Step
 from services.robot_bridge.drivers.base import ArmState
 from services.robot_bridge.hand import HandObservation, HandTracker
 from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.retarget import Action, RetargetConfig, Retargeter
 from services.robot_bridge.safety import Verdict
-from services.robot_bridge.tree import HandoverContext, Step
 from shared.wire.common import JointTrajectory
 
 
