@@ -38,8 +38,10 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     """Command one handover on the bridge and wait (bounded) until it succeeds or aborts.
 
     Events count only when signed by the bridge (``verifier``, default :func:`bridge_verifier`); the
-    others are listed in ``rejected_events`` with the reason. The outcome the bridge's ``status``
-    reports must be confirmed by its signed ``handover`` event, else the state is ``unconfirmed``.
+    others are listed in ``rejected_events`` with the reason. With a bridge key, a ``status`` reply
+    counts only when the bridge signed it as the answer to that very request (others are polled past
+    and listed too). The outcome the bridge's ``status`` reports must be confirmed by its signed
+    ``handover`` event, else the state is ``unconfirmed``.
     Returns ``{"state", "reason", "handover_id", "events": [...], "rejected_events": [...],
     "duration_s"}``.
     """
@@ -82,8 +84,16 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
     status = None
     while time.monotonic() - t0 < timeout_s:
         drain()
-        status = await bus.call(rpc("robot-bridge", "status"), BridgeStatusRequest(handover_id=reply.handover_id))
-        if status.state in ("succeeded", "aborted"):
+        answer, meta = await bus.call_with_meta(rpc("robot-bridge", "status"),
+                                                BridgeStatusRequest(handover_id=reply.handover_id))
+        try:
+            if verifier.keys:  # without a key, the outcome ends unconfirmed below
+                verifier.verify(answer, answers=meta.id)
+            status = answer
+        except SignatureError as exc:
+            rejected.append({"kind": "status", "status": answer.state, "src": meta.src, "code": str(exc.code),
+                             "reason": exc.message})
+        if status is not None and status.state in ("succeeded", "aborted"):
             break
         await asyncio.sleep(0.2)
     state = status.state if status else "unknown"

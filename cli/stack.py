@@ -9,7 +9,6 @@ import json
 import logging
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -56,6 +55,20 @@ def _started_at(pid: int) -> float | None:
 def stack_keys_dir(endpoint: str) -> Path:
     """Where the local stack at ``endpoint`` keeps its signing keys (under ``AFT_STATE_DIR``)."""
     return state_dir() / "keys" / re.sub(r"[^A-Za-z0-9]+", "_", endpoint).strip("_")
+
+
+def remove_stack_keys(endpoint: str) -> None:
+    """Delete the key pairs a start made for the stack at ``endpoint`` (the files
+    :func:`cli.certs.make_signing_keys` writes), and their folder once nothing else is in it; keys a
+    user put anywhere else, or beside them, are left alone."""
+    from cli.certs import SIGNING_KEYS
+
+    keys = stack_keys_dir(endpoint)
+    for stem in SIGNING_KEYS:
+        for suffix in (".key", ".pub"):
+            (keys / f"{stem}{suffix}").unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # not there, or holds something else
+        keys.rmdir()
 
 
 @dataclass
@@ -153,7 +166,7 @@ class LocalStack:
                 log.warning("%s did not stop in %g s, killing it", name, timeout_s)
                 proc.kill()
                 proc.wait(5)
-        shutil.rmtree(self.keys_dir, ignore_errors=True)
+        remove_stack_keys(self.endpoint)
 
 
 async def open_client(endpoint: str | None, robot: str = "r1", *, wait_s: float = 0.0, config: str | None = None):
@@ -268,6 +281,7 @@ def cmd_down(args: argparse.Namespace) -> int:
             os.killpg(proc["pid"], signal.SIGTERM)
             print(f"stopped {name} (pid {proc['pid']})")
     state_file(args.endpoint).unlink()
+    remove_stack_keys(args.endpoint)  # what `up` made for this stack; the services read them at start
     return 0
 
 

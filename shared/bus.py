@@ -42,6 +42,7 @@ from shared.messages import (
     check_size,
     decode,
     encode,
+    new_id,
     unpack_envelope,
     validate_body,
 )
@@ -388,13 +389,15 @@ class Bus:
 
         With several live instances of the service (liveliness), each call goes to the one with the
         fewest calls in flight from this bus, on its instance key; zenoh alone would send every
-        query to the same replica.
+        query to the same replica. A reply must carry the request's id (``meta.id``): one that
+        answers another request is a :class:`BadReply`.
         """
         timeout_s = channel.timeout_s if timeout_s is None else timeout_s
         base = channel.key(robot or self.robot)
         instance = self._pick_instance(channel.service) if key is None and robot in (None, self.robot) else None
         deadline_ns = time.time_ns() + int(timeout_s * 1e9)
-        payload = encode(request, deadline_ns=deadline_ns, src=self.src)
+        request_id = new_id()
+        payload = encode(request, id=request_id, deadline_ns=deadline_ns, src=self.src)
         if instance is None:
             data = await self.request_raw(key or base, payload, timeout_s, priority=channel.priority)
         else:
@@ -409,10 +412,13 @@ class Bus:
                 if instance in load:
                     load[instance] -= 1
         try:
-            return await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
-                                        max_items=channel.max_items)
+            reply, meta = await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
+                                               max_items=channel.max_items)
         except CodecError as exc:
             raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
+        if meta.id != request_id:
+            raise BadReply(f"{key or base}: the reply answers request {meta.id[:32]!r}, not this one")
+        return reply, meta
 
     def _pick_instance(self, service: str) -> str | None:
         """The least-loaded live instance of ``service`` when there are several, else ``None``."""

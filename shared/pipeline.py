@@ -22,7 +22,8 @@ from pydantic import ValidationError
 from shared.bus import Bus, BusError
 from shared.channels import rpc
 from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
-from shared.messages import WireModel
+from shared.messages import ErrorCode, WireModel
+from shared.signing import SignatureError, check_answers
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
@@ -324,6 +325,12 @@ class Pipeline:
                                                         timeout_s=self.timeouts_s.get("plan_trajectory"))
         except BusError as exc:
             raise PipelineError(f"trajectory {label}", exc.code, exc.message, retryable=exc.retryable) from exc
+        signature = reply.trajectory.signature  # unsigned: the bridge refuses it (it has the planner's key)
+        try:  # a planner-signed answer to somebody else's request, replayed as the answer to this one?
+            if signature is not None:
+                check_answers(signature, meta.id)  # the bus checked that meta.id is this request's
+        except SignatureError as exc:
+            raise PipelineError(f"trajectory {label}", ErrorCode.PERMISSION_DENIED, exc.message) from None
         return reply, meta.src, channel.key(self.bus.robot)
 
 

@@ -77,6 +77,8 @@ class SignatureCode(StrEnum):
     REPLAY_FULL = "SIGNATURE_REPLAY_CACHE_FULL"
     #: Valid, but made as the answer to a request where a command is required (a receiver's rule).
     NOT_A_COMMAND = "SIGNATURE_NOT_A_COMMAND"
+    #: Valid, but made as the answer to another request than the one it is offered for (a replay).
+    WRONG_REQUEST = "SIGNATURE_WRONG_REQUEST"
 
 
 class SignatureError(Exception):
@@ -86,6 +88,14 @@ class SignatureError(Exception):
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message
+
+
+def check_answers(signature: Signature, request_id: str) -> None:
+    """Raise :class:`SignatureError` unless ``signature`` was made as the answer to the request
+    ``request_id`` (an envelope id; ids are bound at most 64 characters long)."""
+    if signature.request_id != request_id[:64]:
+        raise SignatureError(SignatureCode.WRONG_REQUEST, f"signed as the answer to request "
+                             f"{signature.request_id[:32]!r}, not to this one")
 
 
 class KeyFileError(RuntimeError):
@@ -219,11 +229,12 @@ class Verifier:
     def from_files(cls, paths: Iterable[Path | str], **options: Any) -> Verifier:
         return cls([load_public_key(p) for p in paths], **options)
 
-    def verify(self, model: WireModel, now_ns: int | None = None, *, use: bool = True) -> Signature:
-        """Check ``model.signature`` and (``use``) record it as used; returns it, or raises
-        :class:`SignatureError`. ``use=False`` checks only: a command refused for another reason is not
-        used up, and :meth:`use` records it once it is carried out. The replay memory only ever takes
-        verified signatures."""
+    def verify(self, model: WireModel, now_ns: int | None = None, *, use: bool = True,
+               answers: str | None = None) -> Signature:
+        """Check ``model.signature`` (made as the answer to the request id ``answers``, if given) and
+        (``use``) record it as used; returns it, or raises :class:`SignatureError`. ``use=False``
+        checks only: a command refused for another reason is not used up, and :meth:`use` records it
+        once it is carried out. The replay memory only ever takes verified signatures."""
         now_ns = time.time_ns() if now_ns is None else now_ns
         if not self.keys:
             raise SignatureError(SignatureCode.NO_TRUSTED_KEY, "no trusted public key is configured")
@@ -249,6 +260,8 @@ class Verifier:
                                                     sig.request_id))
         except InvalidSignature:
             raise SignatureError(SignatureCode.INVALID, "the signature does not match the message") from None
+        if answers is not None:
+            check_answers(sig, answers)
         if use:
             self.use(sig, now_ns)
         else:

@@ -14,7 +14,7 @@ import logging
 import uuid
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any, TypeVar, get_type_hints
 
 import numpy as np
 from pydantic import create_model
@@ -44,6 +44,8 @@ from shared.wire.bridge import (
 
 log = logging.getLogger(__name__)
 
+M = TypeVar("M", BridgeEvent, BridgeStatusReply)
+
 #: Finished handovers kept for ``status``.
 KEEP_RUNS = 32
 
@@ -72,7 +74,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     signing_key: Path | None = None
     #: How far a signer's clock may run ahead of the bridge's, s.
     signature_max_skew_s: float = 2.0
-    #: How long a published event's signature stays valid, s.
+    #: How long the signature of a published event or a status reply stays valid, s.
     event_valid_for_s: float = 30.0
     # sim driver
     sim_scene: str | None = None
@@ -174,10 +176,11 @@ class RobotBridgeService(Service):
 
     # ---- background ---------------------------------------------------------------------------------
 
-    def _signed(self, event: BridgeEvent) -> BridgeEvent:
+    def _signed(self, message: M, request_id: str = "") -> M:
+        """``message`` (an event, or the status reply to the request ``request_id``) signed by the bridge."""
         if self.event_signer is None:
-            return event
-        return self.event_signer.signed(event, valid_for_s=self.settings.event_valid_for_s)
+            return message
+        return self.event_signer.signed(message, valid_for_s=self.settings.event_valid_for_s, request_id=request_id)
 
     async def _publish_events(self) -> None:
         channel = stream("robot-bridge", "events")
@@ -269,10 +272,10 @@ class RobotBridgeService(Service):
             context, run = self.runs[handover_id]
             state, phase, reason = context.outcome, run.phase, context.reason
         arm, gripper = self.drivers.arm.state(), self.drivers.gripper.state()
-        return BridgeStatusReply(state=state, handover_id=handover_id, phase=phase, reason=reason,
-                                 driver=self.drivers.name, q=arm.q, gripper_width_m=gripper.width_m,
-                                 holding=gripper.holding, motion=arm.motion, stop_reason=arm.stop_reason,
-                                 outage=self.watch.gone, events=self.events.count)
+        return self._signed(BridgeStatusReply(
+            state=state, handover_id=handover_id, phase=phase, reason=reason, driver=self.drivers.name, q=arm.q,
+            gripper_width_m=gripper.width_m, holding=gripper.holding, motion=arm.motion,
+            stop_reason=arm.stop_reason, outage=self.watch.gone, events=self.events.count), ctx.meta.id[:64])
 
     @handles("execute")
     async def execute(self, request: ExecuteRequest, ctx: RequestContext) -> ExecuteReply:

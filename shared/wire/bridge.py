@@ -55,6 +55,8 @@ class BridgeStatusReply(WireModel):
     ``phase`` is the deepest running node of the tree. ``q`` (7,) rad. ``motion`` is the arm's:
     ``idle``, ``moving``, ``finished`` or ``stopped`` (stopped before the end, ``stop_reason``).
     ``outage`` lists the watched services that are gone (motion is disabled meanwhile).
+    ``signature``: the bridge's, made as the answer to the status request (:mod:`shared.signing`), so
+    that what a client reads about the arm and the outcome is the bridge's word.
     """
 
     state: Literal["idle", "running", "succeeded", "aborted"]
@@ -69,6 +71,7 @@ class BridgeStatusReply(WireModel):
     stop_reason: str = ""
     outage: list[str] = []
     events: int = Field(ge=0, default=0)
+    signature: Signature | None = None
 
 
 class ExecuteRequest(WireModel):

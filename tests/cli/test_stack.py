@@ -83,3 +83,20 @@ def test_plan_with_a_bad_scene_file_is_one_line_rc_2_and_starts_nothing(tmp_path
         (line,) = proc.stderr.strip().splitlines()
         assert line.startswith(f"{command}: bad scene file: ") and "not a readable .npz" in line
         assert "starting a local stack" not in proc.stderr
+
+
+def test_removing_a_stacks_keys_leaves_other_files_alone(tmp_path, monkeypatch):
+    from cli.certs import make_signing_keys
+    from cli.stack import remove_stack_keys, stack_keys_dir
+
+    monkeypatch.setenv("AFT_STATE_DIR", str(tmp_path))
+    ep = "tcp/127.0.0.1:7447"
+    keys = stack_keys_dir(ep)
+    made = make_signing_keys(keys)
+    remove_stack_keys(ep)
+    assert not keys.exists() and not any(p.exists() for p in made.values())
+    make_signing_keys(keys)
+    mine = keys / "operator-ed25519.key"  # a user's key put beside them
+    mine.write_text("mine")
+    remove_stack_keys(ep)
+    assert sorted(p.name for p in keys.iterdir()) == ["operator-ed25519.key"]

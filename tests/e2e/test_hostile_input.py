@@ -68,6 +68,7 @@ def stack(tmp_path_factory):
     assert up.returncode == 0, up.stderr
     assert len(up.stdout.strip().splitlines()) == 2, up.stdout  # "up on ..." and "detached ...": no service output
     (state_path,) = Path(env["AFT_STATE_DIR"]).glob("stack-*.json")
+    (keys_dir,) = {k.parent for k in Path(env["AFT_STATE_DIR"]).glob("keys/*/*-ed25519.key")}
     detached = DetachedStack(ep, json.loads(state_path.read_text()))
     try:
         other = subprocess.run([*CLI, "down", "--endpoint", f"tcp/127.0.0.1:{free_port()}"], cwd=REPO, env=env,
@@ -81,6 +82,7 @@ def stack(tmp_path_factory):
         gone = psutil.wait_procs([psutil.Process(p) for p in detached.pids.values() if psutil.pid_exists(p)],
                                  timeout=30)[1]
         assert not gone, f"still running after down: {gone}"
+        assert not keys_dir.exists(), f"down left the stack's keys behind: {list(keys_dir.iterdir())}"
 
 
 def _rss_mb(stack: DetachedStack) -> dict[str, float]:

@@ -17,9 +17,9 @@ from services.robot_bridge.service import BridgeSettings, RobotBridgeService
 from services.robot_bridge.tree import PlanSource
 from shared.bus import Bus, RemoteError, Subscription
 from shared.channels import health, rpc, stream
-from shared.messages import ErrorCode
+from shared.messages import ErrorCode, new_id
 from shared.scene import load_scene
-from shared.signing import Signer, Verifier
+from shared.signing import SignatureCode, SignatureError, Signer, Verifier
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.common import HealthRequest, JointTrajectory
 from tests.helpers import REPO, peer_settings, running, spawn, stop_process, wait_healthy
@@ -97,8 +97,14 @@ async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(ro
         assert first.handover_id == reply.handover_id and done.seq > first.seq
         events_key = Verifier.from_files([BRIDGE_PUBLIC_KEY])
         assert events_key.verify(first).key_id == events_key.verify(done).key_id  # signed by the bridge
-        final = await status(cli, reply.handover_id)
+        final, meta = await cli.call_with_meta(rpc("robot-bridge", "status"),
+                                               BridgeStatusRequest(handover_id=reply.handover_id))
         assert (final.state, final.holding, final.motion) == ("succeeded", False, "finished")
+        # the bridge's word on the arm and the outcome, as the answer to this request and no other
+        assert events_key.verify(final, answers=meta.id).key_id == first.signature.key_id
+        with pytest.raises(SignatureError) as replayed:
+            events_key.verify(final, answers=new_id())
+        assert replayed.value.code == SignatureCode.WRONG_REQUEST
         assert np.allclose(final.q, Q_PERSON)
         served = load_scene(scene).rgb.shape
         assert ScriptedBridge.source.requests[0].frame.rgb.shape == served  # the sim camera served the scene

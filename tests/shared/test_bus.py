@@ -20,7 +20,7 @@ import zenoh
 
 from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
 from shared.channels import BENCH_ECHO
-from shared.messages import ErrorCode, array_to_wire
+from shared.messages import ErrorCode, array_to_wire, encode
 from shared.settings import BusSettings, free_port
 from shared.wire.common import Echo
 from tests.helpers import REPO, endpoint, router, wait_alive
@@ -144,6 +144,11 @@ async def test_bad_reply_is_told_apart():
             await asyncio.sleep(0.3)
             with pytest.raises(BadReply):
                 await client.call(BENCH_ECHO, Echo(), key=key, timeout_s=2.0)
+            other = "aft/r1/bench/rpc/other"  # a well-formed reply, but to some other request
+            server.session.declare_queryable(other, lambda q: (q.reply(other, encode(Echo(), id="f" * 32)), q.drop()))
+            await asyncio.sleep(0.3)
+            with pytest.raises(BadReply, match="answers request 'ffff"):
+                await client.call(BENCH_ECHO, Echo(), key=other, timeout_s=2.0)
         finally:
             await client.close()
             await server.close()

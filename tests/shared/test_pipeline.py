@@ -1,13 +1,22 @@
-"""The pipeline's pure parts: the held regions and the human area the planner keeps the hand off."""
+"""The pipeline's pure parts (the held regions and the human area the planner keeps the hand off), its
+stages' deadlines and failures, and its check that a trajectory was signed for its own request."""
 
 from __future__ import annotations
+
+import asyncio
 
 import numpy as np
 import pytest
 
-from shared.pipeline import AREA_SOURCES, Pipeline, held_region_mask, planner_human_area, table_normal
+from services.robot_bridge.drivers.sim import PANDA_READY_Q
+from shared.bus import Bus
+from shared.channels import rpc
+from shared.pipeline import AREA_SOURCES, Pipeline, PipelineError, held_region_mask, planner_human_area, table_normal
 from shared.wire.common import Region
+from shared.wire.planner import PlanTrajectoryReply, Waypoint
 from shared.wire.reasoner import LocaliseAnswer, PartLabel
+from tests.helpers import client_settings, peer_settings
+from tests.robot_bridge.scripted import PLANNER_SIGNER, Q_PREGRASP, min_jerk
 
 
 class _Segment:
@@ -159,3 +168,30 @@ def test_the_reasoner_budget_defaults_to_the_task_channels_timeout():
     from shared.channels import rpc
 
     assert Pipeline(None).reasoner_budget_s == rpc("llm-reasoner", "task").timeout_s  # type: ignore[arg-type]
+
+
+async def test_a_planner_signed_trajectory_answering_another_request_is_refused(router_endpoint):
+    """The planner binds each trajectory's signature to the id of the request it answers; an answer
+    recorded for one request and replayed to another (anyone may ask the planner and may answer on
+    its key) is ``PERMISSION_DENIED`` before the bridge sees it."""
+    answered: list[PlanTrajectoryReply] = []
+
+    async def plan(request, ctx):
+        if not answered:  # honest: signed as the answer to this request
+            traj = PLANNER_SIGNER.signed(min_jerk(PANDA_READY_Q, Q_PREGRASP, signer=None),
+                                         valid_for_s=30.0, request_id=ctx.meta.id)
+            answered.append(PlanTrajectoryReply(trajectory=traj, waypoint_labels=["w"], waypoint_t_s=np.zeros(1),
+                                                waypoint_q=np.zeros((1, 7))))
+        return answered[0]  # from then on: the first answer again
+
+    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
+            await Bus.open(client_settings(router_endpoint), "cli") as bus:
+        planner.serve(rpc("grasp-planner", "plan_trajectory"), plan)
+        await asyncio.sleep(0.3)
+        pipeline = Pipeline(bus)
+        waypoints = [Waypoint(label="w", q=Q_PREGRASP)]
+        first, _, _ = await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
+        assert first.trajectory.signature.request_id
+        with pytest.raises(PipelineError) as err:
+            await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
+        assert err.value.code == "PERMISSION_DENIED" and "answer to request" in err.value.message
