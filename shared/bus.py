@@ -8,7 +8,8 @@ closed explicitly in :meth:`Bus.close`.
 Two process-wide settings keep the per-message cost flat (see ``bench bus``): zenoh's own threads
 keep one Python thread state for their lifetime (:func:`_keep_thread_state`), and glibc recycles
 payload-sized buffers instead of faulting fresh pages in for every message
-(:func:`_recycle_payload_buffers`).
+(:func:`set_payload_buffers`; the onboard bridge hands them back to the OS instead, so that its
+memory stays flat whatever it is sent).
 
 Callers tell apart four failures: :class:`RpcTimeout` (deadline passed), :class:`NoResponder`
 (nobody serves the key), :class:`RemoteError` (the service answered with a coded error) and
@@ -31,7 +32,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from shared.channels import RpcChannel, StreamChannel, liveliness_key
+from shared.channels import RpcChannel, StreamChannel, liveliness_key, max_message_bytes
 from shared.messages import (
     RETRYABLE_CODES,
     CodecError,
@@ -59,6 +60,8 @@ _ZENOH_TIMEOUT_MARGIN_S = 0.5
 OFFLOAD_BYTES = 1 << 20
 #: Error replies are small; a longer one is a bad reply.
 _MAX_ERROR_REPLY_BYTES = 1 << 20
+#: What zenoh's receive path lets through (``BusSettings.zenoh_config_json``).
+_MAX_MESSAGE_BYTES = max_message_bytes()
 
 Req = TypeVar("Req", bound=WireModel)
 Rep = TypeVar("Rep", bound=WireModel)
@@ -99,25 +102,38 @@ _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
 
+#: ``release``: buffers from this size up are mapped apart and unmapped when freed.
+_RELEASE_MMAP_BYTES = 1 << 20
+
+
 @functools.cache
-def _recycle_payload_buffers() -> None:
-    """Serve buffers below 32 MiB from the heap and keep up to 64 MiB of freed heap (glibc only).
+def set_payload_buffers(policy: str = "recycle") -> None:
+    """What glibc does with freed payload-sized buffers, process-wide (glibc only; the first call's
+    ``policy``, a :class:`BusSettings` ``payload_buffers`` value, holds).
 
     Every message makes a few payload-sized copies (zenoh -> bytes, msgpack bin -> bytes, packer ->
-    bytes, bytes -> zenoh). With glibc's defaults, freeing them trims the heap back to the OS as soon
-    as its free top exceeds twice the largest buffer seen, so the next message faults all those
-    pages in again (about 200 page faults per 240 KB echo on the server, a third of its time). These
-    are the values glibc's own sliding threshold settles on after one 32 MiB message."""
+    bytes, bytes -> zenoh). ``recycle``: buffers below 32 MiB come from the heap, and up to 64 MiB of
+    freed heap is kept. With glibc's defaults, freeing them trims the heap back to the OS as soon as
+    its free top exceeds twice the largest buffer seen, so the next message faults all those pages in
+    again (about 200 page faults per 240 KB echo on the server, a third of its time); these are the
+    values glibc's own sliding threshold settles on after one 32 MiB message. The price: a worker
+    thread's arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does not hand back (it
+    trims only the main arena's top): a bridge kept +50 MB after the decoding bombs. ``release``:
+    buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap above 2 MiB
+    is trimmed, in every arena: memory stays flat, at a few page faults per large message."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
-    if mallopt is not None:
-        mallopt(_M_MMAP_THRESHOLD, 32 << 20)
-        mallopt(_M_TRIM_THRESHOLD, 64 << 20)
+    if mallopt is None:
+        return
+    mmap_bytes = 32 << 20 if policy == "recycle" else _RELEASE_MMAP_BYTES
+    mallopt(_M_MMAP_THRESHOLD, mmap_bytes)
+    mallopt(_M_TRIM_THRESHOLD, 2 * mmap_bytes)
 
 
 #: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
 #: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
-#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
-#: it; what is left is about the largest message received, held by zenoh's receive path).
+#: main arena (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
+#: it). What it leaves is the worker threads' arenas (see :func:`set_payload_buffers`) and the
+#: shared-memory pools of the senders mapped in (``BusSettings.shared_memory``).
 _TRIM_AFTER_BYTES = 8 << 20
 
 
@@ -336,7 +352,7 @@ class Bus:
     @classmethod
     async def open(cls, settings: BusSettings, name: str = "client") -> Bus:
         """Open a session (in a worker thread: ``zenoh.open`` blocks while it connects)."""
-        _recycle_payload_buffers()
+        set_payload_buffers(settings.payload_buffers)
         conf = settings.to_zenoh()
         session = await asyncio.to_thread(zenoh.open, conf)
         return cls(session, settings, name)
@@ -444,7 +460,11 @@ class Bus:
 
     async def request_raw(self, key: str, payload: bytes, timeout_s: float, *, priority: str = "DATA") -> bytes:
         """Send raw bytes to ``key`` (at a ``zenoh.Priority`` name); return the first ok reply's bytes or
-        raise a typed error."""
+        raise a typed error. A payload longer than any channel allows is refused here
+        (``PAYLOAD_TOO_LARGE``): the receiving transport would drop it, and the caller would only time out."""
+        if len(payload) > _MAX_MESSAGE_BYTES:
+            raise BusError(f"{key}: {len(payload)} bytes, longer than any message the bus carries "
+                           f"({_MAX_MESSAGE_BYTES} bytes)", code=ErrorCode.PAYLOAD_TOO_LARGE, retryable=False)
         fut: asyncio.Future[tuple[str, bytes, str]] = self.loop.create_future()
 
         def settle(item: tuple[str, bytes, str]) -> None:

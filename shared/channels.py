@@ -162,6 +162,19 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
 ]
 
 
+#: What zenoh adds to a payload on the wire (key, encoding, ids), at most, counted generously.
+TRANSPORT_OVERHEAD_BYTES = 64 * 1024
+
+
+def max_message_bytes() -> int:
+    """The longest message any process receives: the largest request, reply or stream limit of the
+    table, plus zenoh's overhead (zenoh's ``transport/link/rx/max_message_size``: longer ones are
+    dropped by the transport before they are assembled)."""
+    limits = [limit for ch in CHANNELS for limit in ((ch.max_request_bytes, ch.max_reply_bytes)
+                                                     if isinstance(ch, RpcChannel) else (ch.max_bytes,))]
+    return max(limits) + TRANSPORT_OVERHEAD_BYTES
+
+
 def rpc(service: str, method: str) -> RpcChannel:
     """Look up an RPC channel by service and method; raises ``KeyError``."""
     for ch in CHANNELS:

@@ -53,9 +53,11 @@ class Service:
 
     name: ClassVar[str] = ""
     settings_model: ClassVar[type[EnvSettings] | None] = None
+    #: How the process joins the bus (:class:`OnboardBusSettings` for the robot's computer).
+    bus_settings_model: ClassVar[type[BusSettings]] = BusSettings
 
     def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:
-        self.bus_settings = bus_settings or load_settings(BusSettings)
+        self.bus_settings = bus_settings or load_settings(self.bus_settings_model)
         if settings is None and self.settings_model is not None:
             settings = load_settings(self.settings_model)
         self.settings = settings
@@ -152,8 +154,8 @@ def bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instance", help="instance name (AFT_INSTANCE, default random)")
 
 
-def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
-    return load_settings(BusSettings, robot=args.robot, mode=args.mode, connect=args.connect,
+def bus_settings_from_args(args: argparse.Namespace, model: type[BusSettings] = BusSettings) -> BusSettings:
+    return load_settings(model, robot=args.robot, mode=args.mode, connect=args.connect,
                          listen=args.listen, zenoh_config=args.zenoh_config, instance=args.instance)
 
 
@@ -170,5 +172,5 @@ def run_service(cls: type[S], argv: list[str] | None = None) -> None:
     parser.add_argument("--log-level", default=None)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    service = cls(bus_settings_from_args(args))
+    service = cls(bus_settings_from_args(args, cls.bus_settings_model))
     asyncio.run(service.run())

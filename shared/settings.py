@@ -56,7 +56,8 @@ def load_settings(model: type[S], env: dict[str, str] | None = None, /, **overri
 
 class BusSettings(EnvSettings):
     """Where this process joins the bus. Env: ``AFT_ROBOT``, ``AFT_MODE``, ``AFT_CONNECT``,
-    ``AFT_LISTEN``, ``AFT_ZENOH_CONFIG``, ``AFT_INSTANCE``, ``AFT_MULTICAST``."""
+    ``AFT_LISTEN``, ``AFT_ZENOH_CONFIG``, ``AFT_INSTANCE``, ``AFT_MULTICAST``, ``AFT_SHARED_MEMORY``,
+    ``AFT_PAYLOAD_BUFFERS``."""
 
     robot: str = Field(default="r1", pattern=r"^[A-Za-z0-9_\-]+$")
     #: zenoh mode; ``None`` keeps the config file's (``peer`` without a file).
@@ -70,10 +71,24 @@ class BusSettings(EnvSettings):
     multicast: bool = False
     #: Seconds to wait for the first connection to a ``connect`` endpoint when the process starts.
     connect_timeout_s: float = 10.0
+    #: zenoh's shared-memory transport to processes on the same host (``None``: the file's or zenoh's
+    #: default, on). Payloads over 3 KB then travel in the sender's 16 MiB pool, which the receiver
+    #: maps: its RSS grows by the pools of everyone who sent it something large.
+    shared_memory: bool | None = None
+    #: What this process does with freed payload-sized buffers (``shared.bus.set_payload_buffers``):
+    #: ``recycle`` (kept for the next message) or ``release`` (handed back to the OS at once).
+    payload_buffers: Literal["recycle", "release"] = "recycle"
 
     def zenoh_config_json(self) -> dict[str, Any]:
-        """The config keys this process sets on top of the file, as path -> JSON value."""
-        keys: dict[str, Any] = {"scouting/multicast/enabled": self.multicast}
+        """The config keys this process sets on top of the file, as path -> JSON value. zenoh's receive
+        path drops a message longer than the largest any channel allows (it would otherwise assemble
+        up to 1 GiB before the channel's size check could refuse it)."""
+        from shared.channels import max_message_bytes
+
+        keys: dict[str, Any] = {"scouting/multicast/enabled": self.multicast,
+                                "transport/link/rx/max_message_size": max_message_bytes()}
+        if self.shared_memory is not None:
+            keys["transport/shared_memory/enabled"] = self.shared_memory
         mode = self.effective_mode()
         if self.mode is not None or self.zenoh_config is None:
             keys["mode"] = mode
@@ -113,6 +128,16 @@ class BusSettings(EnvSettings):
         for key, value in self.zenoh_config_json().items():
             conf.insert_json5(key, json.dumps(value))
         return conf
+
+
+class OnboardBusSettings(BusSettings):
+    """:class:`BusSettings` of a process on the robot's computer (the bridge): bounded memory before
+    throughput. No shared memory (the offboard services run on another host anyway) and freed
+    payloads go back to the OS, so that what it is sent leaves its RSS where it was. Env as
+    :class:`BusSettings` (``AFT_SHARED_MEMORY``, ``AFT_PAYLOAD_BUFFERS``)."""
+
+    shared_memory: bool | None = False
+    payload_buffers: Literal["recycle", "release"] = "release"
 
 
 def default_data_dir() -> Path:

@@ -30,7 +30,7 @@ from shared.bus import RequestContext, ServiceError
 from shared.channels import stream
 from shared.messages import ErrorCode
 from shared.service import Service, handles
-from shared.settings import BusSettings, EnvSettings
+from shared.settings import BusSettings, EnvSettings, OnboardBusSettings
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import (
     BridgeEvent,
@@ -110,6 +110,7 @@ class RobotBridgeService(Service):
 
     name = "robot-bridge"
     settings_model = BridgeSettings
+    bus_settings_model = OnboardBusSettings
     settings: BridgeSettings
 
     def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:

@@ -39,12 +39,13 @@ CLI = [sys.executable, "-m", "cli.main"]
 #: before the bounds) and 1 s is still 5x under that.
 HEALTH_MEDIAN_S = 0.1
 HEALTH_WORST_S = 1.0
-#: The issue's target for the RSS growth after the bombs (it measured 67 -> 283 MB on the bridge).
-#: Measured here: the bridge +42 to +115 MB over seven runs of this test at load 15-28 (+38 to +48 MB
-#: for the bridge alone); a bare zenoh-python queryable that decodes nothing keeps +50 to +82 MB
-#: after the same queries (+20 MB with ``malloc_trim``), so most of what is left is zenoh's receive
-#: path, not decoding. Asserted: no service grows by more than 128 MB (the unbounded unpacker builds
-#: ~2 GB of dicts for one maps bomb) and a second round of 48 bombs adds less than the target.
+#: The issue's target for the bridge's RSS growth after the bombs (it measured 67 -> 283 MB). Before
+#: the onboard bus settings the bridge kept +42 to +115 MB: +34.5 MB was zenoh's shared-memory pools
+#: of the senders mapped in (shared pages), the rest payloads freed in worker threads' malloc arenas,
+#: which ``malloc_trim`` does not hand back. The bridge now maps no shared memory and releases freed
+#: payloads (``shared.settings.OnboardBusSettings``). The offboard services keep recycling (their
+#: throughput depends on it): they are held to no more than 128 MB each (the unbounded unpacker
+#: builds ~2 GB of dicts for one maps bomb) and to less than the target for a second round of 48.
 RSS_GROWTH_MB = 50
 RSS_BOUND_MB = 128
 
@@ -131,6 +132,7 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
     assert set(codes.values()) <= {ErrorCode.PAYLOAD_TOO_LARGE, ErrorCode.BAD_MESSAGE}, codes
     assert len(codes) == 2 * 3 * len(keys)
     assert median < HEALTH_MEDIAN_S and worst < HEALTH_WORST_S
+    assert growth["robot-bridge"] < RSS_GROWTH_MB, growth
     assert all(g < RSS_BOUND_MB for g in growth.values()), growth
     # no growth per message: 48 more bombs of up to 33.5 MB add noise (allocator, zenoh pools), not their size
     assert all(g < RSS_GROWTH_MB for g in second_round.values()), second_round

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import platform
 import signal
@@ -18,10 +19,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
-from shared.channels import BENCH_ECHO
+from shared.bus import BadReply, Bus, BusError, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
+from shared.channels import BENCH_ECHO, CHANNELS, RpcChannel, max_message_bytes
 from shared.messages import ErrorCode, array_to_wire, encode
-from shared.settings import BusSettings, free_port
+from shared.settings import BusSettings, OnboardBusSettings, free_port
 from shared.wire.common import Echo
 from tests.helpers import REPO, endpoint, router, wait_alive
 from tests.procs.echo_server import FAIL, SLOW, SMALL, Sleep
@@ -255,9 +256,9 @@ async def test_zenoh_threads_keep_their_python_thread_state():
 
 _CHURN = """
 import resource, sys
-from shared.bus import _recycle_payload_buffers
+from shared.bus import set_payload_buffers
 if sys.argv[1] == "recycled":
-    _recycle_payload_buffers()
+    set_payload_buffers("recycle")
 def churn():  # three 1 MiB payload copies made and freed, as a message round trip does
     for _ in range(20):
         a, b, c = bytes(1 << 20), bytes(1 << 20), bytes(1 << 20)
@@ -276,3 +277,69 @@ def test_payload_buffers_are_recycled_instead_of_faulted_in_again():
               for mode in ("default", "recycled")}
     assert faults["default"] > 200, f"glibc did not trim here, nothing to compare: {faults}"
     assert faults["recycled"] < 20, faults
+
+
+_WORKER_ARENA = """
+import ctypes, re, sys, threading
+from shared.bus import set_payload_buffers
+set_payload_buffers(sys.argv[1])
+def anon_mb():
+    return int(re.search(r"RssAnon:\\s+(\\d+)", open("/proc/self/status").read()).group(1)) / 1024
+def worker():  # payloads copied out and decoded in a worker thread, as the bus does with large ones
+    for n in (16 << 20, 8 << 20, 4 << 20):
+        data = b"\\x80" * n
+        del data
+before = anon_mb()
+thread = threading.Thread(target=worker)
+thread.start()
+thread.join()
+ctypes.CDLL(None).malloc_trim(0)
+print(anon_mb() - before)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator settings are glibc's")
+def test_released_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
+    kept = {mode: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
+                                       text=True, check=True).stdout)
+            for mode in ("recycle", "release")}
+    print(f"MB kept after 28 MB of payloads freed in a worker thread and malloc_trim: {kept}")
+    assert kept["recycle"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
+    assert kept["release"] < 4, kept
+
+
+def test_every_process_drops_messages_longer_than_any_channel_allows_and_the_bridge_maps_no_shared_memory():
+    conf = BusSettings().to_zenoh()
+    assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == max_message_bytes()
+    assert max_message_bytes() == max(ch.max_reply_bytes for ch in CHANNELS if isinstance(ch, RpcChannel)) + (64 << 10)
+    onboard = OnboardBusSettings().to_zenoh()
+    assert json.loads(onboard.get_json("transport/shared_memory/enabled")) is False
+    assert OnboardBusSettings().payload_buffers == "release" and BusSettings().payload_buffers == "recycle"
+
+
+async def test_a_message_over_the_transport_limit_is_dropped_and_the_link_survives(monkeypatch):
+    """zenoh drops a message longer than ``max_message_size`` before assembling it (here 1 MiB instead of
+    the table's 64 MiB, to keep the test light); the caller of our bus is refused at once instead of
+    timing out, and the same link carries the next message."""
+    monkeypatch.setattr("shared.channels.max_message_bytes", lambda: 1 << 20)
+    monkeypatch.setattr("shared.bus._MAX_MESSAGE_BYTES", 1 << 20)
+    async with router() as ep:
+        server = await Bus.open(BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"]), "s")
+        client = await Bus.open(BusSettings(mode="client", connect=[ep]), "c")
+        try:
+            async def echo(request: Echo, ctx) -> Echo:
+                return request
+
+            served = server.serve(BENCH_ECHO, echo)
+            await asyncio.sleep(0.3)
+            key = BENCH_ECHO.key("r1")
+            replies = await asyncio.to_thread(lambda: list(client.session.get(key, payload=b"\x80" * (2 << 20),
+                                                                              timeout=1.5)))
+            assert all(r.ok is None for r in replies) and served.served == served.errors == 0  # nothing arrived
+            with pytest.raises(BusError) as refused:
+                await client.request_raw(key, b"\x80" * (2 << 20), 5.0)
+            assert refused.value.code == ErrorCode.PAYLOAD_TOO_LARGE
+            assert (await client.call(BENCH_ECHO, Echo(data=b"x" * 500_000))).data == b"x" * 500_000
+        finally:
+            await client.close()
+            await server.close()
