@@ -18,6 +18,9 @@ EXIT_NOT_TASK_COMPLIANT = 3
 
 #: How long the bridge's signed outcome event may trail its ``status`` reply, s.
 CONFIRM_TIMEOUT_S = 3.0
+#: Status replies in a row that fail verification before ``handover`` gives up (a bridge without
+#: its signing key, or a key mismatch): about 5 s of polling.
+MAX_UNVERIFIED_STATUS = 25
 
 
 def bridge_verifier(bus, key: str | None = None):
@@ -82,22 +85,28 @@ async def run_handover(bus, frame, object_name: str, task: str, *, person: list[
                    for e in seen)
 
     status = None
-    while time.monotonic() - t0 < timeout_s:
+    unverified = 0  # status replies in a row that failed verification
+    while time.monotonic() - t0 < timeout_s and unverified < MAX_UNVERIFIED_STATUS:
         drain()
         answer, meta = await bus.call_with_meta(rpc("robot-bridge", "status"),
                                                 BridgeStatusRequest(handover_id=reply.handover_id))
         try:
             if verifier.keys:  # without a key, the outcome ends unconfirmed below
                 verifier.verify(answer, answers=meta.id)
-            status = answer
+            status, unverified = answer, 0
         except SignatureError as exc:
+            unverified += 1
             rejected.append({"kind": "status", "status": answer.state, "src": meta.src, "code": str(exc.code),
                              "reason": exc.message})
         if status is not None and status.state in ("succeeded", "aborted"):
             break
         await asyncio.sleep(0.2)
     state = status.state if status else "unknown"
-    if state not in ("succeeded", "aborted"):
+    if unverified >= MAX_UNVERIFIED_STATUS:
+        state, reason = "unconfirmed", (f"{unverified} status replies in a row not signed by the bridge's key "
+                                        f"({rejected[-1]['code']}): is the bridge's AFT_BRIDGE_SIGNING_KEY the "
+                                        f"pair of --bridge-key?")
+    elif state not in ("succeeded", "aborted"):
         state, reason = "timeout", f"no outcome after {timeout_s:g} s"
     else:
         reason = status.reason

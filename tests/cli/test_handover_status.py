@@ -54,3 +54,22 @@ async def test_forged_and_replayed_status_replies_are_not_believed(router_endpoi
     refused = [(r["kind"], r["status"], r["code"]) for r in outcome["rejected_events"]]
     assert refused == [("status", "succeeded", "SIGNATURE_MISSING"), ("status", "succeeded", "SIGNATURE_UNKNOWN_KEY"),
                        ("status", "succeeded", "SIGNATURE_WRONG_REQUEST")], refused
+
+
+async def test_a_bridge_that_does_not_sign_its_status_ends_unconfirmed_in_seconds(router_endpoint):
+    async def status(request: BridgeStatusRequest, ctx: RequestContext) -> BridgeStatusReply:
+        return BridgeStatusReply(state="running", handover_id="h1", driver="sim", q=np.zeros(7), gripper_width_m=0.0,
+                                 holding=False, motion="moving")
+
+    async def handover(request: HandoverRequest, ctx: RequestContext) -> HandoverReply:
+        return HandoverReply(accepted=True, handover_id="h1")
+
+    async with await Bus.open(peer_settings(router_endpoint), "robot-bridge") as bridge, \
+            await Bus.open(client_settings(router_endpoint), "cli") as cli:
+        bridge.serve(rpc("robot-bridge", "status"), status)
+        bridge.serve(rpc("robot-bridge", "handover"), handover)
+        await asyncio.sleep(0.3)
+        outcome = await run_handover(cli, tiny_frame(), "mug", "drink", timeout_s=60.0,
+                                     verifier=Verifier.from_files([BRIDGE_PUBLIC_KEY]))
+    assert outcome["state"] == "unconfirmed" and "SIGNATURE_MISSING" in outcome["reason"], outcome
+    assert outcome["duration_s"] < 30.0  # about 25 polls, not the 60 s timeout
