@@ -120,7 +120,9 @@ def set_payload_buffers(policy: str = "recycle") -> None:
     thread's arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does not hand back (it
     trims only the main arena's top): a bridge kept +50 MB after the decoding bombs. ``release``:
     buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap above 2 MiB
-    is trimmed, in every arena: memory stays flat, at a few page faults per large message."""
+    is trimmed, in every arena: memory stays flat, but every large message faults its pages in
+    (``bench bus`` with both ends releasing, load 16: a 4 MiB round trip 88-121 ms against 7-8 ms
+    recycled; 240 KB unchanged)."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
     if mallopt is None:
         return

@@ -133,7 +133,8 @@ class BusSettings(EnvSettings):
 class OnboardBusSettings(BusSettings):
     """:class:`BusSettings` of a process on the robot's computer (the bridge): bounded memory before
     throughput. No shared memory (the offboard services run on another host anyway) and freed
-    payloads go back to the OS, so that what it is sent leaves its RSS where it was. Env as
+    payloads go back to the OS, so that what it is sent leaves its RSS where it was (the price: a
+    multi-MB message costs tens of ms more, see ``shared.bus.set_payload_buffers``). Env as
     :class:`BusSettings` (``AFT_SHARED_MEMORY``, ``AFT_PAYLOAD_BUFFERS``)."""
 
     shared_memory: bool | None = False
