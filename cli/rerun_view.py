@@ -27,8 +27,20 @@ from typing import Any
 import numpy as np
 
 from shared.geometry import BASE_FRAME
+from shared.robot import FRANKA_HAND
 
 APP_ID = "aft-handover"
+
+
+def gripper_lines(T: np.ndarray, width_m: float) -> list[np.ndarray]:
+    """Polylines of the Franka hand in world coordinates: two finger pads, the palm bar, the stem.
+
+    Convention: origin at the TCP between the finger pads, y closing, z approach.
+    """
+    h, tip, base = width_m / 2, FRANKA_HAND.tip_z_m, FRANKA_HAND.finger_base_z_m
+    local = [np.array([[0, -h, tip], [0, -h, base], [0, h, base], [0, h, tip]]),  # fingers + palm bar
+             np.array([[0, 0, base], [0, 0, base - 0.06]])]  # stem toward the wrist
+    return [(T[:3, :3] @ p.T).T + T[:3, 3] for p in local]
 
 
 def open_recording(path: str | None = None, connect: str | None = None) -> Any:
@@ -75,7 +87,6 @@ def log_plan(rec: Any, result: Any, frame: Any, top: int = 5) -> None:
     """The frame, the heat-coloured cloud, candidates, chosen grasp and handover pose."""
     import rerun as rr
 
-    from cli.plan import gripper_lines
 
     log_frame(rec, frame)
     g = result.grasp
@@ -105,7 +116,6 @@ def log_trajectory(rec: Any, reply: Any, tcp_poses: np.ndarray | None = None) ->
     of each sample, the tool's path and the gripper moving along it."""
     import rerun as rr
 
-    from cli.plan import gripper_lines
 
     traj = reply.trajectory
     t, q = np.asarray(traj.t_s), np.asarray(traj.q)
@@ -117,8 +127,8 @@ def log_trajectory(rec: Any, reply: Any, tcp_poses: np.ndarray | None = None) ->
         for j, name in enumerate(traj.joint_names):
             rec.log(f"trajectory/q/{name}", rr.Scalars(float(q[k, j])))
         if tcp_poses is not None:
-            rec.log("world/trajectory/gripper", rr.LineStrips3D(gripper_lines(tcp_poses[k], 0.08),
-                                                                colors=[90, 90, 255], radii=0.0015))
+            lines = gripper_lines(tcp_poses[k], FRANKA_HAND.max_width_m)
+            rec.log("world/trajectory/gripper", rr.LineStrips3D(lines, colors=[90, 90, 255], radii=0.0015))
     for label, t_w in zip(reply.waypoint_labels, np.asarray(reply.waypoint_t_s), strict=True):
         rec.set_time("trajectory", duration=float(t_w))
         rec.log("trajectory/waypoint", rr.TextLog(label))

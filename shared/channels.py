@@ -18,6 +18,7 @@ from shared.wire.bridge import (
     ExecuteRequest,
     HandoverReply,
     HandoverRequest,
+    HandPoint,
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
@@ -162,10 +163,27 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
                   "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
                   latest_only=True, max_bytes=64 * 1024),
+    StreamChannel("robot-bridge", "hand", HandPoint,
+                  "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only a "
+                  "presentation the planner permitted, inside its workspace and through the gate",
+                  latest_only=True, max_bytes=4 * 1024, queue_size=4),
     StreamChannel("robot-bridge", "events", BridgeEvent,
                   "every transition of the bridge: tree nodes, motion, safety refusals, outages",
                   max_bytes=256 * 1024, queue_size=1024),
 ]
+
+
+#: What zenoh adds to a payload on the wire (key, encoding, ids), at most, counted generously.
+TRANSPORT_OVERHEAD_BYTES = 64 * 1024
+
+
+def max_message_bytes() -> int:
+    """The longest message any process receives: the largest request, reply or stream limit of the
+    table, plus zenoh's overhead (zenoh's ``transport/link/rx/max_message_size``: longer ones are
+    dropped by the transport before they are assembled)."""
+    limits = [limit for ch in CHANNELS for limit in ((ch.max_request_bytes, ch.max_reply_bytes)
+                                                     if isinstance(ch, RpcChannel) else (ch.max_bytes,))]
+    return max(limits) + TRANSPORT_OVERHEAD_BYTES
 
 
 def rpc(service: str, method: str) -> RpcChannel:

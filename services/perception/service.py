@@ -12,7 +12,7 @@ import numpy as np
 from services.perception.errors import PerceptionError
 from services.perception.hands import HandFollower, create_hand_detector
 from services.perception.pipeline import segment_frame
-from services.perception.segmenters import Segmenter, create, names
+from services.perception.segmenters import SEGMENTERS, Segmenter, create
 from services.perception.settings import PerceptionSettings
 from shared.bus import RequestContext, ServiceError, Subscription
 from shared.channels import PERCEPTION_HAND, stream
@@ -87,7 +87,7 @@ class PerceptionService(Service):
                 await self._frames_task
 
     def health_details(self) -> dict[str, str]:
-        details = {"segmenter": self.settings.segmenter, "segmenters": ",".join(names()),
+        details = {"segmenter": self.settings.segmenter, "segmenters": ",".join(SEGMENTERS.names()),
                    "loaded": ",".join(sorted(self._segmenters)), "frames_received": str(self._frames_received)}
         if self._hands is not None:
             details["hands_published"] = str(self._hands.hands_published)

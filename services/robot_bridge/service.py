@@ -14,7 +14,7 @@ import logging
 import uuid
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any, TypeVar, get_type_hints
 
 import numpy as np
 from pydantic import create_model
@@ -22,6 +22,7 @@ from pydantic import create_model
 from services.robot_bridge.drivers import make_drivers
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
+from services.robot_bridge.hand import HandTracker
 from services.robot_bridge.motion import MotionConfig, MotionController
 from services.robot_bridge.safety import GateCode, GateConfig, authorize
 from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun, PlanSource, TreeConfig
@@ -30,7 +31,7 @@ from shared.bus import RequestContext, ServiceError
 from shared.channels import stream
 from shared.messages import ErrorCode
 from shared.service import Service, handles
-from shared.settings import BusSettings, EnvSettings
+from shared.settings import BusSettings, EnvSettings, OnboardBusSettings
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import (
     BridgeEvent,
@@ -43,6 +44,8 @@ from shared.wire.bridge import (
 )
 
 log = logging.getLogger(__name__)
+
+M = TypeVar("M", BridgeEvent, BridgeStatusReply)
 
 #: Finished handovers kept for ``status``.
 KEEP_RUNS = 32
@@ -60,7 +63,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     ENV_PREFIX = "AFT_BRIDGE_"
 
     driver: str = "sim"
-    plan_source: str = "shared.pipeline:PipelinePlanSource"
+    plan_source: str = "services.robot_bridge.plan_source:PipelinePlanSource"
     #: Offboard services whose departure stops motion.
     watch_services: list[str] = ["perception", "llm-reasoner", "transfer", "grasp-planner"]
     command_timeout_s: float = 0.5
@@ -72,7 +75,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     signing_key: Path | None = None
     #: How far a signer's clock may run ahead of the bridge's, s.
     signature_max_skew_s: float = 2.0
-    #: How long a published event's signature stays valid, s.
+    #: How long the signature of a published event or a status reply stays valid, s.
     event_valid_for_s: float = 30.0
     # sim driver
     sim_scene: str | None = None
@@ -81,6 +84,8 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     sim_pull_after_s: float = 0.5
     sim_miss_grasps: int = 0
     sim_gripper_speed_m_s: float = 0.1
+    #: The sim person's hand moves along a random reach (seeded) instead of appearing still.
+    sim_reach_seed: int | None = None
 
     def tree_config(self) -> TreeConfig:
         return TreeConfig(**{f.name: getattr(self, f.name) for f in fields(TreeConfig)})
@@ -94,7 +99,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
             return {}
         return {"scene": self.sim_scene, "hand_world": self.sim_hand_world, "appear_after_s": self.sim_appear_after_s,
                 "pull_after_s": self.sim_pull_after_s, "miss_grasps": self.sim_miss_grasps,
-                "gripper_speed_m_s": self.sim_gripper_speed_m_s}
+                "gripper_speed_m_s": self.sim_gripper_speed_m_s, "reach_seed": self.sim_reach_seed}
 
 
 def load_plan_source(path: str, bus: Any) -> PlanSource:
@@ -108,6 +113,7 @@ class RobotBridgeService(Service):
 
     name = "robot-bridge"
     settings_model = BridgeSettings
+    bus_settings_model = OnboardBusSettings
     settings: BridgeSettings
 
     def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:
@@ -120,6 +126,7 @@ class RobotBridgeService(Service):
         self.event_signer = Signer.from_file(s.signing_key) if s.signing_key else None
         if not s.planner_key:
             log.warning("no planner key (AFT_BRIDGE_PLANNER_KEY): every motion command will be refused")
+        self.hands = HandTracker()
         self.motion = MotionController(self.drivers.arm, self.bus_settings.robot, self.events, self.watch,
                                        s.motion_config(), self.verifier)
         self.plan_source: PlanSource | None = None
@@ -147,7 +154,8 @@ class RobotBridgeService(Service):
             log.warning("%s; handover commands will be refused", self.plan_source_error)
         self._tasks = [asyncio.create_task(self.motion.supervise(), name="supervise"),
                        asyncio.create_task(self._publish_events(), name="events"),
-                       asyncio.create_task(self._take_heartbeats(), name="heartbeats")]
+                       asyncio.create_task(self._take_heartbeats(), name="heartbeats"),
+                       asyncio.create_task(self._take_hands(), name="hands")]
         self.bus.watch_alive(self._on_alive)
 
     async def teardown(self) -> None:
@@ -174,10 +182,11 @@ class RobotBridgeService(Service):
 
     # ---- background ---------------------------------------------------------------------------------
 
-    def _signed(self, event: BridgeEvent) -> BridgeEvent:
+    def _signed(self, message: M, request_id: str = "") -> M:
+        """``message`` (an event, or the status reply to the request ``request_id``) signed by the bridge."""
         if self.event_signer is None:
-            return event
-        return self.event_signer.signed(event, valid_for_s=self.settings.event_valid_for_s)
+            return message
+        return self.event_signer.signed(message, valid_for_s=self.settings.event_valid_for_s, request_id=request_id)
 
     async def _publish_events(self) -> None:
         channel = stream("robot-bridge", "events")
@@ -206,6 +215,14 @@ class RobotBridgeService(Service):
                                  details={**verdict.details, "plan_id": beat.plan_id, "source": meta.src})
                 continue
             self.motion.feed(f"planner:{beat.plan_id}")
+
+    async def _take_hands(self) -> None:
+        """The hand stream into :attr:`hands` (untrusted: see :mod:`.hand`; refusals are counted)."""
+        assert self.bus is not None
+        async for point, _ in self.bus.subscribe(stream("robot-bridge", "hand")):
+            why = self.hands.take(point, self.drivers.arm.now_s())
+            if why:
+                log.debug("hand point ignored: %s", why)
 
     def _on_alive(self, alive: bool, service: str, instance: str) -> None:
         change = self.watch.update(alive, service, instance)
@@ -241,7 +258,7 @@ class RobotBridgeService(Service):
                                   else np.asarray(request.person_position_world, dtype=np.float64),
                                   allow_compromise=request.allow_compromise)
         context = HandoverContext(command, self.drivers, self.motion, self.events, self.plan_source,
-                                  self.settings.tree_config())
+                                  self.settings.tree_config(), hands=self.hands)
         run = HandoverRun(context)
         self.runs[handover_id] = (context, run)
         while len(self.runs) > KEEP_RUNS:
@@ -269,10 +286,10 @@ class RobotBridgeService(Service):
             context, run = self.runs[handover_id]
             state, phase, reason = context.outcome, run.phase, context.reason
         arm, gripper = self.drivers.arm.state(), self.drivers.gripper.state()
-        return BridgeStatusReply(state=state, handover_id=handover_id, phase=phase, reason=reason,
-                                 driver=self.drivers.name, q=arm.q, gripper_width_m=gripper.width_m,
-                                 holding=gripper.holding, motion=arm.motion, stop_reason=arm.stop_reason,
-                                 outage=self.watch.gone, events=self.events.count)
+        return self._signed(BridgeStatusReply(
+            state=state, handover_id=handover_id, phase=phase, reason=reason, driver=self.drivers.name, q=arm.q,
+            gripper_width_m=gripper.width_m, holding=gripper.holding, motion=arm.motion,
+            stop_reason=arm.stop_reason, outage=self.watch.gone, events=self.events.count), ctx.meta.id[:64])
 
     @handles("execute")
     async def execute(self, request: ExecuteRequest, ctx: RequestContext) -> ExecuteReply:
