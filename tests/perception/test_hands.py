@@ -213,7 +213,7 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
 def test_an_unknown_detector_is_a_coded_error():
     with pytest.raises(PerceptionError) as err:
         create_hand_detector("openpose")
-    assert err.value.code == PerceptionErrorCode.UNKNOWN_HAND_DETECTOR
+    assert err.value.code == PerceptionErrorCode.UNKNOWN_HAND_DETECTOR and "mediapipe" in err.value.message
 
 
 # ---- MediaPipe Hands on real frames (extra "hands", ../shared/data) ------------------------------------
