@@ -13,7 +13,6 @@ it searched, the query's foot on the exemplar's; the better fit of the two searc
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +34,10 @@ PRUNE_RATIO = 1.5
 KEEP_AT_LEAST = 6
 #: Only the best coarse turn is refined when its chamfer is below this fraction of the runner-up's.
 CLEAR_RATIO = 0.7
+#: Where a candidate first sits along its axis (see ``_start_translations``): the middles of the
+#: extents on each other (the axis search), or the lowest points (the upright search: on the table).
+MID_EXTENT = 0.5
+FOOT = 0.0
 
 
 @dataclass(frozen=True)
@@ -123,19 +126,9 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     axis_e = axis_e / np.linalg.norm(axis_e)
     tree = cKDTree(x)
     proj_e = x @ axis_e
-    mid_e = 0.5 * (proj_e.min() + proj_e.max())
-    perp_e = x.mean(axis=0) - (x.mean(axis=0) @ axis_e) * axis_e
 
     rng = np.random.default_rng(0)
     sample = q[rng.choice(len(q), SEARCH_POINTS, replace=False)] if len(q) > SEARCH_POINTS else q
-
-    def start(y: np.ndarray, axes: np.ndarray) -> np.ndarray:
-        """(C, 3) translations putting each turned sample ``y`` (C, S, 3) mid-extent on the exemplar's
-        axis, on the exemplar's centroid across it."""
-        py = y @ axis_e
-        centre = y.mean(axis=1)
-        return ((mid_e - 0.5 * (py.min(axis=1) + py.max(axis=1)))[:, None] * axis_e + perp_e
-                - (centre - (centre @ axis_e)[:, None] * axis_e))
 
     poses = []
     for sign in signs:
@@ -143,7 +136,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         proj_q = q @ aq
         scale = float(proj_e.max() - proj_e.min()) / max(float(proj_q.max() - proj_q.min()), 1e-9)
         poses.append((axis_e, rotation_between(aq, axis_e), scale))
-    score, roll, R, scale, t = _search_turns(poses, start, sample, x, tree, n_roll)
+    score, roll, R, scale, t = _search_turns(poses, sample, x, tree, n_roll, MID_EXTENT)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     result = AlignmentResult(Similarity(R, t, scale), method, float(np.degrees(roll)) % 360.0, score, used)
     if used or up is None:
@@ -171,19 +164,23 @@ def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarr
             scale = float(np.ptp(across @ principal_axis(across))) / max(extent_q, 1e-9)
             poses.append((up_e, rotation_between(up, up_e), scale))
 
-    centre_x = x.mean(axis=0)
-
-    def start(y: np.ndarray, up_e: np.ndarray) -> np.ndarray:
-        """(C, 3) translations standing each turned sample ``y`` (C, S, 3) on the exemplar's foot
-        along its ``up_e`` (C, 3), centred on the exemplar across it."""
-        t = centre_x - y.mean(axis=1)
-        height = np.einsum("csk,ck->cs", y, up_e).min(axis=1)
-        foot = (x @ up_e.T).min(axis=0)
-        return t - (np.einsum("ck,ck->c", t, up_e) - foot + height)[:, None] * up_e
-
-    score, yaw, R, scale, t = _search_turns(poses, start, sample, x, tree, n_yaw)
+    score, yaw, R, scale, t = _search_turns(poses, sample, x, tree, n_yaw, FOOT)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     return AlignmentResult(Similarity(R, t, scale), "upright", float(np.degrees(yaw)) % 360.0, score, [])
+
+
+def _start_translations(y: np.ndarray, axes: np.ndarray, x: np.ndarray, anchor: float) -> np.ndarray:
+    """(C, 3) first translations of the turned, scaled samples ``y`` (C, S, 3): along each candidate's
+    axis (``axes`` (C, 3), unit) the point at fraction ``anchor`` of the sample's extent goes to the
+    same fraction of the exemplar's (``x`` (V, 3)) extent (:data:`MID_EXTENT`: the middles,
+    :data:`FOOT`: the lowest points); across the axis the sample's centroid goes to the exemplar's."""
+    along_y = np.einsum("csk,ck->cs", y, axes)
+    along_x = x @ axes.T  # (V, C)
+    lo_y, hi_y = along_y.min(axis=1), along_y.max(axis=1)
+    lo_x, hi_x = along_x.min(axis=0), along_x.max(axis=0)
+    t = x.mean(axis=0) - y.mean(axis=1)
+    shift = (lo_x + anchor * (hi_x - lo_x)) - (lo_y + anchor * (hi_y - lo_y))
+    return t + (shift - np.einsum("ck,ck->c", t, axes))[:, None] * axes
 
 
 def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree,
@@ -211,15 +208,14 @@ def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree
     return chamfer, t
 
 
-def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]],
-                  start: Callable[[np.ndarray, np.ndarray], np.ndarray], sample: np.ndarray, x: np.ndarray,
-                  tree: cKDTree, n: int) -> tuple[float, float, np.ndarray, float, np.ndarray]:
+def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.ndarray, x: np.ndarray,
+                  tree: cKDTree, n: int, anchor: float) -> tuple[float, float, np.ndarray, float, np.ndarray]:
     """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
-    ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: ``start(y, axes)`` gives
-    each turned, scaled sample ``y`` (C, S, 3) its first translation (C, 3), translation-only ICP
-    (:func:`_fit_translations`) its chamfer. The two best are refined over half a step either side
-    (only the best when its chamfer is below :data:`CLEAR_RATIO` times the runner-up's); returns the
-    best ``(chamfer, angle, R, scale, t)``."""
+    ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: each turned, scaled
+    sample (C, S, 3) starts from :func:`_start_translations` at ``anchor`` along its axis and gets
+    its chamfer from translation-only ICP (:func:`_fit_translations`). The two best are refined over
+    half a step either side (only the best when its chamfer is below :data:`CLEAR_RATIO` times the
+    runner-up's); returns the best ``(chamfer, angle, R, scale, t)``."""
     step = 2 * np.pi / n
 
     def score(k: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,7 +223,7 @@ def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]],
         R = np.stack([axis_angle(poses[i][0], angle) @ poses[i][1] for i, angle in zip(k, a, strict=True)])
         scales = np.array([poses[i][2] for i in k])
         y = scales[:, None, None] * np.einsum("sj,cij->csi", sample, R)
-        chamfer, t = _fit_translations(y, start(y, axes), x, tree)
+        chamfer, t = _fit_translations(y, _start_translations(y, axes, x, anchor), x, tree)
         return chamfer, t, R
 
     k = np.repeat(np.arange(len(poses)), n)

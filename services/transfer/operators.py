@@ -29,6 +29,11 @@ MIN_POINTS = 10
 N_NEIGHBOURS = 30
 #: Below this many vertices (or when k is close to V) the eigenproblem is solved densely.
 DENSE_EIG_MAX_V = 400
+#: Above this many vertices a failed sparse solve raises instead of falling back to a dense one (the
+#: dense problem's two (V, V) float64 matrices hold 576 MB at 6,000 vertices).
+DENSE_FALLBACK_MAX_V = 6000
+#: Eigenpairs (the smallest non-zero ones) the wave kernel signature is built from.
+WKS_MAX_EIGENPAIRS = 128
 CACHE_VERSION = 1
 
 
@@ -174,7 +179,7 @@ def eigenpairs(L: sp.spmatrix, mass: np.ndarray, k: int, retries: int = 4) -> tu
             except (RuntimeError, sla.ArpackError, sla.ArpackNoConvergence) as exc:
                 log.warning("eigsh failed (attempt %d, shift %.0e): %s", i + 1, shift, exc)
     if evals is None:
-        if n > 6000:
+        if n > DENSE_FALLBACK_MAX_V:
             raise DegenerateGeometry("EIGEN_FAILED", f"eigensolver failed on {n} vertices")
         try:
             evals, evecs = scipy.linalg.eigh(L.toarray(), np.diag(mass), subset_by_index=[0, k - 1])
@@ -298,7 +303,7 @@ def hks(evals: np.ndarray, evecs: np.ndarray, n_times: int = 16) -> np.ndarray:
 def wks(evals: np.ndarray, evecs: np.ndarray, mass: np.ndarray, n_energies: int = 128) -> np.ndarray:
     """Wave kernel signature (V, n_energies), each column L2-normalised with the mass."""
     keep = evals > 1e-5
-    ev, phi = evals[keep][:128], evecs[:, keep][:, :128]
+    ev, phi = evals[keep][:WKS_MAX_EIGENPAIRS], evecs[:, keep][:, :WKS_MAX_EIGENPAIRS]
     if ev.size < 2:
         return np.zeros((evecs.shape[0], n_energies))
     log_e = np.log(ev)
