@@ -26,6 +26,11 @@ N_ROLL = 24
 ICP_STEPS = 4
 #: Query points used in the roll search.
 SEARCH_POINTS = 512
+#: Turns tried from half a coarse step before to half a step after each of the best coarse turns.
+#: Fewer are cheaper but tip near-ties: 5, 9 or 11 keep every test cloud's rotation within 1 degree
+#: (``_refine`` turns the rest) yet one mug view then ends ``principal_axis`` instead of ``upright``
+#: (equal chamfer); 3 misses a rotation by 3 degrees.
+FINE_TURNS = 15
 #: Translation-ICP steps after which clearly worse roll candidates stop (see ``_fit_translations``).
 PRUNE_AFTER = 2
 #: A candidate stops when its chamfer exceeds this multiple of the best one's ...
@@ -212,10 +217,10 @@ def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.
                   tree: cKDTree, n: int, anchor: float) -> tuple[float, float, np.ndarray, float, np.ndarray]:
     """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
     ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: each turned, scaled
-    sample (C, S, 3) starts from :func:`_start_translations` at ``anchor`` along its axis and gets
-    its chamfer from translation-only ICP (:func:`_fit_translations`). The two best are refined over
-    half a step either side (only the best when its chamfer is below :data:`CLEAR_RATIO` times the
-    runner-up's); returns the best ``(chamfer, angle, R, scale, t)``."""
+    ``sample`` (C, S, 3) starts from :func:`_start_translations` at ``anchor`` along its axis and gets
+    its chamfer from translation-only ICP (:func:`_fit_translations`). The two best are refined by
+    :data:`FINE_TURNS` turns over half a step either side (only the best when its chamfer is below
+    :data:`CLEAR_RATIO` times the runner-up's); returns the best ``(chamfer, angle, R, scale, t)``."""
     step = 2 * np.pi / n
 
     def score(k: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,7 +237,7 @@ def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.
     top = np.argsort(coarse, kind="stable")[:2]
     if len(top) == 2 and coarse[top[0]] < CLEAR_RATIO * coarse[top[1]]:
         top = top[:1]
-    offsets = np.linspace(-step / 2, step / 2, 15)
+    offsets = np.linspace(-step / 2, step / 2, FINE_TURNS)
     k_fine, a_fine = np.repeat(k[top], len(offsets)), (a[top][:, None] + offsets).reshape(-1)
     chamfer, t, R = score(k_fine, a_fine)
     best = int(np.argmin(chamfer))
