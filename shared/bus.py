@@ -233,21 +233,22 @@ class _Endpoint:
 class Subscription:
     """An async iterator over decoded stream messages, fed by a bounded queue.
 
-    ``latest_only`` channels drop the oldest message when the queue is full and decode a message
-    only when it is taken, on the loop (a camera frame's arrays decode zero-copy in about 0.2 ms; a
-    worker thread's hop costs more, and a frame a newer one replaced is never decoded); the others
-    drop the newest and count it in ``dropped`` (never blocking zenoh's thread)."""
+    ``latest_only`` channels drop the oldest message when the queue is full and decode a large one
+    only when it is taken, in the taker's task (a camera frame's arrays decode zero-copy in about
+    0.2 ms, less than a worker thread's hop costs its latency; a frame a newer one replaced is
+    never decoded); the others drop the newest and count it in ``dropped`` (never blocking zenoh's
+    thread)."""
 
     def __init__(self, channel: StreamChannel, queue_size: int) -> None:
         self.channel = channel
-        self.queue: asyncio.Queue[tuple[WireModel, Meta]] = asyncio.Queue(maxsize=queue_size)
+        #: Decoded messages; on a latest-only channel also a large one's bytes, decoded when taken.
+        self.queue: asyncio.Queue[tuple[WireModel, Meta] | bytes] = asyncio.Queue(maxsize=queue_size)
         self.dropped = 0
         self.invalid = 0
         self.subscriber: Any = None
         #: Large messages waiting for the decoding worker, in arrival order (bounded like the queue).
         self._undecoded: deque[bytes] = deque()
         self._worker: asyncio.Task[None] | None = None
-        self._arrived = asyncio.Event()
 
     def _on_sample(self, sample: zenoh.Sample) -> Any:
         """On zenoh's thread: the payload's bytes, or ``None`` for one over the channel's limit (never
@@ -262,14 +263,10 @@ class Subscription:
             return None
 
     def _offer(self, payload: bytes) -> None:
-        """On the loop: keep a latest-only message for :meth:`__anext__`; decode a small message now,
-        a large one (or any behind one) in the worker."""
-        if self.channel.latest_only:
-            if len(self._undecoded) >= self.queue.maxsize:
-                self.dropped += 1
-                self._undecoded.popleft()
-            self._undecoded.append(payload)
-            self._arrived.set()
+        """On the loop: decode a small message now; a large one (or any behind one) in the worker,
+        or on a latest-only channel when it is taken."""
+        if self.channel.latest_only and len(payload) >= OFFLOAD_BYTES:
+            self._put(payload)
             return
         if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
@@ -297,7 +294,7 @@ class Subscription:
         except CodecError as exc:
             return exc
 
-    def _put(self, item: tuple[WireModel, Meta] | CodecError) -> None:
+    def _put(self, item: tuple[WireModel, Meta] | bytes | CodecError) -> None:
         if isinstance(item, CodecError):
             self.invalid += 1
             log.warning("dropped an invalid message on %s: %s", self.channel.topic, item)
@@ -313,15 +310,14 @@ class Subscription:
         return self
 
     async def __anext__(self) -> tuple[WireModel, Meta]:
-        while self.channel.latest_only:
-            while not self._undecoded:
-                self._arrived.clear()
-                await self._arrived.wait()
-            item = self._decode(self._undecoded.popleft())
-            if not isinstance(item, CodecError):
+        while True:
+            item = await self.queue.get()
+            if not isinstance(item, bytes):
                 return item
-            self._put(item)  # counted and logged
-        return await self.queue.get()
+            decoded = self._decode(item)
+            if not isinstance(decoded, CodecError):
+                return decoded
+            self._put(decoded)  # counted and logged; wait for the next
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,17 +1,17 @@
-"""A latest-only subscription decodes a message when it is taken: one a newer one replaced never is."""
+"""A latest-only subscription decodes a large message when it is taken: one a newer one replaced never is."""
 
 from __future__ import annotations
 
 import asyncio
 import time
 
-from shared.bus import Bus
+from shared.bus import OFFLOAD_BYTES, Bus
 from shared.channels import StreamChannel
 from shared.settings import BusSettings
 from shared.wire.common import Echo
 
 CHANNEL = StreamChannel("bench", "latest", Echo, "test stream", latest_only=True, max_bytes=4 << 20)
-GARBAGE = b"\xc1 not msgpack"
+GARBAGE = b"\xc1" * OFFLOAD_BYTES  # not msgpack, and large enough to be held undecoded
 
 
 async def _until(condition, timeout_s: float = 5.0) -> None:
@@ -34,7 +34,7 @@ async def test_a_replaced_message_is_never_decoded_and_a_bad_one_is_counted_when
         assert msg.data == b"newest" and sub.invalid == 0
 
         pub_bus.session.put(key, GARBAGE)
-        await _until(lambda: len(sub._undecoded) == 1)
+        await _until(lambda: sub.queue.qsize() == 1)
         assert sub.invalid == 0  # held, not yet decoded
         taking = asyncio.ensure_future(anext(sub))
         await _until(lambda: sub.invalid == 1)  # decoded when taken: refused, and the taker waits on
