@@ -22,12 +22,13 @@ from services.grasp_planner.handover import (
     human_area_centre,
     legged_target,
 )
-from services.grasp_planner.kinematics import ARM_JOINTS, panda
-from services.grasp_planner.planning import GraspPlan, plan_grasps
-from services.grasp_planner.scorers import GraspScorer, ScorerUnavailable, available_scorers, make_scorer
+from services.grasp_planner.kinematics import panda
+from services.grasp_planner.planning import GraspPlan, GraspQuery, PlannerConfig, plan_grasps
+from services.grasp_planner.scorers import SCORERS, GraspScorer, ScorerUnavailable, make_scorer
 from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext, ServiceError
+from shared.robot import PANDA_JOINT_NAMES, PREGRASP_OFFSET_M
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer
@@ -53,7 +54,7 @@ class GraspPlannerSettings(EnvSettings):
 
     ENV_PREFIX = "AFT_GRASP_"
     scorer: str = "analytic"
-    pregrasp_offset_m: float = Field(default=0.10, gt=0.0, le=0.3)
+    pregrasp_offset_m: float = Field(default=PREGRASP_OFFSET_M, gt=0.0, le=0.3)
     max_ik_checks: int = Field(default=60, ge=1, le=1000)
     handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION.tolist(),
                                            min_length=3, max_length=3)
@@ -121,7 +122,7 @@ class GraspPlannerService(Service):
             self.scorer = make_scorer(name)
         except (KeyError, ScorerUnavailable) as exc:
             raise RuntimeError(f"grasp scorer {name!r} cannot be used: {exc} "
-                               f"(available: {', '.join(available_scorers())})") from exc
+                               f"(available: {', '.join(SCORERS.names())})") from exc
         await asyncio.to_thread(_warm_up)
 
     def health_details(self) -> dict[str, str]:
@@ -142,13 +143,13 @@ class GraspPlannerService(Service):
         s = self.planner_settings
         table = None if request.table is None else (request.table.normal, request.table.offset_m)
         w = request.weights
-        plan: GraspPlan = await self._run(
-            plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
-            request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
-            platform=request.platform, T_world_ee=request.current_ee_pose,
-            weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first, w.clearance_m),
-            max_candidates=request.max_candidates, top_k=request.top_k, seed=request.seed,
-            pregrasp_offset_m=s.pregrasp_offset_m, max_ik_checks=s.max_ik_checks)
+        query = GraspQuery(request.points, request.normals, request.human_heat, request.human_area,
+                           request.camera_position, table=table, scene_points=request.scene_points,
+                           platform=request.platform, T_world_ee=request.current_ee_pose)
+        config = PlannerConfig(weights=Weights(w.w_heat, w.w_dist, w.w_feas, w.free_first, w.clearance_m),
+                               max_candidates=request.max_candidates, top_k=request.top_k, seed=request.seed,
+                               pregrasp_offset_m=s.pregrasp_offset_m, max_ik_checks=s.max_ik_checks)
+        plan: GraspPlan = await self._run(plan_grasps, query, scorer=self.scorer, config=config)
         counts = GraspCounts(n_sampled=plan.n_sampled, n_rejected=plan.n_rejected, n_ranked=plan.n_ranked,
                              n_ik_checked=plan.n_ik_checked, n_unreachable=plan.n_unreachable)
         return PlanGraspReply(T_world_grasp=plan.T_world_grasp, width_m=plan.width_m, s_heat=plan.s_heat,
@@ -172,8 +173,8 @@ class GraspPlannerService(Service):
     async def plan_trajectory(self, request: PlanTrajectoryRequest, ctx: RequestContext) -> PlanTrajectoryReply:
         t0 = time.perf_counter()
         plan = await self._run(_trajectory, request)
-        trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(ARM_JOINTS), t_s=plan.t_s, q=plan.q,
-                                     qd=plan.qd, qdd=plan.qdd,
+        trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(PANDA_JOINT_NAMES), t_s=plan.t_s,
+                                     q=plan.q, qd=plan.qd, qdd=plan.qdd,
                                      valid_until_ns=time.time_ns() + int(request.valid_for_s * 1e9),
                                      gripper_width_m=request.gripper_width_m, label=request.label)
         if self.signer is not None:  # signed as the answer to this request: the bridge runs it only on its plans
