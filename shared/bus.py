@@ -290,11 +290,9 @@ class Subscription:
         if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
             return
-        if len(self._undecoded) >= self.queue.maxsize:
+        if len(self._undecoded) >= self.queue.maxsize:  # never latest-only: those returned above
             self.dropped += 1
-            if not self.channel.latest_only:
-                return
-            self._undecoded.popleft()
+            return
         self._undecoded.append(payload)
         if self._worker is None:
             self._worker = asyncio.get_running_loop().create_task(self._decode_undecoded())
