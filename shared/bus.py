@@ -252,12 +252,16 @@ class _Endpoint:
 class Subscription:
     """An async iterator over decoded stream messages, fed by a bounded queue.
 
-    ``latest_only`` channels drop the oldest message when the queue is full; the others drop the
-    newest and count it in ``dropped`` (never blocking zenoh's thread)."""
+    ``latest_only`` channels drop the oldest message when the queue is full and decode a large one
+    only when it is taken, in the taker's task (a camera frame's arrays decode zero-copy in about
+    0.2 ms, less than a worker thread's hop costs its latency; a frame a newer one replaced is
+    never decoded); the others drop the newest and count it in ``dropped`` (never blocking zenoh's
+    thread)."""
 
     def __init__(self, channel: StreamChannel, queue_size: int) -> None:
         self.channel = channel
-        self.queue: asyncio.Queue[tuple[WireModel, Meta]] = asyncio.Queue(maxsize=queue_size)
+        #: Decoded messages; on a latest-only channel also a large one's bytes, decoded when taken.
+        self.queue: asyncio.Queue[tuple[WireModel, Meta] | bytes] = asyncio.Queue(maxsize=queue_size)
         self.dropped = 0
         self.invalid = 0
         self.subscriber: Any = None
@@ -278,15 +282,17 @@ class Subscription:
             return None
 
     def _offer(self, payload: bytes) -> None:
-        """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
+        """On the loop: decode a small message now; a large one (or any behind one) in the worker,
+        or on a latest-only channel when it is taken."""
+        if self.channel.latest_only and len(payload) >= OFFLOAD_BYTES:
+            self._put(payload)
+            return
         if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
             return
-        if len(self._undecoded) >= self.queue.maxsize:
+        if len(self._undecoded) >= self.queue.maxsize:  # never latest-only: those returned above
             self.dropped += 1
-            if not self.channel.latest_only:
-                return
-            self._undecoded.popleft()
+            return
         self._undecoded.append(payload)
         if self._worker is None:
             self._worker = asyncio.get_running_loop().create_task(self._decode_undecoded())
@@ -305,7 +311,7 @@ class Subscription:
         except CodecError as exc:
             return exc
 
-    def _put(self, item: tuple[WireModel, Meta] | CodecError) -> None:
+    def _put(self, item: tuple[WireModel, Meta] | bytes | CodecError) -> None:
         if isinstance(item, CodecError):
             self.invalid += 1
             log.warning("dropped an invalid message on %s: %s", self.channel.topic, item)
@@ -321,7 +327,14 @@ class Subscription:
         return self
 
     async def __anext__(self) -> tuple[WireModel, Meta]:
-        return await self.queue.get()
+        while True:
+            item = await self.queue.get()
+            if not isinstance(item, bytes):
+                return item
+            decoded = self._decode(item)
+            if not isinstance(decoded, CodecError):
+                return decoded
+            self._put(decoded)  # counted and logged; wait for the next
 
 
 # --------------------------------------------------------------------------------------------------
