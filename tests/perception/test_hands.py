@@ -202,7 +202,7 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
         await asyncio.sleep(0.3)  # let the subscription reach the service
         await bus.publish(stream("perception", "frames"), Frame(
             rgb=np.zeros((480, 640, 3), np.uint8), depth=depth_image(points), K=K, T_world_camera=T, stamp_ns=42))
-        msg, meta = await asyncio.wait_for(hands.queue.get(), 10)
+        msg, meta = await asyncio.wait_for(anext(hands), 10)
         assert msg.stamp_ns == 42 and meta.src.startswith("perception/")
         np.testing.assert_allclose(msg.position_world, points[list(PALM)].mean(axis=0) + T[:3, 3], atol=1e-6)
         np.testing.assert_allclose(msg.palm_normal_world, FACING_CAMERA, atol=1e-9)
