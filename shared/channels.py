@@ -22,7 +22,7 @@ from shared.wire.bridge import (
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
-from shared.wire.perception import HandObservation, SegmentReply, SegmentRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
     PlanGraspReply,
     PlanGraspRequest,
@@ -101,12 +101,14 @@ def health(service: str) -> RpcChannel:
                       priority="INTERACTIVE_HIGH")
 
 
-#: Echo server of ``aft-handover bench bus`` and of the transport tests.
-#: The person's hand from the offboard camera detector (``AFT_PERCEPTION_HAND_DETECTOR``).
-PERCEPTION_HAND = StreamChannel("perception", "hand", HandObservation,
-                                "the person's hand (palm centre, palm normal) in the world, from the camera",
-                                latest_only=True, max_bytes=64 * 1024)
+#: The person's hand (palm centre, normal, base frame): from the offboard camera detector
+#: (``AFT_PERCEPTION_HAND_DETECTOR``), a ROS 2 topic or any process; the bridge follows it.
+ROBOT_HAND = StreamChannel("robot-bridge", "hand", HandPoint,
+                           "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only "
+                           "a presentation the planner permitted, inside its workspace and through the gate",
+                           latest_only=True, max_bytes=4 * 1024, queue_size=4)
 
+#: Echo server of ``aft-handover bench bus`` and of the transport tests.
 BENCH_ECHO = RpcChannel("bench", "echo", Echo, Echo, "echo the request back (bus benchmark)",
                         timeout_s=5.0, max_request_bytes=8 * MiB, max_concurrency=64, max_pending=1024)
 
@@ -119,7 +121,6 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
                timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16),
     StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
                   latest_only=True, max_bytes=32 * MiB),
-    PERCEPTION_HAND,
     # ---- llm-reasoner ----------------------------------------------------------------------------
     RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
                "object + task -> how it is done, part(s) the person holds, part(s) kept free",
@@ -163,10 +164,7 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
                   "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
                   latest_only=True, max_bytes=64 * 1024),
-    StreamChannel("robot-bridge", "hand", HandPoint,
-                  "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only a "
-                  "presentation the planner permitted, inside its workspace and through the gate",
-                  latest_only=True, max_bytes=4 * 1024, queue_size=4),
+    ROBOT_HAND,
     StreamChannel("robot-bridge", "events", BridgeEvent,
                   "every transition of the bridge: tree nodes, motion, safety refusals, outages",
                   max_bytes=256 * 1024, queue_size=1024),

@@ -15,7 +15,7 @@ from services.perception.pipeline import segment_frame
 from services.perception.segmenters import SEGMENTERS, Segmenter, create
 from services.perception.settings import PerceptionSettings
 from shared.bus import RequestContext, ServiceError, Subscription
-from shared.channels import PERCEPTION_HAND, stream
+from shared.channels import ROBOT_HAND, stream
 from shared.service import Service, handles
 from shared.settings import BusSettings
 from shared.wire.common import Frame
@@ -74,7 +74,7 @@ class PerceptionService(Service):
         if self.settings.hand_detector:
             detector = await asyncio.to_thread(create_hand_detector, self.settings.hand_detector,
                                                mirrored=self.settings.hand_image_mirrored)
-            self._hands = HandFollower(detector, lambda msg: self.bus.publish(PERCEPTION_HAND, msg))
+            self._hands = HandFollower(detector, lambda msg: self.bus.publish(ROBOT_HAND, msg))
         frames = self.bus.subscribe(stream(self.name, "frames"))
         self._frames_task = asyncio.create_task(self._follow(frames))
 

@@ -7,7 +7,7 @@ coarse regions :class:`shared.wire.common.Region`. Domain error codes are :class
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
 from pydantic import Field
@@ -127,19 +127,3 @@ class SegmentReply(WireModel):
     choice_reason: str = ""
     choice_ambiguous: bool = False
     timings_ms: dict[str, float] = Field(default_factory=dict)
-
-
-class HandObservation(WireModel):
-    """The person's hand in one camera frame, from the offboard detector
-    (:mod:`services.perception.hands`): ``position_world`` (3,) m, the palm's centre, and
-    ``palm_normal_world`` (3,) unit, the way the palm faces (``None`` when not known), both in the
-    world (robot base) frame; ``stamp_ns`` the frame's; ``score`` the detector's confidence."""
-
-    stamp_ns: int = 0
-    camera: str = "camera"
-    frame_id: str = "world"
-    position_world: Vector3
-    palm_normal_world: Vector3 | None = None
-    handedness: Literal["left", "right"]
-    score: float = Field(ge=0, le=1)
-    n_landmarks_with_depth: int = Field(ge=0, le=21)

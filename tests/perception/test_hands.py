@@ -26,8 +26,9 @@ from services.perception.hands import (
     sample_depth,
 )
 from shared.messages import decode, encode
+from shared.wire.bridge import HandPoint
 from shared.wire.common import Frame
-from shared.wire.perception import HandObservation, PerceptionErrorCode
+from shared.wire.perception import PerceptionErrorCode
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 580.0, 240.0], [0.0, 0.0, 1.0]])
 BACKGROUND_M = 1.2
@@ -117,11 +118,11 @@ def test_the_hand_and_its_palm_normal_move_to_the_world_with_the_camera_pose():
     with pytest.raises(ValueError, match="camera frame"):
         world.in_world(T)
     msg = observation(world, stamp_ns=123, camera="wrist")
-    back, meta = decode(encode(msg, src="perception/p1"), HandObservation)
-    assert meta.schema == HandObservation.SCHEMA and back.handedness == "right" and back.stamp_ns == 123
-    np.testing.assert_allclose(back.position_world, world.position_m)
-    np.testing.assert_allclose(back.palm_normal_world, [0.0, 0.0, 1.0], atol=1e-9)
-    assert back.n_landmarks_with_depth == N_LANDMARKS and back.frame_id == "world"
+    back, meta = decode(encode(msg, src="perception/p1"), HandPoint)
+    assert meta.schema == HandPoint.SCHEMA and back.source == "wrist:right" and back.stamp_ns == 123
+    np.testing.assert_allclose(back.position_m, world.position_m)
+    np.testing.assert_allclose(back.palm_normal, [0.0, 0.0, 1.0], atol=1e-9)
+    assert back.frame_id == "panda_link0" and back.confidence == pytest.approx(world.score)
 
 
 def test_what_is_not_a_hand_at_its_depth_or_has_no_depth_is_dropped():
@@ -159,9 +160,9 @@ async def test_the_follower_publishes_the_hand_of_the_newest_frame_and_skips_tho
     points = hand_points(np.array([0.0, 0.05, 0.5]), np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]))
     depth = depth_image(points)
     detector = PlacedHand(points, delay_s=0.2)
-    published: list[HandObservation] = []
+    published: list[HandPoint] = []
 
-    async def publish(msg: HandObservation) -> None:
+    async def publish(msg: HandPoint) -> None:
         published.append(msg)
 
     follower = HandFollower(detector, publish)
@@ -176,18 +177,18 @@ async def test_the_follower_publishes_the_hand_of_the_newest_frame_and_skips_tho
     finally:
         await follower.stop()
     assert [m.stamp_ns for m in published] == [1, 5] and detector.calls == 2
-    np.testing.assert_allclose(published[0].position_world, points[list(PALM)].mean(axis=0), atol=1e-6)
+    np.testing.assert_allclose(published[0].position_m, points[list(PALM)].mean(axis=0), atol=1e-6)
     assert follower.frames_seen == 2 and follower.hands_published == 2
 
 
 async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(router_endpoint, monkeypatch):
     """The service with ``hand_detector`` set, on a real zenoh router: a frame on ``frames`` gives one
-    observation on ``perception/hand`` (the 2-D detector stood in for by the placed hand)."""
+    hand on the bridge's ``robot-bridge/hand`` key (the 2-D detector stood in for by the placed hand)."""
     from services.perception import service as perception_service
     from services.perception.service import PerceptionService
     from services.perception.settings import PerceptionSettings
     from shared.bus import Bus
-    from shared.channels import PERCEPTION_HAND, health, stream
+    from shared.channels import ROBOT_HAND, health, stream
     from shared.wire.common import HealthRequest
     from tests.helpers import client_settings, peer_settings, running, wait_healthy
 
@@ -198,14 +199,14 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
     async with (running(PerceptionService, peer_settings(router_endpoint), PerceptionSettings(hand_detector="x")),
                 await Bus.open(client_settings(router_endpoint), "test") as bus):
         await wait_healthy(bus, "perception")
-        hands = bus.subscribe(PERCEPTION_HAND)
+        hands = bus.subscribe(ROBOT_HAND)
         await asyncio.sleep(0.3)  # let the subscription reach the service
         await bus.publish(stream("perception", "frames"), Frame(
             rgb=np.zeros((480, 640, 3), np.uint8), depth=depth_image(points), K=K, T_world_camera=T, stamp_ns=42))
         msg, meta = await asyncio.wait_for(anext(hands), 10)
         assert msg.stamp_ns == 42 and meta.src.startswith("perception/")
-        np.testing.assert_allclose(msg.position_world, points[list(PALM)].mean(axis=0) + T[:3, 3], atol=1e-6)
-        np.testing.assert_allclose(msg.palm_normal_world, FACING_CAMERA, atol=1e-9)
+        np.testing.assert_allclose(msg.position_m, points[list(PALM)].mean(axis=0) + T[:3, 3], atol=1e-6)
+        np.testing.assert_allclose(msg.palm_normal, FACING_CAMERA, atol=1e-9)
         status = await bus.call(health("perception"), HealthRequest())
         assert status.details["hands_published"] == "1"
 
