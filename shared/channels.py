@@ -8,6 +8,7 @@ Keys follow ``aft/<robot>/<service>/rpc/<method>`` (queryable + get) and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 from shared.messages import DEFAULT_MAX_ITEMS, WireModel
 from shared.wire.bridge import (
@@ -45,15 +46,20 @@ SERVICES: tuple[str, ...] = ("perception", "llm-reasoner", "transfer", "grasp-pl
 
 MiB = 1 << 20
 
+#: The request, reply and stream message models a channel is generic over.
+Req = TypeVar("Req", bound=WireModel)
+Rep = TypeVar("Rep", bound=WireModel)
+Msg = TypeVar("Msg", bound=WireModel)
+
 
 @dataclass(frozen=True)
-class RpcChannel:
-    """A request/reply method of one service."""
+class RpcChannel(Generic[Req, Rep]):
+    """A request/reply method of one service: ``request`` models go out, ``reply`` models come back."""
 
     service: str
     method: str
-    request: type[WireModel]
-    reply: type[WireModel]
+    request: type[Req]
+    reply: type[Rep]
     doc: str
     timeout_s: float = 10.0
     max_request_bytes: int = 16 * MiB
@@ -71,13 +77,13 @@ class RpcChannel:
 
 
 @dataclass(frozen=True)
-class StreamChannel:
-    """A pub/sub topic. ``latest_only`` streams (camera frames) drop under congestion and keep the
-    newest sample on the receiver; the others block so every sample arrives."""
+class StreamChannel(Generic[Msg]):
+    """A pub/sub topic of ``model`` messages. ``latest_only`` streams (camera frames) drop under
+    congestion and keep the newest sample on the receiver; the others block so every sample arrives."""
 
     service: str
     topic: str
-    model: type[WireModel]
+    model: type[Msg]
     doc: str
     latest_only: bool = False
     max_bytes: int = 16 * MiB
@@ -93,7 +99,7 @@ def liveliness_key(robot: str, service: str = "*", instance: str = "*") -> str:
     return f"@aft/{robot}/alive/{service}/{instance}"
 
 
-def health(service: str) -> RpcChannel:
+def health(service: str) -> RpcChannel[HealthRequest, HealthReply]:
     """The ``health`` method every service answers."""
     return RpcChannel(service, "health", HealthRequest, HealthReply, "liveness, readiness and load",
                       timeout_s=2.0, max_request_bytes=64 * 1024, max_concurrency=4, max_pending=256,
@@ -104,65 +110,70 @@ def health(service: str) -> RpcChannel:
 BENCH_ECHO = RpcChannel("bench", "echo", Echo, Echo, "echo the request back (bus benchmark)",
                         timeout_s=5.0, max_request_bytes=8 * MiB, max_concurrency=64, max_pending=1024)
 
-CHANNELS: list[RpcChannel | StreamChannel] = [
-    *(health(s) for s in SERVICES),
-    BENCH_ECHO,
-    # ---- perception ------------------------------------------------------------------------------
-    RpcChannel("perception", "segment", SegmentRequest, SegmentReply,
-               "RGB-D frame (or the latest streamed one) -> object cloud, normals, axis, coarse regions",
-               timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16),
-    StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
-                  latest_only=True, max_bytes=32 * MiB),
-    # ---- llm-reasoner ----------------------------------------------------------------------------
-    RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
-               "object + task -> how it is done, part(s) the person holds, part(s) kept free",
-               timeout_s=45.0, max_request_bytes=64 * 1024, max_reply_bytes=256 * 1024),
-    RpcChannel("llm-reasoner", "localise", LocaliseRequest, LocaliseReply,
-               "coarse regions along the principal axis -> part name per region, part centres",
-               timeout_s=45.0, max_request_bytes=16 * MiB, max_reply_bytes=256 * 1024),
-    RpcChannel("llm-reasoner", "match", MatchRequest, MatchReply,
-               "object + task + parts -> most similar exemplar, part mapping, alignment pairs",
-               timeout_s=45.0, max_request_bytes=1 * MiB, max_reply_bytes=256 * 1024),
-    # ---- transfer --------------------------------------------------------------------------------
-    RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
-               "align the query cloud on the exemplar and transfer its human-grasp affordance",
-               timeout_s=30.0, max_request_bytes=32 * MiB, max_concurrency=4, max_pending=16),
-    RpcChannel("transfer", "retrieve", RetrieveRequest, RetrieveReply,
-               "partial cloud -> library exemplars ranked by shape similarity (objects the reasoner does not know)",
-               timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=256 * 1024, max_concurrency=4,
-               max_pending=16),
-    # ---- grasp-planner ---------------------------------------------------------------------------
-    RpcChannel("grasp-planner", "plan_grasp", PlanGraspRequest, PlanGraspReply,
-               "object cloud + human-grasp affordance -> grasps ranked by Eq. 1, reachable, with IK",
-               timeout_s=10.0, max_request_bytes=16 * MiB, max_concurrency=2, max_pending=16),
-    RpcChannel("grasp-planner", "plan_handover", PlanHandoverRequest, PlanHandoverReply,
-               "held grasp -> gripper pose presenting the human-grasp area to the person",
-               timeout_s=5.0, max_request_bytes=16 * MiB, max_concurrency=4, max_pending=32),
-    RpcChannel("grasp-planner", "plan_trajectory", PlanTrajectoryRequest, PlanTrajectoryReply,
-               "start configuration + labelled waypoints -> toppra joint trajectory within Panda limits",
-               timeout_s=5.0, max_request_bytes=1 * MiB, max_concurrency=4, max_pending=32),
-    # ---- robot-bridge ----------------------------------------------------------------------------
-    RpcChannel("robot-bridge", "handover", HandoverRequest, HandoverReply,
-               "command a handover (object, task, frame or scene, person) -> accepted + handover id",
-               timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=64 * 1024, max_concurrency=2,
-               max_pending=8),
-    RpcChannel("robot-bridge", "status", BridgeStatusRequest, BridgeStatusReply,
-               "the handover's state and phase, joints, gripper, motion, offboard outage",
-               timeout_s=2.0, max_request_bytes=64 * 1024, max_reply_bytes=64 * 1024, max_concurrency=4),
-    RpcChannel("robot-bridge", "execute", ExecuteRequest, ExecuteReply,
-               "MOTION: a joint trajectory to execute now; only the grasp planner may send it",
-               timeout_s=2.0, max_request_bytes=4 * MiB, max_reply_bytes=64 * 1024, max_concurrency=1,
-               max_pending=4),
-    StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
-                  "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
-                  latest_only=True, max_bytes=64 * 1024),
-    StreamChannel("robot-bridge", "events", BridgeEvent,
-                  "every transition of the bridge: tree nodes, motion, safety refusals, outages",
-                  max_bytes=256 * 1024, queue_size=1024),
+# ---- perception ------------------------------------------------------------------------------
+SEGMENT = RpcChannel("perception", "segment", SegmentRequest, SegmentReply,
+                     "RGB-D frame (or the latest streamed one) -> object cloud, normals, axis, coarse regions",
+                     timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16)
+FRAMES = StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
+                       latest_only=True, max_bytes=32 * MiB)
+# ---- llm-reasoner ----------------------------------------------------------------------------
+TASK = RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
+                  "object + task -> how it is done, part(s) the person holds, part(s) kept free",
+                  timeout_s=45.0, max_request_bytes=64 * 1024, max_reply_bytes=256 * 1024)
+LOCALISE = RpcChannel("llm-reasoner", "localise", LocaliseRequest, LocaliseReply,
+                      "coarse regions along the principal axis -> part name per region, part centres",
+                      timeout_s=45.0, max_request_bytes=16 * MiB, max_reply_bytes=256 * 1024)
+MATCH = RpcChannel("llm-reasoner", "match", MatchRequest, MatchReply,
+                   "object + task + parts -> most similar exemplar, part mapping, alignment pairs",
+                   timeout_s=45.0, max_request_bytes=1 * MiB, max_reply_bytes=256 * 1024)
+# ---- transfer --------------------------------------------------------------------------------
+TRANSFER = RpcChannel("transfer", "transfer", TransferRequest, TransferReply,
+                      "align the query cloud on the exemplar and transfer its human-grasp affordance",
+                      timeout_s=30.0, max_request_bytes=32 * MiB, max_concurrency=4, max_pending=16)
+RETRIEVE = RpcChannel("transfer", "retrieve", RetrieveRequest, RetrieveReply,
+                      "partial cloud -> library exemplars ranked by shape similarity "
+                      "(objects the reasoner does not know)",
+                      timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=256 * 1024, max_concurrency=4,
+                      max_pending=16)
+# ---- grasp-planner ---------------------------------------------------------------------------
+PLAN_GRASP = RpcChannel("grasp-planner", "plan_grasp", PlanGraspRequest, PlanGraspReply,
+                        "object cloud + human-grasp affordance -> grasps ranked by Eq. 1, reachable, with IK",
+                        timeout_s=10.0, max_request_bytes=16 * MiB, max_concurrency=2, max_pending=16)
+PLAN_HANDOVER = RpcChannel("grasp-planner", "plan_handover", PlanHandoverRequest, PlanHandoverReply,
+                           "held grasp -> gripper pose presenting the human-grasp area to the person",
+                           timeout_s=5.0, max_request_bytes=16 * MiB, max_concurrency=4, max_pending=32)
+PLAN_TRAJECTORY = RpcChannel("grasp-planner", "plan_trajectory", PlanTrajectoryRequest, PlanTrajectoryReply,
+                             "start configuration + labelled waypoints -> toppra joint trajectory within Panda limits",
+                             timeout_s=5.0, max_request_bytes=1 * MiB, max_concurrency=4, max_pending=32)
+# ---- robot-bridge ----------------------------------------------------------------------------
+HANDOVER = RpcChannel("robot-bridge", "handover", HandoverRequest, HandoverReply,
+                      "command a handover (object, task, frame or scene, person) -> accepted + handover id",
+                      timeout_s=10.0, max_request_bytes=32 * MiB, max_reply_bytes=64 * 1024, max_concurrency=2,
+                      max_pending=8)
+BRIDGE_STATUS = RpcChannel("robot-bridge", "status", BridgeStatusRequest, BridgeStatusReply,
+                           "the handover's state and phase, joints, gripper, motion, offboard outage",
+                           timeout_s=2.0, max_request_bytes=64 * 1024, max_reply_bytes=64 * 1024, max_concurrency=4)
+EXECUTE = RpcChannel("robot-bridge", "execute", ExecuteRequest, ExecuteReply,
+                     "MOTION: a joint trajectory to execute now; only the grasp planner may send it",
+                     timeout_s=2.0, max_request_bytes=4 * MiB, max_reply_bytes=64 * 1024, max_concurrency=1,
+                     max_pending=4)
+HEARTBEAT = StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
+                          "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
+                          latest_only=True, max_bytes=64 * 1024)
+EVENTS = StreamChannel("robot-bridge", "events", BridgeEvent,
+                       "every transition of the bridge: tree nodes, motion, safety refusals, outages",
+                       max_bytes=256 * 1024, queue_size=1024)
+
+
+#: The registry: every channel, in pipeline order (``aft-handover channels`` prints it).
+CHANNELS: list[RpcChannel[Any, Any] | StreamChannel[Any]] = [
+    *(health(s) for s in SERVICES), BENCH_ECHO,
+    SEGMENT, FRAMES, TASK, LOCALISE, MATCH, TRANSFER, RETRIEVE, PLAN_GRASP, PLAN_HANDOVER, PLAN_TRAJECTORY,
+    HANDOVER, BRIDGE_STATUS, EXECUTE, HEARTBEAT, EVENTS,
 ]
 
 
-def rpc(service: str, method: str) -> RpcChannel:
+def rpc(service: str, method: str) -> RpcChannel[Any, Any]:
     """Look up an RPC channel by service and method; raises ``KeyError``."""
     for ch in CHANNELS:
         if isinstance(ch, RpcChannel) and ch.service == service and ch.method == method:
@@ -170,7 +181,7 @@ def rpc(service: str, method: str) -> RpcChannel:
     raise KeyError(f"no rpc channel {service}/{method}")
 
 
-def stream(service: str, topic: str) -> StreamChannel:
+def stream(service: str, topic: str) -> StreamChannel[Any]:
     """Look up a stream channel by service and topic; raises ``KeyError``."""
     for ch in CHANNELS:
         if isinstance(ch, StreamChannel) and ch.service == service and ch.topic == topic:
