@@ -147,9 +147,9 @@ def cmd_handover(args: argparse.Namespace) -> int:
               + (f" ({outcome['reason']})" if outcome["reason"] else ""))
     if outcome["state"] == "succeeded":
         return 0
-    from services.robot_bridge.tree import NOT_TASK_COMPLIANT
+    from shared.errors import ErrorCode
 
-    return EXIT_NOT_TASK_COMPLIANT if NOT_TASK_COMPLIANT in (outcome["reason"] or "") else EXIT_FAILED
+    return EXIT_NOT_TASK_COMPLIANT if ErrorCode.NOT_TASK_COMPLIANT in (outcome["reason"] or "") else EXIT_FAILED
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -27,15 +27,14 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 
-from shared.channels import RpcChannel, StreamChannel, liveliness_key
+from shared.channels import Rep, Req, RpcChannel, StreamChannel, liveliness_key
+from shared.errors import CodedError, DefaultCodedError, ErrorCode
 from shared.messages import (
-    RETRYABLE_CODES,
     CodecError,
-    ErrorCode,
     ErrorReply,
     Meta,
     WireModel,
@@ -59,8 +58,6 @@ OFFLOAD_BYTES = 1 << 20
 #: Error replies are small; a longer one is a bad reply.
 _MAX_ERROR_REPLY_BYTES = 1 << 20
 
-Req = TypeVar("Req", bound=WireModel)
-Rep = TypeVar("Rep", bound=WireModel)
 M = TypeVar("M", bound=WireModel)
 
 
@@ -136,21 +133,11 @@ def _release_freed_heap() -> None:
 # --------------------------------------------------------------------------------------------------
 
 
-class BusError(Exception):
-    """Base of every failure a caller sees; carries ``{code, message, retryable, details}``."""
+class BusError(DefaultCodedError):
+    """Base of every failure a caller sees; carries ``{code, message, retryable, details}``; ``str()``
+    is ``"CODE: message"``."""
 
-    default_code: str = ErrorCode.INTERNAL
-
-    def __init__(self, message: str, *, code: str | None = None, retryable: bool | None = None,
-                 details: dict[str, Any] | None = None) -> None:
-        super().__init__(message)
-        self.code = code or self.default_code
-        self.message = message
-        self.retryable = (self.code in RETRYABLE_CODES) if retryable is None else retryable
-        self.details = details or {}
-
-    def __str__(self) -> str:
-        return f"{self.code}: {self.message}"
+    __str__ = CodedError.__str__
 
 
 class RpcTimeout(BusError):
@@ -180,16 +167,28 @@ class BadReply(BusError):
     default_code = ErrorCode.BAD_MESSAGE
 
 
-class ServiceError(Exception):
-    """Raised by a handler to answer with a coded error instead of a reply."""
+class ServiceError(CodedError):
+    """Raised by a handler to answer with a coded error instead of a reply (any :class:`CodedError`
+    does; this one is for codes that belong to no error class of the service)."""
 
-    def __init__(self, code: str, message: str, *, retryable: bool | None = None,
-                 details: dict[str, Any] | None = None) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-        self.retryable = (code in RETRYABLE_CODES) if retryable is None else retryable
-        self.details = details or {}
+
+def error_reply(exc: Exception, key: str) -> ErrorReply:
+    """What the bus answers when the handler of ``key`` raised ``exc``: a :class:`CodedError` as it is,
+    a timeout (the request's deadline) as ``DEADLINE_EXCEEDED``, anything else as ``INTERNAL``."""
+    if isinstance(exc, CodedError):
+        return ErrorReply(code=exc.code, message=exc.message, retryable=exc.retryable, details=exc.details)
+    if isinstance(exc, TimeoutError):
+        return ErrorReply(code=ErrorCode.DEADLINE_EXCEEDED, retryable=True,
+                          message=f"{key}: handler passed the request deadline")
+    log.error("handler of %s failed", key, exc_info=exc)
+    return ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {exc}")
+
+
+def remote_error(err: ErrorReply) -> RemoteError:
+    """The caller's side of an error reply: a :class:`RemoteTimeout` for ``DEADLINE_EXCEEDED`` (the
+    server enforced the caller's own deadline first), else a :class:`RemoteError` with its code."""
+    cls = RemoteTimeout if err.code == ErrorCode.DEADLINE_EXCEEDED else RemoteError
+    return cls(err.message, code=err.code, retryable=err.retryable, details=err.details)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -205,7 +204,26 @@ class RequestContext:
     key: str
 
 
-Handler = Callable[[Any, RequestContext], Awaitable[WireModel]]
+#: ``handler(request, ctx) -> reply`` of one channel (async).
+Handler = Callable[[Req, RequestContext], Awaitable[Rep]]
+
+
+class Caller(Protocol):
+    """What calls RPCs: :class:`Bus`, and :class:`shared.testing.InProcessBus` in tests and evaluations.
+    Both raise a :class:`BusError` subclass for every failure, a deadline passed included."""
+
+    robot: str
+
+    async def call_with_meta(self, channel: RpcChannel[Req, Rep], request: Req, *, timeout_s: float | None = None,
+                             robot: str | None = None, key: str | None = None) -> tuple[Rep, Meta]:
+        """:meth:`call`, also returning the reply's envelope (``src`` = the answering ``service/instance``)."""
+        ...
+
+    async def call(self, channel: RpcChannel[Req, Rep], request: Req, *, timeout_s: float | None = None,
+                   robot: str | None = None, key: str | None = None) -> Rep:
+        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass."""
+        reply, _ = await self.call_with_meta(channel, request, timeout_s=timeout_s, robot=robot, key=key)
+        return reply
 
 
 @dataclass
@@ -222,7 +240,7 @@ class EndpointStats:
 @dataclass
 class _Endpoint:
     channel: RpcChannel
-    handler: Handler
+    handler: Handler[Any, Any]
     key: str
     semaphore: asyncio.Semaphore
     stats: EndpointStats = field(default_factory=EndpointStats)
@@ -310,7 +328,7 @@ class Subscription:
 # --------------------------------------------------------------------------------------------------
 
 
-class Bus:
+class Bus(Caller):
     """One zenoh session seen from asyncio. Use ``async with Bus.open(settings) as bus``."""
 
     def __init__(self, session: zenoh.Session, settings: BusSettings, name: str) -> None:
@@ -376,15 +394,9 @@ class Bus:
 
     # ---- RPC client ---------------------------------------------------------------------------------
 
-    async def call(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
-                   robot: str | None = None, key: str | None = None) -> Any:
-        """Send ``request`` and return the decoded reply; raises a :class:`BusError` subclass."""
-        reply, _ = await self.call_with_meta(channel, request, timeout_s=timeout_s, robot=robot, key=key)
-        return reply
-
-    async def call_with_meta(self, channel: RpcChannel, request: WireModel, *, timeout_s: float | None = None,
-                             robot: str | None = None, key: str | None = None) -> tuple[Any, Meta]:
-        """:meth:`call`, also returning the reply's envelope (``src`` = the answering ``service/instance``).
+    async def call_with_meta(self, channel: RpcChannel[Req, Rep], request: Req, *, timeout_s: float | None = None,
+                             robot: str | None = None, key: str | None = None) -> tuple[Rep, Meta]:
+        """:meth:`Caller.call`, also returning the reply's envelope (``src`` = the answering ``service/instance``).
 
         With several live instances of the service (liveliness), each call goes to the one with the
         fewest calls in flight from this bus, on its instance key; zenoh alone would send every
@@ -495,13 +507,12 @@ class Bus:
             err = validate_body(ErrorReply, body, meta)
         except CodecError as exc:
             return BadReply(f"{key}: undecodable error reply: {exc.message}")
-        if err.code == ErrorCode.DEADLINE_EXCEEDED:  # the server enforced the caller's own deadline first
-            return RemoteTimeout(err.message, code=err.code, retryable=err.retryable, details=err.details)
-        return RemoteError(err.message, code=err.code, retryable=err.retryable, details=err.details)
+        return remote_error(err)
 
     # ---- RPC server ---------------------------------------------------------------------------------
 
-    def serve(self, channel: RpcChannel, handler: Handler, *, robot: str | None = None) -> EndpointStats:
+    def serve(self, channel: RpcChannel[Req, Rep], handler: Handler[Req, Rep], *,
+              robot: str | None = None) -> EndpointStats:
         """Answer ``channel`` with ``handler(request, ctx) -> reply`` (async). Returns live counters."""
         key = channel.key(robot or self.robot)
         ep = _Endpoint(channel, handler, key, asyncio.Semaphore(channel.max_concurrency))
@@ -570,21 +581,12 @@ class Bus:
                 raise TypeError(f"handler returned {type(reply).__name__}, not {ep.channel.reply.__name__}")
             query.reply(reply_key, encode(reply, id=meta.id, src=self.src), encoding=ENCODING)
             stats.served += 1
-        except CodecError as exc:
-            self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message, details=exc.details))
-        except ServiceError as exc:
-            self._reply_error(query, ep, ErrorReply(code=exc.code, message=exc.message,
-                                                    retryable=exc.retryable, details=exc.details))
-        except TimeoutError:
-            self._reply_error(query, ep, ErrorReply(code=ErrorCode.DEADLINE_EXCEEDED, retryable=True,
-                                                    message=f"{ep.key}: handler passed the request deadline"))
         except asyncio.CancelledError:
             self._reply_error(query, ep, ErrorReply(code=ErrorCode.UNAVAILABLE, retryable=True,
                                                     message=f"{self.src} stopped while handling the request"))
             raise
         except Exception as exc:
-            log.exception("handler of %s failed", ep.key)
-            self._reply_error(query, ep, ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {exc}"))
+            self._reply_error(query, ep, error_reply(exc, ep.key))
         finally:
             if started:
                 stats.inflight -= 1
@@ -604,7 +606,7 @@ class Bus:
 
     # ---- streams ------------------------------------------------------------------------------------
 
-    async def publish(self, channel: StreamChannel, msg: WireModel, *, robot: str | None = None) -> None:
+    async def publish(self, channel: StreamChannel[M], msg: M, *, robot: str | None = None) -> None:
         """Publish on a stream; reliable streams block in a worker thread, latest-only ones drop."""
         key = channel.key(robot or self.robot)
         pub = self._publishers.get(key)

@@ -18,7 +18,6 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any, ClassVar, TypeVar
 
 import msgpack
@@ -26,43 +25,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
 from pydantic_core import PydanticCustomError, core_schema
 
+from shared.errors import CodedError, ErrorCode
+
 _REFUSED_KINDS = frozenset("OVSUcMm")
 _MAX_NDIM = 32
 
 
-class ErrorCode(StrEnum):
-    """Canonical error codes (gRPC-like) plus the wire-level ones of the codec."""
-
-    INVALID_ARGUMENT = "INVALID_ARGUMENT"
-    BAD_MESSAGE = "BAD_MESSAGE"
-    UNSUPPORTED_VERSION = "UNSUPPORTED_VERSION"
-    SCHEMA_MISMATCH = "SCHEMA_MISMATCH"
-    PAYLOAD_TOO_LARGE = "PAYLOAD_TOO_LARGE"
-    NOT_FOUND = "NOT_FOUND"
-    FAILED_PRECONDITION = "FAILED_PRECONDITION"
-    DEADLINE_EXCEEDED = "DEADLINE_EXCEEDED"
-    UNAVAILABLE = "UNAVAILABLE"
-    RESOURCE_EXHAUSTED = "RESOURCE_EXHAUSTED"
-    UNIMPLEMENTED = "UNIMPLEMENTED"
-    CANCELLED = "CANCELLED"
-    PERMISSION_DENIED = "PERMISSION_DENIED"
-    INTERNAL = "INTERNAL"
-
-
-#: Codes a caller may retry without changing the request.
-RETRYABLE_CODES = frozenset(
-    {ErrorCode.DEADLINE_EXCEEDED, ErrorCode.UNAVAILABLE, ErrorCode.RESOURCE_EXHAUSTED}
-)
-
-
-class CodecError(Exception):
+class CodecError(CodedError):
     """A message could not be decoded or validated; carries the code to reply with."""
-
-    def __init__(self, code: str, message: str, details: dict[str, Any] | None = None) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-        self.details = details or {}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -20,14 +20,17 @@ from typing import Any
 
 import numpy as np
 
+from shared.errors import DefaultCodedError, ErrorCode
 from shared.geometry import matrix_from_pose, pose_from_matrix
 
 #: The message definitions the hashes and CDR layouts come from.
 DEFAULT_DISTRO = "jazzy"
 
 
-class RosMessageError(ValueError):
+class RosMessageError(DefaultCodedError, ValueError):
     """A ROS message this project cannot use (encoding, size, missing transform); says which and why."""
+
+    default_code = ErrorCode.INVALID_ARGUMENT
 
 
 @functools.cache

@@ -37,14 +37,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from shared.errors import DefaultCodedError, ErrorCode
+
 if TYPE_CHECKING:
     from shared.wire.common import Frame
 
 _ROTATION_TOL = 1e-4
 
 
-class SceneError(ValueError):
+class SceneError(DefaultCodedError, ValueError):
     """A scene file or array that does not follow the format; the message says what and how."""
+
+    default_code = ErrorCode.INVALID_ARGUMENT
 
 
 @dataclass(frozen=True)

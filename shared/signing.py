@@ -36,6 +36,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import ConfigDict, Field
 
+from shared.errors import CodedError, DefaultCodedError, ErrorCode
 from shared.messages import WireModel, new_id
 
 #: What every signed byte string starts with, so that no other protocol's signature can be replayed here.
@@ -79,17 +80,14 @@ class SignatureCode(StrEnum):
     NOT_A_COMMAND = "SIGNATURE_NOT_A_COMMAND"
 
 
-class SignatureError(Exception):
-    """A signature was refused; ``code`` says why."""
-
-    def __init__(self, code: SignatureCode, message: str) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
+class SignatureError(CodedError):
+    """A signature was refused; ``code`` (a :class:`SignatureCode`) says why."""
 
 
-class KeyFileError(RuntimeError):
+class KeyFileError(DefaultCodedError, RuntimeError):
     """A key file is missing, unreadable, not an Ed25519 key, or a private key others may read."""
+
+    default_code = ErrorCode.FAILED_PRECONDITION
 
 
 M = TypeVar("M", bound=WireModel)

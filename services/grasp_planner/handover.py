@@ -23,8 +23,8 @@ import numpy as np
 from services.grasp_planner.checks import PlannerInputError, check_direction, check_pose
 from services.grasp_planner.kinematics import PandaKinematics
 from services.grasp_planner.selection import rotation_angle
+from shared.errors import ErrorCode
 from shared.geometry import axis_angle, rotation_between
-from shared.wire.planner import PlannerErrorCode
 
 #: Default fixed-base handover spot (object centre), world metres: 0.5 m in front of the robot, 0.45 m up.
 DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
@@ -56,10 +56,10 @@ def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
     if human_centre is not None:
         return np.asarray(human_centre, dtype=float)
     if human_area is None:
-        raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "give human_area or human_centre",
+        raise PlannerInputError(ErrorCode.MISSING_FIELD, "give human_area or human_centre",
                                 {"field": "human_area"})
     if len(human_area) != len(object_points):
-        raise PlannerInputError(PlannerErrorCode.LENGTH_MISMATCH,
+        raise PlannerInputError(ErrorCode.LENGTH_MISMATCH,
                                 f"human_area has {len(human_area)} entries for {len(object_points)} points",
                                 {"lengths": {"object_points": len(object_points), "human_area": len(human_area)}})
     if not np.any(human_area):
@@ -76,7 +76,7 @@ def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_ce
     ``kin`` (fixed base) the first reachable roll is taken."""
     T_grasp = check_pose(T_world_grasp, "T_world_grasp")
     if len(object_points) == 0:
-        raise PlannerInputError(PlannerErrorCode.CLOUD_TOO_SMALL, "object_points is empty", {"points": 0})
+        raise PlannerInputError(ErrorCode.CLOUD_TOO_SMALL, "object_points is empty", {"points": 0})
     d = check_direction(person_direction, "person direction")
     R, t = T_grasp[:3, :3], T_grasp[:3, 3]
     centre = np.asarray(object_points, dtype=float).mean(axis=0)
@@ -85,7 +85,7 @@ def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_ce
     if np.linalg.norm(u_world) < MIN_FACING_M:
         faces, u_world = "away_from_grasp", centre - t
     if np.linalg.norm(u_world) < MIN_FACING_M:
-        raise PlannerInputError(PlannerErrorCode.ZERO_VECTOR, "the human-area centre and the grasp both lie at "
+        raise PlannerInputError(ErrorCode.ZERO_VECTOR, "the human-area centre and the grasp both lie at "
                                 "the object centre: no direction to face", {"field": "human_area"})
     u_world /= np.linalg.norm(u_world)
     c_grip, u_grip = R.T @ (centre - t), R.T @ u_world

@@ -36,7 +36,7 @@ from services.grasp_planner.selection import (
     rank,
     select_distinct,
 )
-from shared.wire.planner import PlannerErrorCode
+from shared.errors import ErrorCode
 
 
 @dataclass
@@ -101,7 +101,7 @@ def plan_grasps(points: np.ndarray, normals: np.ndarray, human_heat: np.ndarray,
     unit_normals = check_cloud(points, normals, ("human_heat", human_heat), ("human_area", human_area))
     if platform == "legged":
         if T_world_ee is None:
-            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "the legged platform needs current_ee_pose",
+            raise PlannerInputError(ErrorCode.MISSING_FIELD, "the legged platform needs current_ee_pose",
                                     {"field": "current_ee_pose"})
         T_world_ee = check_pose(T_world_ee, "current_ee_pose")
     table_normal = None if table is None else check_direction(table[0], "table.normal")

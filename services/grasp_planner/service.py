@@ -5,9 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 import uuid
-from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 from pydantic import Field
@@ -27,7 +25,8 @@ from services.grasp_planner.planning import GraspPlan, plan_grasps
 from services.grasp_planner.scorers import GraspScorer, ScorerUnavailable, available_scorers, make_scorer
 from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
-from shared.bus import RequestContext, ServiceError
+from shared.bus import RequestContext
+from shared.errors import ErrorCode
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer
@@ -38,12 +37,9 @@ from shared.wire.planner import (
     PlanGraspRequest,
     PlanHandoverReply,
     PlanHandoverRequest,
-    PlannerErrorCode,
     PlanTrajectoryReply,
     PlanTrajectoryRequest,
 )
-
-R = TypeVar("R")
 
 
 class GraspPlannerSettings(EnvSettings):
@@ -74,10 +70,10 @@ def _handover(req: PlanHandoverRequest, settings: GraspPlannerSettings) -> Hando
     centre = human_area_centre(req.object_points, req.human_area, req.human_centre)
     if req.platform == "legged":
         if req.palm_position is None:
-            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "the legged platform needs palm_position",
+            raise PlannerInputError(ErrorCode.MISSING_FIELD, "the legged platform needs palm_position",
                                     {"field": "palm_position"})
         if req.current_ee_pose is None and req.handover_position is None:
-            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD,
+            raise PlannerInputError(ErrorCode.MISSING_FIELD,
                                     "the legged platform needs current_ee_pose or handover_position",
                                     {"field": "current_ee_pose"})
         ee = None if req.current_ee_pose is None else check_pose(req.current_ee_pose, "current_ee_pose")[:3, 3]
@@ -128,21 +124,13 @@ class GraspPlannerService(Service):
         return {"scorer": self.scorer.name if self.scorer else "none",
                 "signing_key": self.signer.key_id if self.signer else "none: trajectories unsigned"}
 
-    @staticmethod
-    async def _run(fn: Callable[..., R], *args: object, **kwargs: object) -> R:
-        """Run a pure planner in a worker thread; its input errors become coded error replies."""
-        try:
-            return await asyncio.to_thread(fn, *args, **kwargs)
-        except PlannerInputError as exc:
-            raise ServiceError(exc.code, exc.message, details=exc.details) from None
-
     @handles("plan_grasp")
     async def plan_grasp(self, request: PlanGraspRequest, ctx: RequestContext) -> PlanGraspReply:
         assert self.scorer is not None
         s = self.planner_settings
         table = None if request.table is None else (request.table.normal, request.table.offset_m)
         w = request.weights
-        plan: GraspPlan = await self._run(
+        plan: GraspPlan = await asyncio.to_thread(
             plan_grasps, request.points, request.normals, request.human_heat, request.human_area,
             request.camera_position, scorer=self.scorer, table=table, scene_points=request.scene_points,
             platform=request.platform, T_world_ee=request.current_ee_pose,
@@ -160,7 +148,7 @@ class GraspPlannerService(Service):
     @handles("plan_handover")
     async def plan_handover(self, request: PlanHandoverRequest, ctx: RequestContext) -> PlanHandoverReply:
         t0 = time.perf_counter()
-        pose = await self._run(_handover, request, self.planner_settings)
+        pose = await asyncio.to_thread(_handover, request, self.planner_settings)
         return PlanHandoverReply(T_world_grasp_at_handover=pose.T_world_grasp,
                                  T_world_object_delta=pose.T_world_object_delta, object_centre=pose.object_centre,
                                  facing_direction=pose.facing_direction, person_direction=pose.person_direction,
@@ -171,7 +159,7 @@ class GraspPlannerService(Service):
     @handles("plan_trajectory")
     async def plan_trajectory(self, request: PlanTrajectoryRequest, ctx: RequestContext) -> PlanTrajectoryReply:
         t0 = time.perf_counter()
-        plan = await self._run(_trajectory, request)
+        plan = await asyncio.to_thread(_trajectory, request)
         trajectory = JointTrajectory(plan_id=uuid.uuid4().hex, joint_names=list(ARM_JOINTS), t_s=plan.t_s, q=plan.q,
                                      qd=plan.qd, qdd=plan.qdd,
                                      valid_until_ns=time.time_ns() + int(request.valid_for_s * 1e9),

@@ -19,7 +19,7 @@ import numpy as np
 
 from services.grasp_planner.checks import PlannerInputError, check_joints, check_pose
 from services.grasp_planner.kinematics import PandaKinematics
-from shared.wire.planner import PlannerErrorCode
+from shared.errors import ErrorCode
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,7 @@ def resolve_path(q_start: np.ndarray, waypoints: list[WaypointSpec], kin: PandaK
                 for pose in _interpolate_poses(kin.fk(q_prev), T, max_step_m, max_step_rad * 4):
                     res = kin.ik(pose, q_prev, restarts=0)
                     if not res.success or np.max(np.abs(res.q - q_prev)) > max_jump_rad:
-                        raise PlannerInputError(PlannerErrorCode.UNREACHABLE,
+                        raise PlannerInputError(ErrorCode.UNREACHABLE,
                                                 f"no straight-line path to waypoint {w.label!r}",
                                                 {"waypoint": w.label, "position_error_m": res.position_error_m})
                     q_prev = res.q
@@ -93,11 +93,11 @@ def resolve_path(q_start: np.ndarray, waypoints: list[WaypointSpec], kin: PandaK
             else:
                 res = kin.ik(T, q_prev)
                 if not res.success:
-                    raise PlannerInputError(PlannerErrorCode.UNREACHABLE, f"waypoint {w.label!r} is out of reach",
+                    raise PlannerInputError(ErrorCode.UNREACHABLE, f"waypoint {w.label!r} is out of reach",
                                             {"waypoint": w.label, "position_error_m": res.position_error_m})
                 path += _joint_line(q_prev, res.q, max_step_rad)
         else:
-            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD,
+            raise PlannerInputError(ErrorCode.MISSING_FIELD,
                                     f"waypoint {w.label!r} has neither T_world_grasp nor q", {"waypoint": w.label})
         q_prev = path[-1]
         index.append(len(path) - 1)
@@ -139,7 +139,7 @@ def time_parameterise(path: np.ndarray, index: list[int], velocity_limits: np.nd
                            spline, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     traj = instance.compute_trajectory(0.0, 0.0)
     if traj is None:
-        raise PlannerInputError(PlannerErrorCode.TRAJECTORY_FAILED, "toppra found no feasible time parameterisation",
+        raise PlannerInputError(ErrorCode.TRAJECTORY_FAILED, "toppra found no feasible time parameterisation",
                                 {"return_code": str(instance.problem_data.return_code)})
     sd = np.asarray(instance.problem_data.sd_vec)
     t_grid = np.concatenate([[0.0], np.cumsum(2 * np.diff(grid) / np.maximum(sd[1:] + sd[:-1], 1e-12))])
@@ -157,7 +157,7 @@ def time_parameterise(path: np.ndarray, index: list[int], velocity_limits: np.nd
             break
         k *= ratio * 1.001
     else:
-        raise PlannerInputError(PlannerErrorCode.TRAJECTORY_FAILED, "could not bring the samples within the limits")
+        raise PlannerInputError(ErrorCode.TRAJECTORY_FAILED, "could not bring the samples within the limits")
     if k > 1.0:
         log.debug("timing stretched by %.4f to respect the limits between toppra grid points", k)
     waypoint_t = k * np.interp(s_way, grid, t_grid)
@@ -173,6 +173,6 @@ def plan_trajectory(q_start: np.ndarray, waypoints: list[WaypointSpec], kin: Pan
                              acceleration_scale * kin.acceleration_limits, sample_dt_s,
                              [w.label for w in waypoints])
     if np.any(plan.q < kin.lower - 1e-3) or np.any(plan.q > kin.upper + 1e-3):
-        raise PlannerInputError(PlannerErrorCode.JOINT_LIMITS, "the interpolated path leaves the joint limits")
+        raise PlannerInputError(ErrorCode.JOINT_LIMITS, "the interpolated path leaves the joint limits")
     np.clip(plan.q, kin.lower, kin.upper, out=plan.q)  # spline overshoot of at most 1 mrad
     return plan

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 from pydantic import ValidationError
 
+from shared.errors import DefaultCodedError, ErrorCode
 from shared.messages import WireModel
 from shared.wire.reasoner import (
     LocaliseAnswer,
@@ -31,8 +32,10 @@ _UNSUPPORTED_KEYWORDS = ("title", "default", "description", "minLength", "maxLen
                          "maxItems", "minItems", "exclusiveMinimum", "exclusiveMaximum")
 
 
-class AnswerError(ValueError):
+class AnswerError(DefaultCodedError, ValueError):
     """The answer is unusable; the message says why (it is shown to the model)."""
+
+    default_code = ErrorCode.LLM_BAD_ANSWER
 
 
 def extract_json(text: str) -> Any:

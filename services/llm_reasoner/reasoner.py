@@ -26,7 +26,8 @@ from services.llm_reasoner.cache import AnswerCache, cache_key
 from services.llm_reasoner.localisation import part_centres, region_summary
 from services.llm_reasoner.providers import Deadline, Provider, ProviderError, ProviderResult, make_provider
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.messages import ErrorCode, WireModel
+from shared.errors import ErrorCode
+from shared.messages import WireModel
 from shared.wire.reasoner import (
     ExemplarSummary,
     LocaliseAnswer,
@@ -219,5 +220,5 @@ class Reasoner:
                 record.update(usage=vars(error.partial.usage), attempts=error.partial.attempts,
                               transcript=error.partial.transcript)
             record["error"] = {"code": error.code, "message": error.message,
-                               "details": {k: v for k, v in error.details.items() if k != "body"}}
+                               "details": dict(error.details)}
         await self.audit.write(record)

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
-
-from services.llm_reasoner.providers import ProviderError
 from services.llm_reasoner.reasoner import Reasoner
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.bus import RequestContext, ServiceError
+from shared.bus import RequestContext
 from shared.service import Service, handles
 from shared.wire.reasoner import (
     LocaliseReply,
@@ -49,25 +45,13 @@ class ReasonerService(Service):
 
     @handles("task")
     async def task(self, request: TaskRequest, ctx: RequestContext) -> TaskReply:
-        with _coded_errors():
-            return await self._reasoner.task(request, ctx.meta.remaining_s())
+        return await self._reasoner.task(request, ctx.meta.remaining_s())
 
     @handles("localise")
     async def localise(self, request: LocaliseRequest, ctx: RequestContext) -> LocaliseReply:
-        with _coded_errors():
-            return await self._reasoner.localise(request, ctx.meta.remaining_s())
+        return await self._reasoner.localise(request, ctx.meta.remaining_s())
 
     @handles("match")
     async def match(self, request: MatchRequest, ctx: RequestContext) -> MatchReply:
-        with _coded_errors():
-            return await self._reasoner.match(request, ctx.meta.remaining_s())
+        return await self._reasoner.match(request, ctx.meta.remaining_s())
 
-
-@contextlib.contextmanager
-def _coded_errors() -> Iterator[None]:
-    """Turn a :class:`ProviderError` into the bus's coded error reply."""
-    try:
-        yield
-    except ProviderError as exc:
-        raise ServiceError(exc.code, exc.message, retryable=exc.retryable,
-                           details={k: v for k, v in exc.details.items() if k != "body"}) from None

@@ -8,9 +8,9 @@ import numpy as np
 from scipy import ndimage
 
 from services.perception.errors import PerceptionError
+from shared.errors import ErrorCode
 from shared.scene import SceneError, check_intrinsics, check_rigid, depth_to_points, valid_depth_mask
 from shared.wire.common import Frame
-from shared.wire.perception import PerceptionErrorCode
 
 #: Fewer valid depth pixels than this and there is nothing to segment.
 MIN_VALID_PIXELS = 200
@@ -50,7 +50,7 @@ class FrameView:
 
 
 def _invalid(message: str, **details: object) -> PerceptionError:
-    return PerceptionError(PerceptionErrorCode.INVALID_FRAME, message, **details)
+    return PerceptionError(ErrorCode.INVALID_FRAME, message, **details)
 
 
 def check_geometry(frame: Frame) -> None:
@@ -79,7 +79,7 @@ def view_frame(frame: Frame) -> FrameView:
     valid &= np.where(valid, depth, 0) <= MAX_DEPTH_M
     n_valid = int(valid.sum())
     if n_valid < MIN_VALID_PIXELS:
-        raise PerceptionError(PerceptionErrorCode.NO_VALID_DEPTH,
+        raise PerceptionError(ErrorCode.NO_VALID_DEPTH,
                               f"only {n_valid} of {depth.size} depth pixels are valid (finite, > 0)",
                               n_valid=n_valid, n_pixels=int(depth.size))
     pixel_index = np.flatnonzero(valid)  # row-major, the order of depth_to_points

@@ -23,9 +23,10 @@ from services.perception.segmenters import Query, Segmenter
 from services.perception.segmenters.mask import rows_in_mask
 from services.perception.settings import PerceptionSettings
 from services.perception.side_parts import side_parts
+from shared.errors import ErrorCode
 from shared.scene import transform_points
 from shared.wire.common import Frame
-from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 
 
 class Timings(dict[str, float]):
@@ -57,7 +58,7 @@ def segment_frame(frame: Frame, request: SegmentRequest, segmenter: Segmenter,
         seg = segmenter.segment(view, Query(request.object_name, request.task_text))
     rows = rows_in_mask(view, seg.mask)
     if len(rows) < settings.min_object_points:
-        raise PerceptionError(PerceptionErrorCode.CLOUD_TOO_SMALL,
+        raise PerceptionError(ErrorCode.CLOUD_TOO_SMALL,
                               f"the object has {len(rows)} valid depth pixels, at least "
                               f"{settings.min_object_points} are needed", n_points=len(rows),
                               min_points=settings.min_object_points)

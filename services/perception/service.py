@@ -13,12 +13,13 @@ from services.perception.errors import PerceptionError
 from services.perception.pipeline import segment_frame
 from services.perception.segmenters import Segmenter, create, names
 from services.perception.settings import PerceptionSettings
-from shared.bus import RequestContext, ServiceError, Subscription
+from shared.bus import RequestContext, Subscription
 from shared.channels import stream
+from shared.errors import ErrorCode
 from shared.service import Service, handles
 from shared.settings import BusSettings
 from shared.wire.common import Frame
-from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 
 log = logging.getLogger(__name__)
 
@@ -101,22 +102,18 @@ class PerceptionService(Service):
         if request.frame is not None:
             return request.frame, "request"
         if self._latest is None:
-            raise PerceptionError(PerceptionErrorCode.NO_FRAME,
+            raise PerceptionError(ErrorCode.NO_FRAME,
                                   "no frame in the request and none received on the frames stream")
         frame, received = self._latest
         age_s = time.monotonic() - received
         if age_s > self.settings.max_frame_age_s:
-            raise PerceptionError(PerceptionErrorCode.STALE_FRAME,
+            raise PerceptionError(ErrorCode.STALE_FRAME,
                                   f"the latest streamed frame is {age_s:.1f} s old "
                                   f"(limit {self.settings.max_frame_age_s:g} s)", age_s=age_s)
         return frame, "stream"
 
     @handles("segment")
     async def segment(self, request: SegmentRequest, ctx: RequestContext) -> SegmentReply:
-        try:
-            frame, source = self._frame_for(request)
-            segmenter = await self._segmenter(request.segmenter or self.settings.segmenter)
-            return await asyncio.to_thread(segment_frame, frame, request, segmenter, self.settings,
-                                           frame_source=source)
-        except PerceptionError as exc:
-            raise ServiceError(exc.code, exc.message, retryable=exc.retryable, details=exc.details) from None
+        frame, source = self._frame_for(request)
+        segmenter = await self._segmenter(request.segmenter or self.settings.segmenter)
+        return await asyncio.to_thread(segment_frame, frame, request, segmenter, self.settings, frame_source=source)

@@ -8,8 +8,9 @@ from dataclasses import dataclass, field
 
 from services.robot_bridge.drivers.base import ArmDriver, ArmState
 from services.robot_bridge.events import EventLog
-from services.robot_bridge.safety import GateCode, GateConfig, Verdict, authorize, check_trajectory
+from services.robot_bridge.safety import GateConfig, Verdict, authorize, check_trajectory
 from services.robot_bridge.watchdog import ServiceWatch, Watchdog
+from shared.errors import ErrorCode
 from shared.signing import Verifier
 from shared.wire.common import JointTrajectory
 
@@ -47,7 +48,7 @@ class MotionController:
         moves. ``source`` (who the envelope says sent it) is only reported."""
         verdict = authorize(traj, key, self.robot, self.verifier, use=False)
         if verdict.ok and self.watch.gone:
-            verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
+            verdict = Verdict.refuse(ErrorCode.OFFBOARD_OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
         if verdict.ok:
             state = self.arm.state()
             verdict = check_trajectory(traj, state.q, self.config.gate, qd_now=state.qd,

@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 
 from services.robot_bridge.interpolation import Interpolation, cubic_hermite
+from shared.errors import ErrorCode
 from shared.messages import WireModel
 from shared.signing import SignatureCode, SignatureError, Verifier
 from shared.wire.common import JointTrajectory
@@ -63,25 +63,9 @@ PANDA_LIMITS = JointLimits(
 )
 
 
-class GateCode(StrEnum):
-    """Why the gate refused a trajectory (the ``code`` of the error reply and of the event)."""
-
-    NOT_THE_PLANNER = "NOT_THE_PLANNER"
-    BAD_TRAJECTORY = "BAD_TRAJECTORY"
-    NOT_FINITE = "TRAJECTORY_NOT_FINITE"
-    EXPIRED = "TRAJECTORY_EXPIRED"
-    JOINT_LIMIT = "JOINT_LIMIT"
-    VELOCITY_LIMIT = "VELOCITY_LIMIT"
-    ACCELERATION_LIMIT = "ACCELERATION_LIMIT"
-    JERK_LIMIT = "JERK_LIMIT"
-    INCONSISTENT = "TRAJECTORY_INCONSISTENT"
-    DISCONTINUOUS = "TRAJECTORY_DISCONTINUOUS"
-    OUTAGE = "OFFBOARD_OUTAGE"
-
-
 #: The codes of a path outside the robot's limits.
-LIMIT_CODES = frozenset({GateCode.JOINT_LIMIT, GateCode.VELOCITY_LIMIT, GateCode.ACCELERATION_LIMIT,
-                         GateCode.JERK_LIMIT})
+LIMIT_CODES = frozenset({ErrorCode.JOINT_LIMIT, ErrorCode.VELOCITY_LIMIT, ErrorCode.ACCELERATION_LIMIT,
+                         ErrorCode.JERK_LIMIT})
 
 
 @dataclass(frozen=True)
@@ -94,7 +78,7 @@ class Verdict:
     details: dict[str, str] = field(default_factory=dict)
 
     @classmethod
-    def refuse(cls, code: GateCode, reason: str, **details: object) -> Verdict:
+    def refuse(cls, code: ErrorCode, reason: str, **details: object) -> Verdict:
         return cls(False, str(code), reason, {k: str(v) for k, v in details.items()})
 
 
@@ -124,16 +108,16 @@ def authorize(command: WireModel, key: str, robot: str, verifier: Verifier, *, u
     a bus without access control) does not become a command by being sent to ``execute``."""
     prefixes = motion_key_prefixes(robot)
     if not key.startswith(prefixes):
-        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"motion commands are not taken on {key}", key=key)
+        return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"motion commands are not taken on {key}", key=key)
     try:
         signature = verifier.verify(command, use=use)
     except SignatureError as exc:
         if exc.code == SignatureCode.EXPIRED:  # past its time, whoever signed it: the tree plans afresh
-            return Verdict.refuse(GateCode.EXPIRED, f"signature {exc.message}", key=key, signature=exc.code)
-        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"not signed by {MOTION_SOURCE_SERVICE}: {exc.message}",
+            return Verdict.refuse(ErrorCode.TRAJECTORY_EXPIRED, f"signature {exc.message}", key=key, signature=exc.code)
+        return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"not signed by {MOTION_SOURCE_SERVICE}: {exc.message}",
                               key=key, signature=exc.code)
     if signature.request_id and not key.startswith(prefixes[2]):
-        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"signed by {MOTION_SOURCE_SERVICE} as the answer to request "
+        return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"signed by {MOTION_SOURCE_SERVICE} as the answer to request "
                               f"{signature.request_id}, not as a command", key=key,
                               signature=SignatureCode.NOT_A_COMMAND)
     return Verdict(True, details={"key_id": signature.key_id})
@@ -178,23 +162,23 @@ def check_trajectory(traj: JointTrajectory, q_now: np.ndarray, config: GateConfi
     lim = config.limits
     now_ns = time.time_ns() if now_ns is None else now_ns
     if tuple(traj.joint_names) != lim.joint_names:
-        return Verdict.refuse(GateCode.BAD_TRAJECTORY, f"joints {traj.joint_names} are not the robot's",
+        return Verdict.refuse(ErrorCode.BAD_TRAJECTORY, f"joints {traj.joint_names} are not the robot's",
                               expected=",".join(lim.joint_names))
     t, q, qd, qdd = (np.asarray(a, dtype=np.float64) for a in (traj.t_s, traj.q, traj.qd, traj.qdd))
     n, j = len(t), len(lim.joint_names)
     if t.ndim != 1 or n < 2 or any(a.shape != (n, j) for a in (q, qd, qdd)):
-        return Verdict.refuse(GateCode.BAD_TRAJECTORY, f"t_s must be (N,) and q, qd, qdd (N, {j}) with N >= 2",
+        return Verdict.refuse(ErrorCode.BAD_TRAJECTORY, f"t_s must be (N,) and q, qd, qdd (N, {j}) with N >= 2",
                               shapes=[list(a.shape) for a in (t, q, qd, qdd)])
     if not all(np.isfinite(a).all() for a in (t, q, qd, qdd)):
-        return Verdict.refuse(GateCode.NOT_FINITE, "trajectory holds NaN or inf")
+        return Verdict.refuse(ErrorCode.TRAJECTORY_NOT_FINITE, "trajectory holds NaN or inf")
     if now_ns > traj.valid_until_ns:
-        return Verdict.refuse(GateCode.EXPIRED, f"valid until {traj.valid_until_ns}, now is {now_ns}",
+        return Verdict.refuse(ErrorCode.TRAJECTORY_EXPIRED, f"valid until {traj.valid_until_ns}, now is {now_ns}",
                               late_s=f"{(now_ns - traj.valid_until_ns) / 1e9:.3f}")
     dt = np.diff(t)
     if abs(t[0]) > 1e-9 or (dt <= 0).any():
-        return Verdict.refuse(GateCode.BAD_TRAJECTORY, "t_s must start at 0 and increase strictly")
+        return Verdict.refuse(ErrorCode.BAD_TRAJECTORY, "t_s must start at 0 and increase strictly")
     if t[-1] > config.max_duration_s:
-        return Verdict.refuse(GateCode.BAD_TRAJECTORY, f"{t[-1]:.1f} s long; the gate checks at most "
+        return Verdict.refuse(ErrorCode.BAD_TRAJECTORY, f"{t[-1]:.1f} s long; the gate checks at most "
                               f"{config.max_duration_s:g} s", duration_s=f"{t[-1]:.3f}")
     qd_now = np.zeros(j) if qd_now is None else np.asarray(qd_now, dtype=np.float64)
     checks = (lambda: check_samples(q, qd, qdd, config),
@@ -206,8 +190,9 @@ def check_trajectory(traj: JointTrajectory, q_now: np.ndarray, config: GateConfi
             return verdict
     start_error = float(np.abs(q[0] - np.asarray(q_now, dtype=np.float64)).max())
     if start_error > config.max_start_error_rad:
-        return Verdict.refuse(GateCode.DISCONTINUOUS, f"first point is {start_error:.4f} rad from the current "
-                              f"state (at most {config.max_start_error_rad:g})", start_error_rad=f"{start_error:.4f}")
+        return Verdict.refuse(ErrorCode.TRAJECTORY_DISCONTINUOUS, f"first point is {start_error:.4f} rad from the "
+                              f"current state (at most {config.max_start_error_rad:g})",
+                              start_error_rad=f"{start_error:.4f}")
     return ACCEPT
 
 
@@ -217,10 +202,10 @@ def check_samples(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, config: GateCo
     outside = (q < lim.q_min - config.position_slack_rad) | (q > lim.q_max + config.position_slack_rad)
     if outside.any():
         i, k = np.argwhere(outside)[0]
-        return Verdict.refuse(GateCode.JOINT_LIMIT, f"{lim.joint_names[k]} at {q[i, k]:.4f} rad is outside "
+        return Verdict.refuse(ErrorCode.JOINT_LIMIT, f"{lim.joint_names[k]} at {q[i, k]:.4f} rad is outside "
                               f"[{lim.q_min[k]:.4f}, {lim.q_max[k]:.4f}]", sample=i, joint=lim.joint_names[k])
-    for name, code, values, bound in (("velocity", GateCode.VELOCITY_LIMIT, qd, lim.qd_max),
-                                      ("acceleration", GateCode.ACCELERATION_LIMIT, qdd, lim.qdd_max)):
+    for name, code, values, bound in (("velocity", ErrorCode.VELOCITY_LIMIT, qd, lim.qd_max),
+                                      ("acceleration", ErrorCode.ACCELERATION_LIMIT, qdd, lim.qdd_max)):
         ratio = np.abs(values) / bound
         if (ratio > 1.0 + config.tolerance).any():
             i, k = np.unravel_index(np.argmax(ratio), ratio.shape)
@@ -255,14 +240,14 @@ def check_path(t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, qd_now: np.ndarra
         beyond = np.maximum(lim.q_min - pos, pos - lim.q_max)
         if (beyond > config.position_slack_rad).any():
             i, k = np.unravel_index(np.argmax(beyond), beyond.shape)
-            return Verdict.refuse(GateCode.JOINT_LIMIT, f"{lim.joint_names[k]} reaches {pos[i, k]:.4f} rad at "
+            return Verdict.refuse(ErrorCode.JOINT_LIMIT, f"{lim.joint_names[k]} reaches {pos[i, k]:.4f} rad at "
                                   f"t={times[i]:.3f} s, outside [{lim.q_min[k]:.4f}, {lim.q_max[k]:.4f}], on the path "
                                   f"the driver follows", t_s=f"{times[i]:.3f}", joint=lim.joint_names[k],
                                   value=f"{pos[i, k]:.4f}")
         for name, unit, code, values, bound in (
-            ("velocity", "rad/s", GateCode.VELOCITY_LIMIT, vel, lim.qd_max),
-            ("acceleration", "rad/s^2", GateCode.ACCELERATION_LIMIT, acc, lim.qdd_max),
-            ("jerk", "rad/s^3", GateCode.JERK_LIMIT, jerk, lim.jerk_max),
+            ("velocity", "rad/s", ErrorCode.VELOCITY_LIMIT, vel, lim.qd_max),
+            ("acceleration", "rad/s^2", ErrorCode.ACCELERATION_LIMIT, acc, lim.qdd_max),
+            ("jerk", "rad/s^3", ErrorCode.JERK_LIMIT, jerk, lim.jerk_max),
         ):
             ratio = np.abs(values) / bound
             if (ratio > slack).any():  # the worst of the first stretch of ticks that has one
@@ -290,7 +275,7 @@ def check_consistency(t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.nd
         if (error > allowed).any():
             i, k = np.argwhere(error > allowed)[0]
             return Verdict.refuse(
-                GateCode.INCONSISTENT, f"{lim.joint_names[k]} {name} at samples {i}, {i + 1} disagrees with the "
-                f"finite difference by {error[i, k]:.4f} {unit} (at most {allowed[i, k]:.4f})",
+                ErrorCode.TRAJECTORY_INCONSISTENT, f"{lim.joint_names[k]} {name} at samples {i}, {i + 1} disagrees "
+                f"with the finite difference by {error[i, k]:.4f} {unit} (at most {allowed[i, k]:.4f})",
                 sample=i, joint=lim.joint_names[k], error=f"{error[i, k]:.4f}")
     return ACCEPT

@@ -23,12 +23,12 @@ from services.robot_bridge.drivers import make_drivers
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.motion import MotionConfig, MotionController
-from services.robot_bridge.safety import GateCode, GateConfig, authorize
+from services.robot_bridge.safety import GateConfig, authorize
 from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun, PlanSource, TreeConfig
 from services.robot_bridge.watchdog import ServiceWatch
 from shared.bus import RequestContext, ServiceError
 from shared.channels import stream
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer, Verifier
@@ -283,6 +283,6 @@ class RobotBridgeService(Service):
         # authority, outage and gate; a refusal is reported as a safety event
         verdict = self.motion.submit(traj, key=ctx.key, source=ctx.meta.src, commander=f"planner:{traj.plan_id}")
         if not verdict.ok:
-            code = ErrorCode.PERMISSION_DENIED if verdict.code == GateCode.NOT_THE_PLANNER else verdict.code
+            code = ErrorCode.PERMISSION_DENIED if verdict.code == ErrorCode.NOT_THE_PLANNER else verdict.code
             raise ServiceError(code, verdict.reason, retryable=False, details={**verdict.details, "gate": verdict.code})
         return ExecuteReply(accepted=True, plan_id=traj.plan_id, duration_s=float(traj.t_s[-1]))

@@ -40,8 +40,7 @@ from py_trees.common import Status
 from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.motion import MotionController
-from services.robot_bridge.safety import GateCode
-from shared.messages import ErrorCode
+from shared.errors import CodedError, ErrorCode
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame, JointTrajectory
 
@@ -53,14 +52,11 @@ log = logging.getLogger(__name__)
 # --------------------------------------------------------------------------------------------------
 
 
-class PlanFailed(Exception):
-    """A plan source could not plan; ``code`` as in :class:`shared.messages.ErrorCode` or a domain code."""
+class PlanFailed(CodedError):
+    """A plan source could not plan, with its :class:`shared.errors.ErrorCode`; retryable unless said."""
 
     def __init__(self, code: str, message: str, *, retryable: bool = True) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-        self.retryable = retryable
+        super().__init__(code, message, retryable=retryable)
 
 
 class PlanSource(Protocol):
@@ -68,8 +64,8 @@ class PlanSource(Protocol):
     Requests and answers are the wire models of ``shared.wire.bridge``, so an implementation in
     ``shared/`` needs nothing from this package.
 
-    Every method may raise :class:`PlanFailed` or a ``shared.bus.BusError`` (anything with ``code``,
-    ``message`` and ``retryable``); the tree retries unless ``retryable`` is false.
+    Every method may raise a :class:`shared.errors.CodedError` (:class:`PlanFailed`, a
+    ``shared.bus.BusError``, a ``PipelineError``); the tree retries unless ``retryable`` is false.
     """
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
@@ -122,10 +118,6 @@ class HandoverCommand:
     person_position_world: np.ndarray | None = None
     #: Hand over a plan that is not task compliant (the robot holds the person's part), saying so.
     allow_compromise: bool = False
-
-
-#: The plan's grasp closes on the person's part and the command did not allow a compromise.
-NOT_TASK_COMPLIANT = "NOT_TASK_COMPLIANT"
 
 
 @dataclass
@@ -242,7 +234,7 @@ class CaptureFrame(AsyncStep):
         try:
             self.ctx.frame = cmd.frame or await asyncio.to_thread(self.ctx.drivers.camera.capture, cmd.scene)
         except (OSError, ValueError) as exc:  # no such scene, not a scene file: asking again cannot help
-            raise PlanFailed("NO_FRAME", str(exc), retryable=False) from exc
+            raise PlanFailed(ErrorCode.NO_FRAME, str(exc), retryable=False) from exc
 
 
 class RequestPlan(AsyncStep):
@@ -271,9 +263,9 @@ class RequestPlan(AsyncStep):
                               person_position_world=ctx.command.person_position_world)
         plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
         if not plan.task_compliant and not ctx.command.allow_compromise:
-            raise PlanFailed(NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot would hold "
-                             f"the {plan.robot_holds or 'part the person holds'}); allow a compromise to hand it "
-                             "over anyway", retryable=False)
+            raise PlanFailed(ErrorCode.NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot "
+                             f"would hold the {plan.robot_holds or 'part the person holds'}); allow a compromise to "
+                             "hand it over anyway", retryable=False)
         ctx.plan = plan
 
 
@@ -320,7 +312,7 @@ class Execute(Step):
     Any other refusal by the gate fails the node.
     """
 
-    RESUMABLE = frozenset({GateCode.OUTAGE, GateCode.EXPIRED})
+    RESUMABLE = frozenset({ErrorCode.OFFBOARD_OUTAGE, ErrorCode.TRAJECTORY_EXPIRED})
 
     def __init__(self, name: str, ctx: HandoverContext,
                  select: Callable[[HandoverContext], tuple[JointTrajectory, Provenance]]) -> None:

@@ -32,6 +32,7 @@ from services.ros2_bridge import convert
 from services.ros2_bridge.node import RosNode
 from shared import ros_msgs
 from shared.channels import stream
+from shared.errors import ErrorCode
 from shared.geometry import BASE_FRAME, matrix_from_pose
 from shared.pipeline import Pipeline, PipelineError
 from shared.preview import plan_preview
@@ -186,10 +187,10 @@ class Ros2BridgeService(Service):
         try:
             request: Any = parse_request(text)
         except ValueError as exc:
-            await self._reply(refusal(text[:200], "request", "BAD_REQUEST", str(exc)))
+            await self._reply(refusal(text[:200], "request", ErrorCode.BAD_REQUEST, str(exc)))
             return
         if self._waiting >= MAX_WAITING_REQUESTS:
-            await self._reply(refusal(request, "request", "BUSY", f"{self._waiting} requests wait already"))
+            await self._reply(refusal(request, "request", ErrorCode.BUSY, f"{self._waiting} requests wait already"))
             return
         self._waiting += 1
         async with self._busy:
@@ -202,7 +203,7 @@ class Ros2BridgeService(Service):
             except Exception as exc:  # every request gets an answer, whatever broke
                 log.exception("request %s failed", request)
                 self.counts["errors"] += 1
-                reply = refusal(request, "ros2-bridge", "INTERNAL", f"{type(exc).__name__}: {exc}")
+                reply = refusal(request, "ros2-bridge", ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}")
             await self._reply(reply)
 
     async def _reply(self, reply: dict[str, Any]) -> None:
@@ -211,7 +212,7 @@ class Ros2BridgeService(Service):
     async def plan_and_publish(self, object_name: str, task: str) -> dict[str, Any]:
         """Plan on the latest frame, publish every output topic; the ``result`` topic's answer."""
         if self.frame is None:
-            raise PipelineError("camera", "NO_FRAME", "no camera frame yet: is the camera publishing "
+            raise PipelineError("camera", ErrorCode.NO_FRAME, "no camera frame yet: is the camera publishing "
                                 f"{self.settings.rgb_topic}, its depth and camera_info?")  # type: ignore[union-attr]
         assert self.bus is not None
         pipeline = Pipeline(self.bus)

@@ -21,6 +21,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from scipy.spatial import cKDTree
 
+from shared.errors import CodedError
+
 log = logging.getLogger(__name__)
 
 #: Fewest distinct points (or mesh vertices) operators are computed for.
@@ -32,13 +34,8 @@ DENSE_EIG_MAX_V = 400
 CACHE_VERSION = 1
 
 
-class DegenerateGeometry(ValueError):
+class DegenerateGeometry(CodedError, ValueError):
     """The input cannot give operators (too few distinct points, no area, eigensolver failed)."""
-
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from shared.bus import RequestContext, ServiceError
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.service import Service, handles
 from shared.settings import EnvSettings
 from shared.wire.common import PartPair
@@ -160,22 +160,18 @@ class TransferService(Service):
         pairs = request.alignment_parts or [p for p in request.part_mapping if p.query_part in centres]
         unknown = sorted(({p.exemplar_part for p in pairs} | set(request.area_parts)) - set(ex.part_names))
         if unknown:
-            raise ServiceError("UNKNOWN_PART", f"exemplar {ex.id} has no part {unknown}",
+            raise ServiceError(ErrorCode.UNKNOWN_PART, f"exemplar {ex.id} has no part {unknown}",
                                details={"parts": ex.part_names})
         return await asyncio.get_running_loop().run_in_executor(self.worker, self._run, request, pairs)
 
     def _run(self, request: TransferRequest, pairs: list[PartPair]) -> TransferReply:
-        from services.transfer.operators import DegenerateGeometry
-
+        """On the worker: the transfer (unusable geometry raises its coded ``DegenerateGeometry``)."""
         assert self.transferer is not None
-        try:
-            result = self.transferer.transfer(
-                request.points, request.exemplar_id, pairs=_pairs(pairs),
-                query_centres={k: np.asarray(v) for k, v in request.query_part_centres.items()},
-                normals=request.normals, camera_position=request.camera_position, method=self.cfg.method,
-                up=request.up, area_parts=request.area_parts)
-        except DegenerateGeometry as exc:
-            raise ServiceError(exc.code, exc.message, details={"points": int(request.points.shape[0])}) from None
+        result = self.transferer.transfer(
+            request.points, request.exemplar_id, pairs=_pairs(pairs),
+            query_centres={k: np.asarray(v) for k, v in request.query_part_centres.items()},
+            normals=request.normals, camera_position=request.camera_position, method=self.cfg.method,
+            up=request.up, area_parts=request.area_parts)
         a = result.alignment
         T = a.transform
         return TransferReply(

@@ -1,12 +1,11 @@
 """Messages of the perception service: an RGB-D frame -> the object's partial cloud and regions.
 
 Frames are :class:`shared.wire.common.Frame` (also the message of the ``frames`` stream) and the
-coarse regions :class:`shared.wire.common.Region`. Domain error codes are :class:`PerceptionErrorCode`.
+coarse regions :class:`shared.wire.common.Region`. Error codes are members of :class:`shared.errors.ErrorCode`.
 """
 
 from __future__ import annotations
 
-from enum import StrEnum
 from typing import Annotated
 
 import numpy as np
@@ -17,31 +16,6 @@ from shared.wire.common import Frame, Region, Vector3
 
 #: (N, 3) float32 rows.
 Rows3 = Annotated[np.ndarray, Array("float32", (-1, 3))]
-
-
-class PerceptionErrorCode(StrEnum):
-    """Coded errors of ``perception/segment`` (the ``code`` of the error reply)."""
-
-    #: No frame in the request and none received on the frame stream (retryable).
-    NO_FRAME = "NO_FRAME"
-    #: The latest stream frame is older than the service's ``max_frame_age_s`` (retryable).
-    STALE_FRAME = "STALE_FRAME"
-    #: Inconsistent frame: rgb/depth/mask sizes differ, bad intrinsics or camera pose.
-    INVALID_FRAME = "INVALID_FRAME"
-    #: Depth is all zero, NaN or negative (or too few valid pixels to work with).
-    NO_VALID_DEPTH = "NO_VALID_DEPTH"
-    #: No support plane (table) found in the depth.
-    NO_SUPPORT_PLANE = "NO_SUPPORT_PLANE"
-    #: Nothing stands above the support plane (or the given mask holds no valid depth).
-    NO_OBJECT = "NO_OBJECT"
-    #: The object's cloud has too few points for the later stages.
-    CLOUD_TOO_SMALL = "CLOUD_TOO_SMALL"
-    #: The ``mask`` segmenter was asked for but the frame carries no mask.
-    MASK_MISSING = "MASK_MISSING"
-    #: No segmenter of that name is registered.
-    UNKNOWN_SEGMENTER = "UNKNOWN_SEGMENTER"
-    #: The segmenter exists but cannot load here (package or weights absent).
-    SEGMENTER_UNAVAILABLE = "SEGMENTER_UNAVAILABLE"
 
 
 class SegmentRequest(WireModel):

@@ -9,12 +9,11 @@ Conventions (used by every field below):
 - ``q`` in the grasp terms is the grasp quality x feasibility in [0, 1]; joint configurations are
   ``q_*`` (7,) float64 rad, Panda joints 1..7.
 
-Domain error codes are :class:`PlannerErrorCode`.
+Error codes are members of :class:`shared.errors.ErrorCode`.
 """
 
 from __future__ import annotations
 
-from enum import StrEnum
 from typing import Annotated, Literal
 
 import numpy as np
@@ -27,29 +26,6 @@ from shared.wire.common import JointTrajectory, Transform, Vector3
 Rows3 = Annotated[np.ndarray, Array("float32", (-1, 3))]
 #: A Panda arm configuration, (7,) float64 rad.
 JointVector = Annotated[np.ndarray, Array("float64", (7,))]
-
-
-class PlannerErrorCode(StrEnum):
-    """Coded errors of the grasp-planner RPCs (the ``code`` of the error reply)."""
-
-    #: The object cloud has too few points (empty, or fewer than the sampler needs).
-    CLOUD_TOO_SMALL = "CLOUD_TOO_SMALL"
-    #: Per-point arrays (points, normals, heat, area) do not have the same length.
-    LENGTH_MISMATCH = "LENGTH_MISMATCH"
-    #: A 4x4 pose is not rigid (rotation not orthonormal, det != 1, last row != 0 0 0 1).
-    INVALID_POSE = "INVALID_POSE"
-    #: A vector that must have a direction (normal, axis) is zero.
-    ZERO_VECTOR = "ZERO_VECTOR"
-    #: A gripper opening outside [0, the hand's maximum].
-    WIDTH_OUT_OF_RANGE = "WIDTH_OUT_OF_RANGE"
-    #: A field the chosen platform needs is absent (legged: current_ee_pose or palm_position).
-    MISSING_FIELD = "MISSING_FIELD"
-    #: A trajectory waypoint has no IK solution within the joint limits.
-    UNREACHABLE = "UNREACHABLE"
-    #: A joint configuration lies outside the Panda's joint limits.
-    JOINT_LIMITS = "JOINT_LIMITS"
-    #: The time parameterisation (toppra) found no feasible trajectory.
-    TRAJECTORY_FAILED = "TRAJECTORY_FAILED"
 
 
 class TablePlane(WireModel):

@@ -24,7 +24,7 @@ from cli.stack import open_client
 from database.scenes import bundled_scene
 from shared.bus import RemoteError
 from shared.channels import BENCH_ECHO, CHANNELS, SERVICES, RpcChannel, health
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.scene import load_scene
 from shared.settings import free_port
 from shared.wire.common import HealthRequest

@@ -7,7 +7,7 @@ import pytest
 
 from services.grasp_planner.checks import PlannerInputError, check_pose, check_width
 from services.grasp_planner.planning import plan_grasps
-from shared.wire.planner import PlannerErrorCode
+from shared.errors import ErrorCode
 
 
 def code_of(fn, *args, **kw) -> str:
@@ -24,19 +24,19 @@ def cloud(n: int):
 
 
 def test_plan_grasps_input_errors(scorer):
-    assert code_of(plan_grasps, *cloud(0), scorer=scorer) == PlannerErrorCode.CLOUD_TOO_SMALL
+    assert code_of(plan_grasps, *cloud(0), scorer=scorer) == ErrorCode.CLOUD_TOO_SMALL
     pts, nrm, heat, area, cam = cloud(50)
-    assert code_of(plan_grasps, pts, nrm[:-1], heat, area, cam, scorer=scorer) == PlannerErrorCode.LENGTH_MISMATCH
-    assert code_of(plan_grasps, pts, nrm, heat[:3], area, cam, scorer=scorer) == PlannerErrorCode.LENGTH_MISMATCH
-    assert code_of(plan_grasps, pts, np.zeros_like(nrm), heat, area, cam, scorer=scorer) == PlannerErrorCode.ZERO_VECTOR
+    assert code_of(plan_grasps, pts, nrm[:-1], heat, area, cam, scorer=scorer) == ErrorCode.LENGTH_MISMATCH
+    assert code_of(plan_grasps, pts, nrm, heat[:3], area, cam, scorer=scorer) == ErrorCode.LENGTH_MISMATCH
+    assert code_of(plan_grasps, pts, np.zeros_like(nrm), heat, area, cam, scorer=scorer) == ErrorCode.ZERO_VECTOR
     assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer,
-                   platform="legged") == PlannerErrorCode.MISSING_FIELD
+                   platform="legged") == ErrorCode.MISSING_FIELD
     sheared = np.eye(4)
     sheared[0, 1] = 0.3
     assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer, platform="legged",
-                   T_world_ee=sheared) == PlannerErrorCode.INVALID_POSE
+                   T_world_ee=sheared) == ErrorCode.INVALID_POSE
     assert code_of(plan_grasps, pts, nrm, heat, area, cam, scorer=scorer,
-                   table=(np.zeros(3), 0.0)) == PlannerErrorCode.ZERO_VECTOR
+                   table=(np.zeros(3), 0.0)) == ErrorCode.ZERO_VECTOR
 
 
 def test_pose_and_width_checks():
@@ -47,7 +47,7 @@ def test_pose_and_width_checks():
     bad_row = np.eye(4)
     bad_row[3, 0] = 1.0
     for T in (scaled, mirrored, bad_row):
-        assert code_of(check_pose, T, "T") == PlannerErrorCode.INVALID_POSE
+        assert code_of(check_pose, T, "T") == ErrorCode.INVALID_POSE
     assert check_width(0.05, 0.08) == 0.05
     for w in (-0.01, 0.081):
-        assert code_of(check_width, w, 0.08) == PlannerErrorCode.WIDTH_OUT_OF_RANGE
+        assert code_of(check_width, w, 0.08) == ErrorCode.WIDTH_OUT_OF_RANGE

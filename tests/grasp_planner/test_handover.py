@@ -12,7 +12,7 @@ from services.grasp_planner.handover import (
     legged_target,
 )
 from services.grasp_planner.synthetic import box_cloud
-from shared.wire.planner import PlannerErrorCode
+from shared.errors import ErrorCode
 
 # a 6 x 4 x 10 cm box held from above at its top; the person will hold its lower half
 CLOUD = box_cloud((0.06, 0.04, 0.10), n_points=800)
@@ -73,12 +73,12 @@ def test_handover_input_errors():
     at_centre[:3, 3] = POINTS.mean(axis=0)
     with pytest.raises(PlannerInputError) as err:
         handover_pose(at_centre, POINTS, POINTS.mean(axis=0), np.zeros(3), np.array([1.0, 0, 0]))
-    assert err.value.code == PlannerErrorCode.ZERO_VECTOR
+    assert err.value.code == ErrorCode.ZERO_VECTOR
     bad = GRASP.copy()
     bad[:3, :3] *= 1.1
     with pytest.raises(PlannerInputError) as err:
         handover_pose(bad, POINTS, POINTS[0], np.zeros(3), np.array([1.0, 0, 0]))
-    assert err.value.code == PlannerErrorCode.INVALID_POSE
+    assert err.value.code == ErrorCode.INVALID_POSE
     with pytest.raises(PlannerInputError) as err:
         human_area_centre(POINTS, AREA[:-1], None)
-    assert err.value.code == PlannerErrorCode.LENGTH_MISMATCH
+    assert err.value.code == ErrorCode.LENGTH_MISMATCH

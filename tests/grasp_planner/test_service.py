@@ -12,14 +12,9 @@ from services.grasp_planner.service import GraspPlannerService, GraspPlannerSett
 from services.grasp_planner.synthetic import box_cloud
 from shared.bus import Bus, RemoteError
 from shared.channels import rpc
+from shared.errors import ErrorCode
 from shared.messages import encode
-from shared.wire.planner import (
-    PlanGraspRequest,
-    PlanHandoverRequest,
-    PlannerErrorCode,
-    PlanTrajectoryRequest,
-    Waypoint,
-)
+from shared.wire.planner import PlanGraspRequest, PlanHandoverRequest, PlanTrajectoryRequest, Waypoint
 from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 
 PLAN_GRASP = rpc("grasp-planner", "plan_grasp")
@@ -79,17 +74,17 @@ async def test_grasp_handover_trajectory_over_the_router(router_endpoint):
         # coded errors
         empty = grasp_request(points=np.zeros((0, 3), np.float32), normals=np.zeros((0, 3), np.float32),
                               human_heat=np.zeros(0, np.float32), human_area=np.zeros(0, bool))
-        assert await remote_code(bus, PLAN_GRASP, empty) == PlannerErrorCode.CLOUD_TOO_SMALL
+        assert await remote_code(bus, PLAN_GRASP, empty) == ErrorCode.CLOUD_TOO_SMALL
         short = grasp_request(human_area=request.human_area[:-5])
-        assert await remote_code(bus, PLAN_GRASP, short) == PlannerErrorCode.LENGTH_MISMATCH
-        assert await remote_code(bus, PLAN_GRASP, grasp_request(platform="legged")) == PlannerErrorCode.MISSING_FIELD
+        assert await remote_code(bus, PLAN_GRASP, short) == ErrorCode.LENGTH_MISMATCH
+        assert await remote_code(bus, PLAN_GRASP, grasp_request(platform="legged")) == ErrorCode.MISSING_FIELD
         unnormalised = T.copy()
         unnormalised[:3, :3] *= 1.05
         assert await remote_code(bus, PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=unnormalised, object_points=request.points,
-            human_area=request.human_area)) == PlannerErrorCode.INVALID_POSE
+            human_area=request.human_area)) == ErrorCode.INVALID_POSE
         assert await remote_code(bus, PLAN_TRAJECTORY, PlanTrajectoryRequest(
-            q_start=Q_READY, waypoints=waypoints[:1], gripper_width_m=0.12)) == PlannerErrorCode.WIDTH_OUT_OF_RANGE
+            q_start=Q_READY, waypoints=waypoints[:1], gripper_width_m=0.12)) == ErrorCode.WIDTH_OUT_OF_RANGE
         # NaN never reaches the handler: the bus refuses it at the wire
         nan_points = request.points.copy()
         nan_points[0, 0] = np.nan

@@ -8,7 +8,7 @@ import pytest
 from services.grasp_planner.checks import PlannerInputError
 from services.grasp_planner.kinematics import Q_READY
 from services.grasp_planner.trajectory import WaypointSpec, plan_trajectory
-from shared.wire.planner import PlannerErrorCode
+from shared.errors import ErrorCode
 
 
 def pose(position, rotation=None) -> np.ndarray:
@@ -67,11 +67,11 @@ def test_joint_waypoints_and_errors(kin):
     assert np.allclose(plan.q[-1], q_goal, atol=1e-6)
     with pytest.raises(PlannerInputError) as err:
         plan_trajectory(Q_READY, [WaypointSpec("far", pose([1.5, 0.0, 0.3]), linear=False)], kin)
-    assert err.value.code == PlannerErrorCode.UNREACHABLE
+    assert err.value.code == ErrorCode.UNREACHABLE
     outside = Q_READY.copy()
     outside[3] = 0.5  # joint 4 must stay below -0.0698
     with pytest.raises(PlannerInputError) as err:
         plan_trajectory(Q_READY, [WaypointSpec("bad", q=outside)], kin)
-    assert err.value.code == PlannerErrorCode.JOINT_LIMITS
+    assert err.value.code == ErrorCode.JOINT_LIMITS
     still = plan_trajectory(Q_READY, [WaypointSpec("stay", q=Q_READY)], kin)
     assert len(still.t_s) == 2 and np.allclose(still.qd, 0.0)

@@ -12,10 +12,10 @@ from collections.abc import AsyncIterator, Callable
 import pytest
 
 from services.llm_reasoner.audit import read_audit
-from services.llm_reasoner.providers import BAD_ANSWER, ProviderError
+from services.llm_reasoner.providers import ProviderError
 from services.llm_reasoner.reasoner import Reasoner
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.wire.reasoner import LocaliseRequest, MatchRequest, TaskRequest
 from tests.helpers import free_port
 from tests.llm_reasoner.conftest import LIBRARY, PROFILES, profile_regions
@@ -127,10 +127,10 @@ async def test_still_invalid_after_repair_is_a_coded_error(provider, fake_llm, m
     fake_llm.push(answer_for(provider, "not json"), answer_for(provider, "still not json"))
     with pytest.raises(ProviderError) as err:
         await make_reasoner(provider).task(TASK)
-    assert err.value.code == BAD_ANSWER
+    assert err.value.code == ErrorCode.LLM_BAD_ANSWER
     assert len(fake_llm.received) == 2
     (record,) = read_audit(tmp_path / "audit.jsonl")
-    assert record["error"]["code"] == BAD_ANSWER
+    assert record["error"]["code"] == ErrorCode.LLM_BAD_ANSWER
     assert [m["content"] for m in record["transcript"] if m["role"] == "assistant"] == ["not json", "still not json"]
 
 
@@ -138,7 +138,7 @@ async def test_still_invalid_after_repair_is_a_coded_error(provider, fake_llm, m
 async def test_still_invalid_falls_back_to_offline_when_configured(provider, fake_llm, make_reasoner, tmp_path):
     fake_llm.push(answer_for(provider, "not json"), answer_for(provider, "{}"))
     reply = await make_reasoner(provider, fallback="offline").task(TASK)
-    assert reply.fallback_used and reply.fallback_reason == BAD_ANSWER
+    assert reply.fallback_used and reply.fallback_reason == ErrorCode.LLM_BAD_ANSWER
     assert reply.provider == "offline"
     assert (reply.human_parts, reply.free_parts) == (["shaft"], ["handle"])
     records = read_audit(tmp_path / "audit.jsonl")

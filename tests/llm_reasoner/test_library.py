@@ -10,7 +10,7 @@ import database.exemplars
 from services.llm_reasoner.providers import ProviderError
 from services.llm_reasoner.reasoner import Reasoner
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.wire.reasoner import MatchRequest
 
 

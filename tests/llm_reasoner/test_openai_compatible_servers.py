@@ -13,9 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from services.llm_reasoner.providers import BAD_ANSWER, ProviderError
+from services.llm_reasoner.providers import ProviderError
 from services.llm_reasoner.reasoner import Reasoner
 from services.llm_reasoner.settings import ReasonerSettings
+from shared.errors import ErrorCode
 from shared.wire.reasoner import TaskRequest
 from tests.helpers import REPO, stop_process
 
@@ -115,14 +116,14 @@ async def test_a_held_part_still_lacking_after_repair_is_a_bad_answer(serve, mak
     url, log = serve("vllm", [("hammer a nail", FLUX), (REPAIR, FLUX)])
     with pytest.raises(ProviderError) as err:
         await make_reasoner(url).task(TASK)
-    assert err.value.code == BAD_ANSWER and "flux capacitor" in err.value.message
+    assert err.value.code == ErrorCode.LLM_BAD_ANSWER and "flux capacitor" in err.value.message
     assert len(requests_of(log)) == 2
 
 
 async def test_a_held_part_still_lacking_falls_back_flagged(serve, make_reasoner):
     url, _ = serve("llama.cpp", [("hammer a nail", FLUX), (REPAIR, FLUX)])
     reply = await make_reasoner(url, fallback="offline").task(TASK)
-    assert reply.fallback_used and reply.fallback_reason == BAD_ANSWER and reply.provider == "offline"
+    assert reply.fallback_used and reply.fallback_reason == ErrorCode.LLM_BAD_ANSWER and reply.provider == "offline"
     assert "flux capacitor" not in reply.human_parts
 
 

@@ -8,7 +8,7 @@ from services.llm_reasoner.service import ReasonerService
 from services.llm_reasoner.settings import ReasonerSettings
 from shared.bus import Bus, RemoteError
 from shared.channels import health, rpc
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.wire.common import HealthRequest
 from shared.wire.reasoner import LocaliseRequest, MatchRequest, TaskRequest
 from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy

@@ -13,9 +13,10 @@ from services.perception.pipeline import segment_frame
 from services.perception.segmenters import create
 from services.perception.segmenters.langsam import segmentation_from_masks
 from services.perception.settings import PerceptionSettings
+from shared.errors import ErrorCode
 from shared.scene import load_scene
 from shared.wire.common import Frame
-from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 from tests.perception import scenes
 
 SETTINGS = PerceptionSettings()
@@ -132,7 +133,7 @@ def test_detector_masks_are_cleaned_and_the_most_confident_wins(several):
     assert precision_recall(bled[1], truth[1])[0] < 0.9  # the bleed was real
     with pytest.raises(PerceptionError) as err:
         segmentation_from_masks(view, np.zeros((0, *view.shape), bool), np.zeros(0), SETTINGS, "test")
-    assert err.value.code == PerceptionErrorCode.NO_OBJECT
+    assert err.value.code == ErrorCode.NO_OBJECT
 
 
 def test_real_realsense_mug_frame(shared_data):

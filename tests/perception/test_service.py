@@ -12,8 +12,9 @@ from services.perception.service import PerceptionService
 from services.perception.settings import PerceptionSettings
 from shared.bus import Bus, RemoteError
 from shared.channels import health, rpc, stream
+from shared.errors import ErrorCode
 from shared.wire.common import Frame, HealthRequest
-from shared.wire.perception import PerceptionErrorCode, SegmentReply, SegmentRequest
+from shared.wire.perception import SegmentReply, SegmentRequest
 from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 from tests.perception import scenes
 
@@ -31,19 +32,19 @@ def _bad_frames(good: Frame) -> dict[str, tuple[Frame, str]]:
     h, w = good.depth.shape
     return {
         "all zero depth": (good.model_copy(update={"depth": np.zeros((h, w), np.float32)}),
-                           PerceptionErrorCode.NO_VALID_DEPTH),
+                           ErrorCode.NO_VALID_DEPTH),
         "all NaN depth": (good.model_copy(update={"depth": np.full((h, w), np.nan, np.float32)}),
-                          PerceptionErrorCode.NO_VALID_DEPTH),
+                          ErrorCode.NO_VALID_DEPTH),
         "rgb smaller than depth": (good.model_copy(update={"rgb": good.rgb[: h // 2, : w // 2].copy()}),
-                                   PerceptionErrorCode.INVALID_FRAME),
+                                   ErrorCode.INVALID_FRAME),
         "mask of another size": (good.model_copy(update={"mask": np.ones((h, w + 1), bool)}),
-                                 PerceptionErrorCode.INVALID_FRAME),
+                                 ErrorCode.INVALID_FRAME),
         "pose not rigid": (good.model_copy(update={"T_world_camera": np.diag([2.0, 1, 1, 1])}),
-                           PerceptionErrorCode.INVALID_FRAME),
-        "empty table": (scenes.frame(scenes.empty_table()), PerceptionErrorCode.NO_OBJECT),
-        "object too small": (scenes.frame(scenes.tiny_cube(0.01)), PerceptionErrorCode.CLOUD_TOO_SMALL),
+                           ErrorCode.INVALID_FRAME),
+        "empty table": (scenes.frame(scenes.empty_table()), ErrorCode.NO_OBJECT),
+        "object too small": (scenes.frame(scenes.tiny_cube(0.01)), ErrorCode.CLOUD_TOO_SMALL),
         "looking at a wall only": (good.model_copy(update={"depth": _wall_depth(good)}),
-                                   PerceptionErrorCode.NO_SUPPORT_PLANE),
+                                   ErrorCode.NO_SUPPORT_PLANE),
     }
 
 
@@ -86,15 +87,15 @@ async def test_segmenter_choice_errors(router_endpoint, mug_frame):
         await wait_healthy(bus, "perception")
         with pytest.raises(RemoteError) as err:
             await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="magic"))
-        assert err.value.code == PerceptionErrorCode.UNKNOWN_SEGMENTER
+        assert err.value.code == ErrorCode.UNKNOWN_SEGMENTER
         assert err.value.details["known"] == ["depth", "langsam", "mask"]
         with pytest.raises(RemoteError) as err:
             await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="mask"))
-        assert err.value.code == PerceptionErrorCode.MASK_MISSING
+        assert err.value.code == ErrorCode.MASK_MISSING
         if importlib.util.find_spec("lang_sam") is None:
             with pytest.raises(RemoteError) as err:
                 await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="langsam"))
-            assert err.value.code == PerceptionErrorCode.SEGMENTER_UNAVAILABLE
+            assert err.value.code == ErrorCode.SEGMENTER_UNAVAILABLE
             assert "lang_sam" in err.value.message
         reply = await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="depth"))
         assert reply.segmenter == "depth"
@@ -107,7 +108,7 @@ async def test_latest_streamed_frame_is_used_without_a_frame(router_endpoint, mu
         await wait_healthy(bus, "perception")
         with pytest.raises(RemoteError) as err:
             await _call(bus, SegmentRequest(object_name="mug"))
-        assert err.value.code == PerceptionErrorCode.NO_FRAME and err.value.retryable
+        assert err.value.code == ErrorCode.NO_FRAME and err.value.retryable
         stamped = mug_frame.model_copy(update={"stamp_ns": 42})
         reply = None
         for _ in range(50):  # the subscription may take a moment to reach the publisher
@@ -116,7 +117,7 @@ async def test_latest_streamed_frame_is_used_without_a_frame(router_endpoint, mu
                 reply = await _call(bus, SegmentRequest(object_name="mug"))
                 break
             except RemoteError as exc:
-                assert exc.code == PerceptionErrorCode.NO_FRAME
+                assert exc.code == ErrorCode.NO_FRAME
                 await asyncio.sleep(0.1)
         assert reply is not None, "the streamed frame never arrived"
         assert (reply.frame_source, reply.frame_stamp_ns) == ("stream", 42)
@@ -137,7 +138,7 @@ async def test_stale_streamed_frame_is_refused(router_endpoint, mug_frame):
         await asyncio.sleep(0.3)
         with pytest.raises(RemoteError) as err:
             await _call(bus, SegmentRequest(object_name="mug"))
-        assert err.value.code == PerceptionErrorCode.STALE_FRAME and err.value.retryable
+        assert err.value.code == ErrorCode.STALE_FRAME and err.value.retryable
 
 
 async def test_runs_as_its_own_process_with_env_settings(router_endpoint, mug_frame):
@@ -151,7 +152,7 @@ async def test_runs_as_its_own_process_with_env_settings(router_endpoint, mug_fr
             assert (status.instance, status.details["segmenter"]) == ("p9", "mask")
             with pytest.raises(RemoteError) as err:
                 await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug"))
-            assert err.value.code == PerceptionErrorCode.MASK_MISSING
+            assert err.value.code == ErrorCode.MASK_MISSING
             reply = await _call(bus, SegmentRequest(frame=mug_frame, object_name="mug", segmenter="depth"))
             assert reply.segmenter == "depth"
     finally:

@@ -8,7 +8,8 @@ import asyncio
 import numpy as np
 
 from services.robot_bridge.drivers.sim import PANDA_READY_Q
-from services.robot_bridge.tree import NOT_TASK_COMPLIANT, HandoverRun
+from services.robot_bridge.tree import HandoverRun
+from shared.errors import ErrorCode
 from tests.robot_bridge.conftest import Bench
 from tests.robot_bridge.scripted import ScriptedPlanSource
 
@@ -17,7 +18,7 @@ async def test_a_plan_that_holds_the_persons_part_is_refused_at_once_without_mov
     source = ScriptedPlanSource(task_compliant=False)
     ctx = await bench.run(source)
     assert ctx.outcome == "aborted"
-    assert NOT_TASK_COMPLIANT in ctx.reason and "handle" in ctx.reason
+    assert ErrorCode.NOT_TASK_COMPLIANT in ctx.reason and "handle" in ctx.reason
     assert source.plan_calls == 1  # final: re-planning the same scene cannot free the part
     assert bench.drivers.arm.state().motion == "idle"
     assert np.allclose(bench.drivers.arm.state().q, PANDA_READY_Q)

@@ -13,12 +13,12 @@ from services.robot_bridge.safety import (
     LIMIT_CODES,
     PANDA_JOINT_NAMES,
     PANDA_LIMITS,
-    GateCode,
     GateConfig,
     authorize,
     check_consistency,
     check_trajectory,
 )
+from shared.errors import ErrorCode
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import MotionHeartbeat
 from shared.wire.common import JointTrajectory
@@ -45,27 +45,27 @@ def test_joint_position_limit_is_refused(good: JointTrajectory) -> None:
     q = good.q.copy()
     q[:, 3] = np.linspace(PANDA_READY_Q[3], -0.01, len(q))  # joint 4 must stay below -0.0698
     verdict = check_trajectory(with_arrays(good, q=q), PANDA_READY_Q, GATE)
-    assert (verdict.ok, verdict.code, verdict.details["joint"]) == (False, GateCode.JOINT_LIMIT, "panda_joint4")
+    assert (verdict.ok, verdict.code, verdict.details["joint"]) == (False, ErrorCode.JOINT_LIMIT, "panda_joint4")
 
 
 def test_velocity_limit_is_refused(good: JointTrajectory) -> None:
     qd = good.qd.copy()
     qd[5, 0] = PANDA_LIMITS.qd_max[0] * 1.2
     verdict = check_trajectory(with_arrays(good, qd=qd), PANDA_READY_Q, GATE)
-    assert (verdict.code, verdict.details["sample"]) == (GateCode.VELOCITY_LIMIT, "5")
+    assert (verdict.code, verdict.details["sample"]) == (ErrorCode.VELOCITY_LIMIT, "5")
 
 
 def test_a_jump_the_sampled_velocities_hide_is_refused() -> None:
     fast = min_jerk(PANDA_READY_Q, Q_PERSON, 0.2)
     hidden = with_arrays(fast, t_s=fast.t_s / 4, qd=fast.qd / 10, qdd=fast.qdd / 100)  # same path, 4x faster
     verdict = check_trajectory(hidden, PANDA_READY_Q, GATE)
-    assert verdict.code == GateCode.VELOCITY_LIMIT and "path the driver follows" in verdict.reason
+    assert verdict.code == ErrorCode.VELOCITY_LIMIT and "path the driver follows" in verdict.reason
 
 
 def test_acceleration_limit_is_refused(good: JointTrajectory) -> None:
     qdd = good.qdd.copy()
     qdd[3, 1] = -PANDA_LIMITS.qdd_max[1] * 1.5
-    assert check_trajectory(with_arrays(good, qdd=qdd), PANDA_READY_Q, GATE).code == GateCode.ACCELERATION_LIMIT
+    assert check_trajectory(with_arrays(good, qdd=qdd), PANDA_READY_Q, GATE).code == ErrorCode.ACCELERATION_LIMIT
 
 
 @pytest.mark.parametrize("field", ["q", "qd", "qdd", "t_s"])
@@ -74,30 +74,31 @@ def test_non_finite_is_refused(good: JointTrajectory, field: str, bad: float) ->
     values = getattr(good, field).copy()
     values[len(values) // 2] = bad  # the wire validation would refuse this; the gate must too
     verdict = check_trajectory(with_arrays(good, **{field: values}), PANDA_READY_Q, GATE)
-    assert verdict.code == GateCode.NOT_FINITE
+    assert verdict.code == ErrorCode.TRAJECTORY_NOT_FINITE
 
 
 def test_a_trajectory_far_from_the_current_state_is_refused(good: JointTrajectory) -> None:
     q_now = PANDA_READY_Q + np.array([0, 0, 0, 0, 0.2, 0, 0])
     verdict = check_trajectory(good, q_now, GATE)
-    assert verdict.code == GateCode.DISCONTINUOUS and verdict.details["start_error_rad"] == "0.2000"
+    assert verdict.code == ErrorCode.TRAJECTORY_DISCONTINUOUS and verdict.details["start_error_rad"] == "0.2000"
     assert check_trajectory(good, PANDA_READY_Q + 0.01, GATE).ok  # within the 0.05 rad tolerance
 
 
 def test_an_expired_trajectory_is_refused(good: JointTrajectory) -> None:
     expired = good.model_copy(update={"valid_until_ns": time.time_ns() - 1_000_000})
     verdict = check_trajectory(expired, PANDA_READY_Q, GATE)
-    assert verdict.code == GateCode.EXPIRED
-    assert check_trajectory(good, PANDA_READY_Q, GATE, now_ns=good.valid_until_ns + 1).code == GateCode.EXPIRED
+    assert verdict.code == ErrorCode.TRAJECTORY_EXPIRED
+    assert check_trajectory(good, PANDA_READY_Q, GATE, now_ns=good.valid_until_ns + 1).code \
+        == ErrorCode.TRAJECTORY_EXPIRED
 
 
 def test_malformed_trajectories_are_refused(good: JointTrajectory) -> None:
     assert check_trajectory(good.model_copy(update={"joint_names": ["a"] * 7}), PANDA_READY_Q, GATE).code == \
-        GateCode.BAD_TRAJECTORY
-    assert check_trajectory(with_arrays(good, q=good.q[:, :6]), PANDA_READY_Q, GATE).code == GateCode.BAD_TRAJECTORY
+        ErrorCode.BAD_TRAJECTORY
+    assert check_trajectory(with_arrays(good, q=good.q[:, :6]), PANDA_READY_Q, GATE).code == ErrorCode.BAD_TRAJECTORY
     t = good.t_s.copy()
     t[4] = t[3]
-    assert check_trajectory(with_arrays(good, t_s=t), PANDA_READY_Q, GATE).code == GateCode.BAD_TRAJECTORY
+    assert check_trajectory(with_arrays(good, t_s=t), PANDA_READY_Q, GATE).code == ErrorCode.BAD_TRAJECTORY
 
 
 def test_only_the_planner_s_signature_on_its_keys_may_command_motion(good: JointTrajectory) -> None:
@@ -110,7 +111,7 @@ def test_only_the_planner_s_signature_on_its_keys_may_command_motion(good: Joint
     for key in ["aft/r1/robot-bridge/rpc/handover", "aft/r2/robot-bridge/rpc/execute",
                 "aft/r1/perception/rpc/segment"]:
         verdict = authorize(min_jerk(PANDA_READY_Q, Q_PERSON), key, "r1", verifier)
-        assert (verdict.ok, verdict.code) == (False, GateCode.NOT_THE_PLANNER), key
+        assert (verdict.ok, verdict.code) == (False, ErrorCode.NOT_THE_PLANNER), key
     forged = {"other key": min_jerk(PANDA_READY_Q, Q_PERSON, signer=Signer.generate()),
               "unsigned": min_jerk(PANDA_READY_Q, Q_PERSON, signer=None),
               "altered": with_arrays(min_jerk(PANDA_READY_Q, Q_PERSON), q=good.q + 0.01),
@@ -127,13 +128,13 @@ def test_only_the_planner_s_signature_on_its_keys_may_command_motion(good: Joint
 
 def test_a_bridge_without_the_planner_s_key_refuses_all_motion(good: JointTrajectory) -> None:
     verdict = authorize(good, "aft/r1/robot-bridge/rpc/execute", "r1", Verifier())
-    assert (verdict.code, verdict.details["signature"]) == (GateCode.NOT_THE_PLANNER, "SIGNATURE_NO_TRUSTED_KEY")
+    assert (verdict.code, verdict.details["signature"]) == (ErrorCode.NOT_THE_PLANNER, "SIGNATURE_NO_TRUSTED_KEY")
 
 
 def test_an_expired_signature_is_refused_as_an_expired_trajectory() -> None:
     stale = min_jerk(PANDA_READY_Q, Q_PERSON, valid_for_s=-1.0)
     verdict = authorize(stale, "aft/r1/robot-bridge/rpc/execute", "r1", planner_verifier())
-    assert (verdict.code, verdict.details["signature"]) == (GateCode.EXPIRED, "SIGNATURE_EXPIRED")
+    assert (verdict.code, verdict.details["signature"]) == (ErrorCode.TRAJECTORY_EXPIRED, "SIGNATURE_EXPIRED")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -199,10 +200,10 @@ def test_within_limits_at_every_sample_but_not_between_is_refused_with_a_limit_c
     assert within.all(), "the samples themselves are within the limits"
     verdict = check_trajectory(traj, PANDA_READY_Q, GATE)
     assert not verdict.ok and verdict.code in LIMIT_CODES, verdict
-    expected = {"issue: overshoot": GateCode.JOINT_LIMIT, "issue: zig-zag": GateCode.VELOCITY_LIMIT,
-                "turn past a joint limit": GateCode.JOINT_LIMIT,
-                "acceleration between samples": GateCode.ACCELERATION_LIMIT,
-                "jerk between samples": GateCode.JERK_LIMIT}[name]
+    expected = {"issue: overshoot": ErrorCode.JOINT_LIMIT, "issue: zig-zag": ErrorCode.VELOCITY_LIMIT,
+                "turn past a joint limit": ErrorCode.JOINT_LIMIT,
+                "acceleration between samples": ErrorCode.ACCELERATION_LIMIT,
+                "jerk between samples": ErrorCode.JERK_LIMIT}[name]
     assert verdict.code == expected, verdict.reason
 
 
@@ -221,11 +222,11 @@ def test_samples_whose_derivatives_disagree_with_q_are_refused() -> None:
     assert check_trajectory(dense, PANDA_READY_Q, GATE).ok
     # wrong qd bends the cubic path itself (refused there, ACCELERATION_LIMIT); alone, the check says why
     verdict = check_consistency(dense.t_s, dense.q, dense.qd * 0.8, dense.qdd, GATE)
-    assert verdict.code == GateCode.INCONSISTENT and "qd at samples" in verdict.reason
+    assert verdict.code == ErrorCode.TRAJECTORY_INCONSISTENT and "qd at samples" in verdict.reason
     assert check_trajectory(with_arrays(dense, qd=dense.qd * 0.8), PANDA_READY_Q, GATE).code in LIMIT_CODES
     finest = min_jerk(PANDA_READY_Q, Q_PERSON, 1.0, n=1001)  # 1 ms: accelerations are pinned down too
     verdict = check_trajectory(with_arrays(finest, qdd=finest.qdd * 3), PANDA_READY_Q, GATE)
-    assert verdict.code == GateCode.INCONSISTENT and "qdd at samples" in verdict.reason
+    assert verdict.code == ErrorCode.TRAJECTORY_INCONSISTENT and "qdd at samples" in verdict.reason
     # within the bound a jerk-limited path allows (jerk_max h / 4 = 1.9 rad/s^2 here): accepted
     assert check_trajectory(with_arrays(finest, qdd=finest.qdd * 1.2), PANDA_READY_Q, GATE).ok
 
@@ -237,7 +238,7 @@ def test_a_trajectory_must_end_at_rest_and_start_from_the_arm_s_motion(good: Joi
     moving = np.zeros(7)
     moving[0] = 1.0  # the arm moves at 1 rad/s; a trajectory from rest would stop it in one tick
     verdict = check_trajectory(good, PANDA_READY_Q, GATE, qd_now=moving)
-    assert verdict.code == GateCode.ACCELERATION_LIMIT and float(verdict.details["t_s"]) <= 0.002
+    assert verdict.code == ErrorCode.ACCELERATION_LIMIT and float(verdict.details["t_s"]) <= 0.002
 
 
 def test_the_path_is_checked_at_the_driver_s_rate_and_long_trajectories_are_refused(good: JointTrajectory) -> None:
@@ -245,7 +246,7 @@ def test_the_path_is_checked_at_the_driver_s_rate_and_long_trajectories_are_refu
     # a controller ticking every 4 ms sees the flip as 12 rad/s^2 in 4 ms: 3000 rad/s^3, within the limit
     assert check_trajectory(jerky, PANDA_READY_Q, GATE, control_period_s=0.004).ok
     long = with_arrays(good, t_s=good.t_s * 200)  # 145 s
-    assert check_trajectory(long, PANDA_READY_Q, GATE).code == GateCode.BAD_TRAJECTORY
+    assert check_trajectory(long, PANDA_READY_Q, GATE).code == ErrorCode.BAD_TRAJECTORY
 
 
 def test_the_planner_s_toppra_trajectories_pass() -> None:

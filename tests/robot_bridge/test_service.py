@@ -12,12 +12,12 @@ from collections.abc import AsyncIterator
 import numpy as np
 import pytest
 
-from services.robot_bridge.safety import LIMIT_CODES, GateCode
+from services.robot_bridge.safety import LIMIT_CODES
 from services.robot_bridge.service import BridgeSettings, RobotBridgeService
 from services.robot_bridge.tree import PlanSource
 from shared.bus import Bus, RemoteError, Subscription
 from shared.channels import health, rpc, stream
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.scene import load_scene
 from shared.signing import Signer, Verifier
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
@@ -152,9 +152,10 @@ async def test_motion_not_signed_by_the_planner_is_ignored_and_reported(router_e
             with pytest.raises(RemoteError) as refused:
                 await impostor.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
             expired = signature_code == "SIGNATURE_EXPIRED"  # whoever signed it: refused as expired
-            assert refused.value.code == (GateCode.EXPIRED if expired else ErrorCode.PERMISSION_DENIED)
+            assert refused.value.code == (ErrorCode.TRAJECTORY_EXPIRED if expired else ErrorCode.PERMISSION_DENIED)
             assert refused.value.details["signature"] == signature_code
-            event = await wait_event(events, kind="safety", status=GateCode.EXPIRED if expired else "NOT_THE_PLANNER")
+            event = await wait_event(events, kind="safety",
+                                     status=ErrorCode.TRAJECTORY_EXPIRED if expired else "NOT_THE_PLANNER")
             assert event.details["source"] == impostor.src and event.details["signature"] == signature_code
         for oversize in (with_sig(sig=b"\0" * 2_000_000), with_sig(key_id="k" * 100_000)):
             with pytest.raises(RemoteError) as refused:  # refused when decoded, before the bridge sees it

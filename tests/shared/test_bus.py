@@ -20,7 +20,8 @@ import zenoh
 
 from shared.bus import BadReply, Bus, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
 from shared.channels import BENCH_ECHO
-from shared.messages import ErrorCode, array_to_wire
+from shared.errors import ErrorCode
+from shared.messages import array_to_wire
 from shared.settings import BusSettings, free_port
 from shared.wire.common import Echo
 from tests.helpers import REPO, endpoint, router, wait_alive

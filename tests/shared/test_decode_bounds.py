@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from shared.channels import CHANNELS, RpcChannel, rpc
-from shared.messages import DEFAULT_MAX_ITEMS, CodecError, ErrorCode, decode, encode, unpack_bounded
+from shared.errors import ErrorCode
+from shared.messages import DEFAULT_MAX_ITEMS, CodecError, decode, encode, unpack_bounded
 from shared.wire.common import Echo, HealthRequest
 from shared.wire.reasoner import ExemplarSummary, MatchRequest
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from pydantic import Field
 
+from shared.errors import ErrorCode
 from shared.messages import (
     Array,
     CodecError,
-    ErrorCode,
     WireModel,
     _pack,
     array_to_wire,

@@ -13,7 +13,7 @@ from services.transfer.service import TransferService, TransferSettings
 from services.transfer.training import generated_shape
 from shared.bus import Bus, RemoteError
 from shared.channels import rpc
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.settings import load_settings
 from shared.wire.common import PartPair
 from shared.wire.transfer import RetrieveRequest, TransferReply, TransferRequest

@@ -12,7 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
-from shared.messages import RETRYABLE_CODES, WireModel
+from shared.errors import CodedError
+from shared.messages import WireModel
 from shared.wire.reasoner import (
     LocaliseAnswer,
     LocaliseRequest,
@@ -27,19 +28,16 @@ if TYPE_CHECKING:
 
 A = TypeVar("A", bound=WireModel)
 
-#: Domain error code: the LLM's answer stayed invalid after the repair round.
-BAD_ANSWER = "LLM_BAD_ANSWER"
-
-
-class ProviderError(Exception):
-    """A provider could not answer; ``code`` is an ``ErrorCode`` or a domain code."""
+class ProviderError(CodedError):
+    """A provider could not answer, with its :class:`shared.errors.ErrorCode`. A ``"body"`` in
+    ``details`` (the server's reply text) is kept apart as :attr:`server_body`: it goes neither on
+    the wire nor in the audit log."""
 
     def __init__(self, code: str, message: str, *, details: dict[str, Any] | None = None) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-        self.retryable = code in RETRYABLE_CODES
-        self.details = details or {}
+        details = dict(details or {})
+        #: The server's reply text, for debugging in process only.
+        self.server_body: str = details.pop("body", "")
+        super().__init__(code, message, details)
         #: What had happened before the failure (transcript, usage, attempts), for the audit log.
         self.partial: ProviderResult[Any] | None = None
 

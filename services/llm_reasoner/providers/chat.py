@@ -33,9 +33,10 @@ import httpx
 from services.llm_reasoner.answers import AnswerError, parse_answer, strict_json_schema
 from services.llm_reasoner.localisation import region_summary
 from services.llm_reasoner.prompts import load_prompts
-from services.llm_reasoner.providers import BAD_ANSWER, Deadline, ProviderError, ProviderResult
+from services.llm_reasoner.providers import Deadline, ProviderError, ProviderResult
 from services.llm_reasoner.settings import ReasonerSettings
-from shared.messages import ErrorCode, WireModel
+from shared.errors import ErrorCode
+from shared.messages import WireModel
 from shared.wire.reasoner import (
     LocaliseAnswer,
     LocaliseRequest,
@@ -188,15 +189,16 @@ class ChatProvider(abc.ABC):
                 return result
             except AnswerError as exc:
                 error = exc
-                log.info("%s %s: invalid answer (round %d): %s", self.name, method, round_, exc)
+                log.info("%s %s: invalid answer (round %d): %s", self.name, method, round_, exc.message)
                 if round_ == 1:
                     break
-                repair = self.prompts["repair"].render(error=str(exc))
+                repair = self.prompts["repair"].render(error=exc.message)
                 messages = [*messages, Message("assistant", reply.text),
                             *(Message(m["role"], m["content"]) for m in repair)]
                 result.transcript.extend(m.for_transcript() for m in messages[-len(repair):])
-        raise ProviderError(BAD_ANSWER, f"{self.name} answer to {method} still invalid after a repair round: "
-                            f"{error}", details={"error": str(error)})
+        reason = "" if error is None else error.message
+        raise ProviderError(ErrorCode.LLM_BAD_ANSWER, f"{self.name} answer to {method} still invalid after a "
+                            f"repair round: {reason}", details={"error": reason})
 
     async def _complete(self, messages: list[Message], schema_name: str, schema: dict[str, Any],
                         deadline: Deadline, result: ProviderResult[Any]) -> ChatReply:

@@ -11,7 +11,8 @@ import numpy as np
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
 from services.perception.settings import PerceptionSettings
-from shared.wire.perception import Candidate, PerceptionErrorCode
+from shared.errors import ErrorCode
+from shared.wire.perception import Candidate
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,6 @@ def create(name: str, settings: PerceptionSettings) -> Segmenter:
     ``SEGMENTER_UNAVAILABLE``."""
     factory = _REGISTRY.get(name)
     if factory is None:
-        raise PerceptionError(PerceptionErrorCode.UNKNOWN_SEGMENTER,
+        raise PerceptionError(ErrorCode.UNKNOWN_SEGMENTER,
                               f"no segmenter {name!r}; known: {', '.join(names())}", known=names())
     return factory(settings)

@@ -15,7 +15,7 @@ from services.perception.frames import FrameView
 from services.perception.plane import SupportPlane, fit_support_plane, robust_sigma, smooth_over_pixels
 from services.perception.segmenters.base import Query, Segmentation, register
 from services.perception.settings import PerceptionSettings
-from shared.wire.perception import PerceptionErrorCode
+from shared.errors import ErrorCode
 
 #: Depth noise multiples above the table below which a point counts as table.
 NOISE_SIGMAS = 4.0
@@ -153,7 +153,7 @@ class DepthSegmenter:
         s = self.settings
         plane = table_plane(view, s.plane_distance_m)
         if plane is None:
-            raise PerceptionError(PerceptionErrorCode.NO_SUPPORT_PLANE,
+            raise PerceptionError(ErrorCode.NO_SUPPORT_PLANE,
                                   "no horizontal support plane found in the depth")
         heights = plane.heights(view.points_camera)
         # a point stands on the table when its 3x3-smoothed height clears the smoothed noise (a
@@ -180,7 +180,7 @@ class DepthSegmenter:
                 candidates.append((c, rows))
         if not candidates:
             raise PerceptionError(
-                PerceptionErrorCode.NO_OBJECT,
+                ErrorCode.NO_OBJECT,
                 f"no object above the table ({len(above)} points above it; clusters set aside: "
                 f"{'; '.join(rejected) or 'none of more than a few points'})",
                 points_above_table=len(above), rejected=rejected, table_noise_m=plane.noise_m)

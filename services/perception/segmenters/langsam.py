@@ -26,13 +26,13 @@ from services.perception.segmenters.base import Query, Segmentation, register
 from services.perception.segmenters.depth import NOISE_SIGMAS, table_plane
 from services.perception.segmenters.mask import rows_in_mask
 from services.perception.settings import PerceptionSettings
-from shared.wire.perception import PerceptionErrorCode
+from shared.errors import ErrorCode
 
 log = logging.getLogger(__name__)
 
 
 def _unavailable(message: str) -> PerceptionError:
-    return PerceptionError(PerceptionErrorCode.SEGMENTER_UNAVAILABLE, message)
+    return PerceptionError(ErrorCode.SEGMENTER_UNAVAILABLE, message)
 
 
 class LangSamSegmenter:
@@ -102,7 +102,7 @@ def segmentation_from_masks(view: FrameView, masks: np.ndarray, scores: np.ndarr
     """The most confident of the detector's ``masks`` (K, H, W) bool with ``scores`` (K,), each
     cleaned by :func:`clean_mask_rows`; the others are reported as candidates."""
     if len(masks) == 0:
-        raise PerceptionError(PerceptionErrorCode.NO_OBJECT, f"{source}: nothing detected")
+        raise PerceptionError(ErrorCode.NO_OBJECT, f"{source}: nothing detected")
     outside = np.flatnonzero(~masks.any(axis=0).reshape(-1)[view.pixel_index])
     plane = table_plane(view, settings.plane_distance_m, outside)
     candidates, kept_rows = [], []
@@ -115,7 +115,7 @@ def segmentation_from_masks(view: FrameView, masks: np.ndarray, scores: np.ndarr
         candidates.append(c)
         kept_rows.append(rows)
     if not candidates:
-        raise PerceptionError(PerceptionErrorCode.NO_OBJECT,
+        raise PerceptionError(ErrorCode.NO_OBJECT,
                               f"{source}: {len(masks)} masks, none with valid depth above the table")
     order = np.argsort([-c.score for c in candidates])
     best = int(order[0])

@@ -10,7 +10,7 @@ from services.perception.frames import FrameView
 from services.perception.segmenters.base import Query, Segmentation, register
 from services.perception.segmenters.depth import table_plane
 from services.perception.settings import PerceptionSettings
-from shared.wire.perception import PerceptionErrorCode
+from shared.errors import ErrorCode
 
 
 def rows_in_mask(view: FrameView, mask: np.ndarray) -> np.ndarray:
@@ -28,11 +28,11 @@ class MaskSegmenter:
 
     def segment(self, view: FrameView, query: Query) -> Segmentation:
         if view.mask is None:
-            raise PerceptionError(PerceptionErrorCode.MASK_MISSING,
+            raise PerceptionError(ErrorCode.MASK_MISSING,
                                   "the mask segmenter needs a frame with a mask")
         rows = rows_in_mask(view, view.mask)
         if len(rows) == 0:
-            raise PerceptionError(PerceptionErrorCode.NO_OBJECT,
+            raise PerceptionError(ErrorCode.NO_OBJECT,
                                   f"the mask holds {int(view.mask.sum())} pixels, none with valid depth")
         outside = np.setdiff1d(np.arange(len(view.pixel_index)), rows, assume_unique=True)
         plane = table_plane(view, self.settings.plane_distance_m, outside)
