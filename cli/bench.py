@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import os
 import signal
 import subprocess
@@ -21,8 +20,7 @@ import numpy as np
 
 from cli.bench_stream import bench_stream, cmd_stream_sink
 from shared.settings import BusSettings, free_port, load_settings
-
-log = logging.getLogger(__name__)
+from shared.testing import InProcessBus
 
 RAW_ECHO_KEY = "aft/{robot}/bench/raw/echo"
 
@@ -154,38 +152,6 @@ def cmd_bench_bus(args: argparse.Namespace) -> int:
 # ---- bench (all): stages, pipeline over the bus vs in-process, memory -----------------------------
 
 
-class InProcessBus:
-    """The pipeline's view of a bus, answered by service objects in this process: the handlers are
-    called directly, with no serialisation and no transport (the services still own a private,
-    unconnected zenoh session for what their ``setup`` declares)."""
-
-    def __init__(self, services: dict[str, object], robot: str = "r1") -> None:
-        self.services = services
-        self.robot = robot
-
-    async def call_with_meta(self, channel, request, *, timeout_s=None, robot=None, key=None):
-        """The handler's reply; its ``ServiceError`` or crash comes back as the real bus sends them,
-        a :class:`RemoteError` with the service's code or ``INTERNAL``."""
-        from shared.bus import RemoteError, RequestContext, ServiceError
-        from shared.messages import ErrorCode, Meta
-
-        service = self.services[channel.service]
-        meta = Meta(schema=request.SCHEMA, version=request.VERSION,
-                    deadline_ns=time.time_ns() + int((timeout_s or channel.timeout_s) * 1e9), src="bench/inproc")
-        try:
-            handler = service.handlers()[channel.method]
-            reply = await handler(request, RequestContext(meta=meta, key=channel.key(self.robot)))
-        except ServiceError as exc:
-            raise RemoteError(exc.message, code=exc.code, retryable=exc.retryable, details=exc.details) from None
-        except Exception as exc:
-            log.exception("%s/%s failed", channel.service, channel.method)
-            raise RemoteError(f"{type(exc).__name__}: {exc}", code=ErrorCode.INTERNAL) from exc
-        return reply, Meta(schema=reply.SCHEMA, version=reply.VERSION, src=f"{service.name}/inproc")
-
-    async def call(self, channel, request, **kw):
-        return (await self.call_with_meta(channel, request, **kw))[0]
-
-
 PIPELINE_SERVICES = ("perception", "llm-reasoner", "transfer", "grasp-planner")
 
 
@@ -253,7 +219,7 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
             over_bus = Pipeline(bus)
             first_bus = await _plan(over_bus, frame, object_name, task)
             services = await _in_process_services(private)
-            in_process = Pipeline(InProcessBus(services))
+            in_process = Pipeline(InProcessBus(services, wire=False))  # the handlers alone, no codec
             first_local = await _plan(in_process, frame, object_name, task)
             runs: dict[str, list[dict]] = {"bus": [], "in_process": []}
             for i in range(repeats):

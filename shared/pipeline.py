@@ -19,10 +19,23 @@ from typing import Any, TypeVar
 import numpy as np
 from pydantic import ValidationError
 
-from shared.bus import Bus, BusError
-from shared.channels import rpc
+from shared.bus import Bus, BusError, Caller
+from shared.channels import (
+    LOCALISE,
+    MATCH,
+    PLAN_GRASP,
+    PLAN_HANDOVER,
+    PLAN_TRAJECTORY,
+    RETRIEVE,
+    SEGMENT,
+    TASK,
+    TRANSFER,
+    Rep,
+    Req,
+    RpcChannel,
+)
+from shared.errors import CodedError, ErrorCode
 from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
-from shared.messages import WireModel
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
@@ -46,7 +59,8 @@ from shared.wire.reasoner import (
 )
 from shared.wire.transfer import RetrievedExemplar, RetrieveReply, RetrieveRequest, TransferReply, TransferRequest
 
-T = TypeVar("T", bound=WireModel)
+A = TypeVar("A")
+B = TypeVar("B")
 log = logging.getLogger(__name__)
 
 #: Below this confidence the pipeline does not trust the reasoner's answer.
@@ -62,15 +76,16 @@ MIN_SHAPE_SIMILARITY = 0.05
 AREA_SOURCES = ("transfer", "transfer+regions")
 
 
-class PipelineError(Exception):
+class PipelineError(CodedError):
     """A stage failed: ``stage`` names it, ``code`` is the remote (or pipeline) error code."""
 
-    def __init__(self, stage: str, code: str, message: str, *, retryable: bool = False) -> None:
-        super().__init__(f"{stage}: {code}: {message}")
+    def __init__(self, stage: str, code: str, message: str, *, retryable: bool = False,
+                 details: dict[str, Any] | None = None) -> None:
+        super().__init__(code, message, details, retryable=retryable)
         self.stage = stage
-        self.code = code
-        self.message = message
-        self.retryable = retryable
+
+    def __str__(self) -> str:
+        return f"{self.stage}: {self.code}: {self.message}"
 
 
 @dataclass
@@ -171,40 +186,38 @@ class Pipeline:
     (task, then localise and match) share one budget of ``reasoner_budget_s`` (default: the ``task``
     channel's timeout), so a stalled provider costs it once, not three times."""
 
-    def __init__(self, bus: Bus, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
+    def __init__(self, bus: Caller, *, timeouts_s: dict[str, float] | None = None, n_regions: int = 5,
                  max_points: int = 3000, area_source: str = "transfer+regions",
                  reasoner_budget_s: float | None = None, progress: StageProgress | None = None) -> None:
         if area_source not in AREA_SOURCES:
             raise ValueError(f"area_source must be one of {AREA_SOURCES}, not {area_source!r}")
         self.bus = bus
         self.timeouts_s = timeouts_s or {}
-        self.reasoner_budget_s = (rpc("llm-reasoner", "task").timeout_s if reasoner_budget_s is None
-                                  else reasoner_budget_s)
+        self.reasoner_budget_s = TASK.timeout_s if reasoner_budget_s is None else reasoner_budget_s
         self.n_regions = n_regions
         self.max_points = max_points
         self.area_source = area_source
         self.progress = progress
 
-    async def _call(self, stage: str, service: str, method: str, request: WireModel,
-                    timings: dict[str, float], deadline: float | None = None) -> Any:
+    async def _call(self, stage: str, channel: RpcChannel[Req, Rep], request: Req,
+                    timings: dict[str, float], deadline: float | None = None) -> Rep:
         """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget."""
         t0 = time.perf_counter()
-        channel = rpc(service, method)
-        timeout_s = self.timeouts_s.get(method, channel.timeout_s)
+        timeout_s = self.timeouts_s.get(channel.method, channel.timeout_s)
         outcome = "failed"
         if self.progress:
             self.progress(stage, "start", None)
         try:
             if deadline is not None:
                 if deadline - time.monotonic() <= 0:
-                    raise PipelineError(stage, "DEADLINE_EXCEEDED", f"the reasoner's budget of "
+                    raise PipelineError(stage, ErrorCode.DEADLINE_EXCEEDED, f"the reasoner's budget of "
                                         f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
                 timeout_s = min(timeout_s, deadline - time.monotonic())
             reply = await self.bus.call(channel, request, timeout_s=timeout_s)
             outcome = "done"
             return reply
         except BusError as exc:
-            raise PipelineError(stage, exc.code, exc.message, retryable=exc.retryable) from exc
+            raise PipelineError(stage, exc.code, exc.message, retryable=exc.retryable, details=exc.details) from exc
         finally:
             timings[stage] = (time.perf_counter() - t0) * 1000
             if self.progress:
@@ -223,33 +236,33 @@ class Pipeline:
             task_request = TaskRequest(object_name=object_name, task_text=task_text)
         except ValidationError as exc:
             first = exc.errors()[0]
-            raise PipelineError("request", "INVALID_ARGUMENT",
+            raise PipelineError("request", ErrorCode.INVALID_ARGUMENT,
                                 f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from None
         segment, task = await _both(
-            self._call("perception", "perception", "segment", segment_request, timings),
-            self._call("task_reasoning", "llm-reasoner", "task", task_request, timings, reasoner_deadline))
+            self._call("perception", SEGMENT, segment_request, timings),
+            self._call("task_reasoning", TASK, task_request, timings, reasoner_deadline))
         if task.object_class is None:  # an object the reasoner does not know: an exemplar by shape
             localise, match, transfer, choice = await self._by_shape(segment, object_name, task_text, timings,
                                                                      reasoner_deadline)
             held = np.zeros(len(segment.points_world), dtype=bool)
         else:
             if not task.human_parts or task.confidence < MIN_CONFIDENCE:
-                raise PipelineError("task_reasoning", "UNKNOWN_OBJECT_OR_TASK",
+                raise PipelineError("task_reasoning", ErrorCode.UNKNOWN_OBJECT_OR_TASK,
                                     f"the reasoner does not know how a person holds a {object_name} to "
                                     f"{task_text} (confidence {task.confidence:.2f}): {task.rationale}")
             parts = list(dict.fromkeys([*task.human_parts, *task.free_parts]))
             localise, match = await _both(
-                self._call("part_localisation", "llm-reasoner", "localise",
+                self._call("part_localisation", LOCALISE,
                            LocaliseRequest(object_name=object_name, task_text=task_text, regions=segment.regions,
                                            object_length_m=max(segment.length_m, 1e-3), known_part_names=parts),
                            timings, reasoner_deadline),
-                self._call("part_matching", "llm-reasoner", "match",
+                self._call("part_matching", MATCH,
                            MatchRequest(object_name=object_name, task_text=task_text, query_parts=parts), timings,
                            reasoner_deadline))
             if match.exemplar_id is None:
-                raise PipelineError("part_matching", "NO_EXEMPLAR",
+                raise PipelineError("part_matching", ErrorCode.NO_EXEMPLAR,
                                     f"no exemplar of the database fits {object_name} / {task_text}: {match.rationale}")
-            transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
+            transfer = await self._call("transfer", TRANSFER, TransferRequest(
                 points=segment.points_world, normals=segment.normals_world,
                 camera_position=segment.camera_position_world, exemplar_id=match.exemplar_id,
                 part_mapping=match.part_mapping, query_part_centres=dict(localise.part_centres),
@@ -259,12 +272,12 @@ class Pipeline:
             choice = {"how": "by_name", "similarity": None, "confidence": match.confidence,
                       "reason": match.rationale}
         heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
-        grasp = await self._call("grasp_planning", "grasp-planner", "plan_grasp",
+        grasp = await self._call("grasp_planning", PLAN_GRASP,
                                  grasp_request(segment, heat, area, spot), timings)
         if len(grasp.width_m) == 0:
-            raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
+            raise PipelineError("grasp_planning", ErrorCode.NO_GRASP, f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
-        handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
+        handover = await self._call("handover_pose", PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
@@ -279,16 +292,16 @@ class Pipeline:
         how a person holds *that* object for the task (the reasoner knows it), aligned without part
         centres, its whole held part transferred as the human area (no held regions of our own).
         A shape that resembles no exemplar is refused (``NO_SIMILAR_EXEMPLAR``)."""
-        retrieved: RetrieveReply = await self._call("retrieval", "transfer", "retrieve",
+        retrieved: RetrieveReply = await self._call("retrieval", RETRIEVE,
                                                     RetrieveRequest(points=segment.points_world), timings)
         best = retrieved.ranked[0] if retrieved.ranked else None
         if best is None or best.similarity < MIN_SHAPE_SIMILARITY:
             found = f"best {best.exemplar_id} ({best.object_class}) at {best.similarity:.2f}" if best else "none"
-            raise PipelineError("retrieval", "NO_SIMILAR_EXEMPLAR",
+            raise PipelineError("retrieval", ErrorCode.NO_SIMILAR_EXEMPLAR,
                                 f"the reasoner does not know {object_name!r} and no exemplar looks like it "
                                 f"({found}; at least {MIN_SHAPE_SIMILARITY} needed)")
         as_exemplar: TaskReply = await self._call(
-            "task_reasoning_by_shape", "llm-reasoner", "task",
+            "task_reasoning_by_shape", TASK,
             TaskRequest(object_name=best.object_class, task_text=task_text), timings, reasoner_deadline)
         held = exemplar_parts(as_exemplar.human_parts, best) if as_exemplar.confidence >= MIN_CONFIDENCE else []
         how_held = (f"a person holds a {best.object_class} by the {', '.join(held)} to {task_text}" if held else
@@ -296,7 +309,7 @@ class Pipeline:
                     f"cannot say how a {best.object_class} is held to {task_text})")
         held = held or list(best.human_parts)
         confidence = round(retrieved.confidence * (as_exemplar.confidence if as_exemplar.human_parts else 0.3), 3)
-        transfer = await self._call("transfer", "transfer", "transfer", TransferRequest(
+        transfer = await self._call("transfer", TRANSFER, TransferRequest(
             points=segment.points_world, normals=segment.normals_world,
             camera_position=segment.camera_position_world, exemplar_id=best.exemplar_id,
             up=table_normal(segment), area_parts=held), timings)
@@ -316,7 +329,7 @@ class Pipeline:
                          gripper_width_m: float | None = None) -> tuple[PlanTrajectoryReply, str, str]:
         """A toppra trajectory from ``q_start`` through ``waypoints`` (the planner's ``plan_trajectory``),
         with who answered (``service/instance``) and on which key."""
-        channel = rpc("grasp-planner", "plan_trajectory")
+        channel = PLAN_TRAJECTORY
         request = PlanTrajectoryRequest(q_start=q_start, waypoints=waypoints, label=label,
                                         gripper_width_m=gripper_width_m)
         try:
@@ -408,7 +421,7 @@ class PipelinePlanSource:
         timings: dict[str, float] = {}
         spot = (HandoverSpot(palm=hand_world, platform="legged") if self.platform == "legged"
                 else HandoverSpot(position=hand_world))
-        handover = await self.pipeline._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
+        handover = await self.pipeline._call("handover_pose", PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=plan.T_world_grasp, object_points=result.segment.points_world,
             human_area=result.human_area, platform=spot.platform, handover_position=spot.position,
             palm_position=spot.palm, q_seed=q_start), timings)
@@ -509,7 +522,7 @@ def grasp_request(segment: SegmentReply, human_heat: np.ndarray, human_area: np.
                             current_ee_pose=spot.ee_pose)
 
 
-async def _both(a: Coroutine[Any, Any, Any], b: Coroutine[Any, Any, Any]) -> tuple[Any, Any]:
+async def _both(a: Coroutine[Any, Any, A], b: Coroutine[Any, Any, B]) -> tuple[A, B]:
     """Run two stages together; the first failure surfaces at once (whichever stage it is) and the
     other stage is cancelled."""
     try:

@@ -190,9 +190,9 @@ def test_openai_row_runs_when_configured_and_records_the_providers_coded_error()
 
 async def test_a_crashing_handler_becomes_a_coded_internal_error():
     """In process as over the bus: one crashing trial is a recorded failure, not the end of the run."""
-    from cli.bench import InProcessBus
     from shared.bus import RemoteError
     from shared.channels import rpc
+    from shared.testing import InProcessBus
     from shared.wire.common import HealthRequest
 
     class Crashing:
@@ -205,7 +205,8 @@ async def test_a_crashing_handler_becomes_a_coded_internal_error():
             return {"plan_grasp": plan_grasp}
 
     with pytest.raises(RemoteError) as err:
-        await InProcessBus({"grasp-planner": Crashing()}).call(rpc("grasp-planner", "plan_grasp"), HealthRequest())
+        await InProcessBus({"grasp-planner": Crashing()}, wire=False).call(rpc("grasp-planner", "plan_grasp"),
+                                                                         HealthRequest())
     assert err.value.code == "INTERNAL" and "ValueError: cannot reshape" in err.value.message
 
 

@@ -138,6 +138,7 @@ class _SlowReasonerBus:
 async def test_the_three_reasoner_stages_share_one_deadline_budget():
     import time
 
+    from shared.channels import LOCALISE, MATCH, TASK
     from shared.pipeline import PipelineError
     from shared.wire.reasoner import TaskRequest
 
@@ -145,13 +146,13 @@ async def test_the_three_reasoner_stages_share_one_deadline_budget():
     pipeline = Pipeline(bus, reasoner_budget_s=0.5)  # type: ignore[arg-type]
     request, timings = TaskRequest(object_name="mug", task_text="drink"), {}
     deadline = time.monotonic() + pipeline.reasoner_budget_s
-    assert await pipeline._call("task_reasoning", "llm-reasoner", "task", request, timings, deadline) == "answer"
+    assert await pipeline._call("task_reasoning", TASK, request, timings, deadline) == "answer"
     with pytest.raises(PipelineError) as err:  # only ~0.2 s of the budget is left for the next stage
-        await pipeline._call("part_matching", "llm-reasoner", "match", request, timings, deadline)
+        await pipeline._call("part_matching", MATCH, request, timings, deadline)
     assert err.value.code == "DEADLINE_EXCEEDED"
     assert bus.timeouts[0] == pytest.approx(0.5, abs=0.05) and bus.timeouts[1] < 0.25
     with pytest.raises(PipelineError, match="budget"):  # spent: the stage is not even asked
-        await pipeline._call("part_localisation", "llm-reasoner", "localise", request, timings, deadline)
+        await pipeline._call("part_localisation", LOCALISE, request, timings, deadline)
     assert len(bus.timeouts) == 2
 
 
