@@ -25,14 +25,17 @@ import numpy as np
 
 from services.grasp_planner.antipodal import GraspCandidates, ObservedScene
 from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
+from shared.errors import DefaultCodedError, ErrorCode
 
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "aft_handover.grasp_scorers"
 
 
-class ScorerUnavailable(RuntimeError):
+class ScorerUnavailable(DefaultCodedError, RuntimeError):
     """The scorer exists but cannot run here (package, weights or device missing)."""
+
+    default_code = ErrorCode.FAILED_PRECONDITION
 
 
 @runtime_checkable
