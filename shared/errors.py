@@ -56,6 +56,8 @@ class ErrorCode(StrEnum):
     SEGMENTER_UNAVAILABLE = "SEGMENTER_UNAVAILABLE"
 
     # ---- llm-reasoner -------------------------------------------------------------------------------
+    #: No LLM provider of that name is registered.
+    UNKNOWN_LLM_PROVIDER = "UNKNOWN_LLM_PROVIDER"
     #: The LLM's answer stayed invalid after the repair round.
     LLM_BAD_ANSWER = "LLM_BAD_ANSWER"
 
@@ -72,6 +74,8 @@ class ErrorCode(StrEnum):
     EIGEN_FAILED = "EIGEN_FAILED"
 
     # ---- grasp-planner ------------------------------------------------------------------------------
+    #: No grasp scorer of that name is registered or installed.
+    UNKNOWN_GRASP_SCORER = "UNKNOWN_GRASP_SCORER"
     #: Per-point arrays (points, normals, heat, area) do not have the same length.
     LENGTH_MISMATCH = "LENGTH_MISMATCH"
     #: A 4x4 pose is not rigid (rotation not orthonormal, det != 1, last row != 0 0 0 1).

@@ -7,9 +7,9 @@ import asyncio
 
 import numpy as np
 
-from services.robot_bridge.drivers.sim import PANDA_READY_Q
 from services.robot_bridge.tree import HandoverRun
 from shared.errors import ErrorCode
+from shared.robot import PANDA_READY_Q
 from tests.robot_bridge.conftest import Bench
 from tests.robot_bridge.scripted import ScriptedPlanSource
 
