@@ -46,13 +46,13 @@ class _Echo:
 
 @pytest.mark.parametrize("wire", [True, False])
 async def test_a_handler_past_the_deadline_is_cancelled_and_the_caller_times_out(wire: bool) -> None:
-    echo = _Echo(delay_s=5.0)
+    echo = _Echo(delay_s=60.0)
     bus = InProcessBus({"bench": echo}, wire=wire)
     loop = asyncio.get_running_loop()
     t0 = loop.time()
     with pytest.raises(RpcTimeout) as err:
         await bus.call(BENCH_ECHO, Echo(data=b"x"), timeout_s=0.05)
-    assert loop.time() - t0 < 1.0
+    assert loop.time() - t0 < 10.0  # the 0.05 s deadline, not the handler's 60 s (generous for a loaded host)
     assert isinstance(err.value, RemoteTimeout) and err.value.code == ErrorCode.DEADLINE_EXCEEDED
     assert err.value.retryable and echo.cancelled.is_set()
     remaining_s = echo.seen[0][1].remaining_s()  # the handler was told the caller's deadline
@@ -143,6 +143,7 @@ async def _services() -> AsyncIterator[dict[str, Any]]:
                 await svc.teardown()
 
 
+@pytest.mark.slow  # four real services set up in this process (35-67 s under load 13-18 on 2 cores)
 async def test_the_pipeline_plans_on_the_in_process_bus_through_the_codec() -> None:
     from cli.demo import ground_truth_check
     from database.scenes import bundled_scene
