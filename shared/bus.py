@@ -8,7 +8,8 @@ closed explicitly in :meth:`Bus.close`.
 Two process-wide settings keep the per-message cost flat (see ``bench bus``): zenoh's own threads
 keep one Python thread state for their lifetime (:func:`_keep_thread_state`), and glibc recycles
 payload-sized buffers instead of faulting fresh pages in for every message
-(:func:`_recycle_payload_buffers`).
+(:func:`set_payload_buffers`; the onboard bridge hands them back to the OS instead, so that its
+memory stays flat whatever it is sent).
 
 Callers tell apart four failures: :class:`RpcTimeout` (deadline passed), :class:`NoResponder`
 (nobody serves the key), :class:`RemoteError` (the service answered with a coded error) and
@@ -31,7 +32,7 @@ from typing import Any, Protocol, TypeVar
 
 import zenoh
 
-from shared.channels import Rep, Req, RpcChannel, StreamChannel, liveliness_key
+from shared.channels import Rep, Req, RpcChannel, StreamChannel, liveliness_key, max_message_bytes
 from shared.errors import CodedError, DefaultCodedError, ErrorCode
 from shared.messages import (
     CodecError,
@@ -41,6 +42,7 @@ from shared.messages import (
     check_size,
     decode,
     encode,
+    new_id,
     unpack_envelope,
     validate_body,
 )
@@ -57,6 +59,8 @@ _ZENOH_TIMEOUT_MARGIN_S = 0.5
 OFFLOAD_BYTES = 1 << 20
 #: Error replies are small; a longer one is a bad reply.
 _MAX_ERROR_REPLY_BYTES = 1 << 20
+#: What zenoh's receive path lets through (``BusSettings.zenoh_config_json``).
+_MAX_MESSAGE_BYTES = max_message_bytes()
 
 M = TypeVar("M", bound=WireModel)
 
@@ -95,25 +99,40 @@ _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
 
+#: ``release``: buffers from this size up are mapped apart and unmapped when freed.
+_RELEASE_MMAP_BYTES = 1 << 20
+
+
 @functools.cache
-def _recycle_payload_buffers() -> None:
-    """Serve buffers below 32 MiB from the heap and keep up to 64 MiB of freed heap (glibc only).
+def set_payload_buffers(policy: str = "recycle") -> None:
+    """What glibc does with freed payload-sized buffers, process-wide (glibc only; the first call's
+    ``policy``, a :class:`BusSettings` ``payload_buffers`` value, holds).
 
     Every message makes a few payload-sized copies (zenoh -> bytes, msgpack bin -> bytes, packer ->
-    bytes, bytes -> zenoh). With glibc's defaults, freeing them trims the heap back to the OS as soon
-    as its free top exceeds twice the largest buffer seen, so the next message faults all those
-    pages in again (about 200 page faults per 240 KB echo on the server, a third of its time). These
-    are the values glibc's own sliding threshold settles on after one 32 MiB message."""
+    bytes, bytes -> zenoh). ``recycle``: buffers below 32 MiB come from the heap, and up to 64 MiB of
+    freed heap is kept. With glibc's defaults, freeing them trims the heap back to the OS as soon as
+    its free top exceeds twice the largest buffer seen, so the next message faults all those pages in
+    again (about 200 page faults per 240 KB echo on the server, a third of its time); these are the
+    values glibc's own sliding threshold settles on after one 32 MiB message. The price: a worker
+    thread's arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does not hand back (it
+    trims only the main arena's top): a bridge kept +50 MB after the decoding bombs. ``release``:
+    buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap above 2 MiB
+    is trimmed, in every arena: memory stays flat, but every large message faults its pages in
+    (``bench bus`` with both ends releasing, load 16: a 4 MiB round trip 88-121 ms against 7-8 ms
+    recycled; 240 KB unchanged)."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
-    if mallopt is not None:
-        mallopt(_M_MMAP_THRESHOLD, 32 << 20)
-        mallopt(_M_TRIM_THRESHOLD, 64 << 20)
+    if mallopt is None:
+        return
+    mmap_bytes = 32 << 20 if policy == "recycle" else _RELEASE_MMAP_BYTES
+    mallopt(_M_MMAP_THRESHOLD, mmap_bytes)
+    mallopt(_M_TRIM_THRESHOLD, 2 * mmap_bytes)
 
 
 #: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
 #: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
-#: process (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
-#: it; what is left is about the largest message received, held by zenoh's receive path).
+#: main arena (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
+#: it). What it leaves is the worker threads' arenas (see :func:`set_payload_buffers`) and the
+#: shared-memory pools of the senders mapped in (``BusSettings.shared_memory``).
 _TRIM_AFTER_BYTES = 8 << 20
 
 
@@ -251,12 +270,16 @@ class _Endpoint:
 class Subscription:
     """An async iterator over decoded stream messages, fed by a bounded queue.
 
-    ``latest_only`` channels drop the oldest message when the queue is full; the others drop the
-    newest and count it in ``dropped`` (never blocking zenoh's thread)."""
+    ``latest_only`` channels drop the oldest message when the queue is full and decode a large one
+    only when it is taken, in the taker's task (a camera frame's arrays decode zero-copy in about
+    0.2 ms, less than a worker thread's hop costs its latency; a frame a newer one replaced is
+    never decoded); the others drop the newest and count it in ``dropped`` (never blocking zenoh's
+    thread)."""
 
     def __init__(self, channel: StreamChannel, queue_size: int) -> None:
         self.channel = channel
-        self.queue: asyncio.Queue[tuple[WireModel, Meta]] = asyncio.Queue(maxsize=queue_size)
+        #: Decoded messages; on a latest-only channel also a large one's bytes, decoded when taken.
+        self.queue: asyncio.Queue[tuple[WireModel, Meta] | bytes] = asyncio.Queue(maxsize=queue_size)
         self.dropped = 0
         self.invalid = 0
         self.subscriber: Any = None
@@ -277,15 +300,17 @@ class Subscription:
             return None
 
     def _offer(self, payload: bytes) -> None:
-        """On the loop: decode a small message now; a large one (or any behind one) in the worker."""
+        """On the loop: decode a small message now; a large one (or any behind one) in the worker,
+        or on a latest-only channel when it is taken."""
+        if self.channel.latest_only and len(payload) >= OFFLOAD_BYTES:
+            self._put(payload)
+            return
         if len(payload) < OFFLOAD_BYTES and self._worker is None:
             self._put(self._decode(payload))
             return
-        if len(self._undecoded) >= self.queue.maxsize:
+        if len(self._undecoded) >= self.queue.maxsize:  # never latest-only: those returned above
             self.dropped += 1
-            if not self.channel.latest_only:
-                return
-            self._undecoded.popleft()
+            return
         self._undecoded.append(payload)
         if self._worker is None:
             self._worker = asyncio.get_running_loop().create_task(self._decode_undecoded())
@@ -304,7 +329,7 @@ class Subscription:
         except CodecError as exc:
             return exc
 
-    def _put(self, item: tuple[WireModel, Meta] | CodecError) -> None:
+    def _put(self, item: tuple[WireModel, Meta] | bytes | CodecError) -> None:
         if isinstance(item, CodecError):
             self.invalid += 1
             log.warning("dropped an invalid message on %s: %s", self.channel.topic, item)
@@ -320,7 +345,14 @@ class Subscription:
         return self
 
     async def __anext__(self) -> tuple[WireModel, Meta]:
-        return await self.queue.get()
+        while True:
+            item = await self.queue.get()
+            if not isinstance(item, bytes):
+                return item
+            decoded = self._decode(item)
+            if not isinstance(decoded, CodecError):
+                return decoded
+            self._put(decoded)  # counted and logged; wait for the next
 
 
 # --------------------------------------------------------------------------------------------------
@@ -353,7 +385,7 @@ class Bus(Caller):
     @classmethod
     async def open(cls, settings: BusSettings, name: str = "client") -> Bus:
         """Open a session (in a worker thread: ``zenoh.open`` blocks while it connects)."""
-        _recycle_payload_buffers()
+        set_payload_buffers(settings.payload_buffers)
         conf = settings.to_zenoh()
         session = await asyncio.to_thread(zenoh.open, conf)
         return cls(session, settings, name)
@@ -400,13 +432,15 @@ class Bus(Caller):
 
         With several live instances of the service (liveliness), each call goes to the one with the
         fewest calls in flight from this bus, on its instance key; zenoh alone would send every
-        query to the same replica.
+        query to the same replica. A reply must carry the request's id (``meta.id``): one that
+        answers another request is a :class:`BadReply`.
         """
         timeout_s = channel.timeout_s if timeout_s is None else timeout_s
         base = channel.key(robot or self.robot)
         instance = self._pick_instance(channel.service) if key is None and robot in (None, self.robot) else None
         deadline_ns = time.time_ns() + int(timeout_s * 1e9)
-        payload = encode(request, deadline_ns=deadline_ns, src=self.src)
+        request_id = new_id()
+        payload = encode(request, id=request_id, deadline_ns=deadline_ns, src=self.src)
         if instance is None:
             data = await self.request_raw(key or base, payload, timeout_s, priority=channel.priority)
         else:
@@ -421,10 +455,13 @@ class Bus(Caller):
                 if instance in load:
                     load[instance] -= 1
         try:
-            return await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
-                                        max_items=channel.max_items)
+            reply, meta = await decode_bounded(data, channel.reply, max_bytes=channel.max_reply_bytes,
+                                               max_items=channel.max_items)
         except CodecError as exc:
             raise BadReply(f"{key or base}: {exc.message}", details=exc.details) from None
+        if meta.id != request_id:
+            raise BadReply(f"{key or base}: the reply answers request {meta.id[:32]!r}, not this one")
+        return reply, meta
 
     def _pick_instance(self, service: str) -> str | None:
         """The least-loaded live instance of ``service`` when there are several, else ``None``."""
@@ -450,7 +487,11 @@ class Bus(Caller):
 
     async def request_raw(self, key: str, payload: bytes, timeout_s: float, *, priority: str = "DATA") -> bytes:
         """Send raw bytes to ``key`` (at a ``zenoh.Priority`` name); return the first ok reply's bytes or
-        raise a typed error."""
+        raise a typed error. A payload longer than any channel allows is refused here
+        (``PAYLOAD_TOO_LARGE``): the receiving transport would drop it, and the caller would only time out."""
+        if len(payload) > _MAX_MESSAGE_BYTES:
+            raise BusError(f"{key}: {len(payload)} bytes, longer than any message the bus carries "
+                           f"({_MAX_MESSAGE_BYTES} bytes)", code=ErrorCode.PAYLOAD_TOO_LARGE, retryable=False)
         fut: asyncio.Future[tuple[str, bytes, str]] = self.loop.create_future()
 
         def settle(item: tuple[str, bytes, str]) -> None:

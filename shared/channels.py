@@ -19,6 +19,7 @@ from shared.wire.bridge import (
     ExecuteRequest,
     HandoverReply,
     HandoverRequest,
+    HandPoint,
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
@@ -45,6 +46,7 @@ from shared.wire.transfer import RetrieveReply, RetrieveRequest, TransferReply, 
 SERVICES: tuple[str, ...] = ("perception", "llm-reasoner", "transfer", "grasp-planner", "robot-bridge")
 
 MiB = 1 << 20
+
 
 #: The request, reply and stream message models a channel is generic over.
 Req = TypeVar("Req", bound=WireModel)
@@ -78,8 +80,8 @@ class RpcChannel(Generic[Req, Rep]):
 
 @dataclass(frozen=True)
 class StreamChannel(Generic[Msg]):
-    """A pub/sub topic of ``model`` messages. ``latest_only`` streams (camera frames) drop under
-    congestion and keep the newest sample on the receiver; the others block so every sample arrives."""
+    """A pub/sub topic of ``model`` messages. ``latest_only`` streams (camera frames) drop under congestion and keep the
+    newest sample on the receiver; the others block so every sample arrives."""
 
     service: str
     topic: str
@@ -160,6 +162,10 @@ EXECUTE = RpcChannel("robot-bridge", "execute", ExecuteRequest, ExecuteReply,
 HEARTBEAT = StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
                           "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
                           latest_only=True, max_bytes=64 * 1024)
+HAND = StreamChannel("robot-bridge", "hand", HandPoint,
+                     "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only a "
+                     "presentation the planner permitted, inside its workspace and through the gate",
+                     latest_only=True, max_bytes=4 * 1024, queue_size=4)
 EVENTS = StreamChannel("robot-bridge", "events", BridgeEvent,
                        "every transition of the bridge: tree nodes, motion, safety refusals, outages",
                        max_bytes=256 * 1024, queue_size=1024)
@@ -169,8 +175,21 @@ EVENTS = StreamChannel("robot-bridge", "events", BridgeEvent,
 CHANNELS: list[RpcChannel[Any, Any] | StreamChannel[Any]] = [
     *(health(s) for s in SERVICES), BENCH_ECHO,
     SEGMENT, FRAMES, TASK, LOCALISE, MATCH, TRANSFER, RETRIEVE, PLAN_GRASP, PLAN_HANDOVER, PLAN_TRAJECTORY,
-    HANDOVER, BRIDGE_STATUS, EXECUTE, HEARTBEAT, EVENTS,
+    HANDOVER, BRIDGE_STATUS, EXECUTE, HEARTBEAT, HAND, EVENTS,
 ]
+
+
+#: What zenoh adds to a payload on the wire (key, encoding, ids), at most, counted generously.
+TRANSPORT_OVERHEAD_BYTES = 64 * 1024
+
+
+def max_message_bytes() -> int:
+    """The longest message any process receives: the largest request, reply or stream limit of the
+    table, plus zenoh's overhead (zenoh's ``transport/link/rx/max_message_size``: longer ones are
+    dropped by the transport before they are assembled)."""
+    limits = [limit for ch in CHANNELS for limit in ((ch.max_request_bytes, ch.max_reply_bytes)
+                                                     if isinstance(ch, RpcChannel) else (ch.max_bytes,))]
+    return max(limits) + TRANSPORT_OVERHEAD_BYTES
 
 
 def rpc(service: str, method: str) -> RpcChannel[Any, Any]:

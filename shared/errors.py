@@ -128,6 +128,8 @@ class ErrorCode(StrEnum):
     TRAJECTORY_DISCONTINUOUS = "TRAJECTORY_DISCONTINUOUS"
     #: Offboard services are gone: no motion until they are back.
     OFFBOARD_OUTAGE = "OFFBOARD_OUTAGE"
+    #: A segment the bridge made under a servo permit leaves the permit's workspace.
+    OUT_OF_PERMITTED_WORKSPACE = "OUT_OF_PERMITTED_WORKSPACE"
 
     # ---- ros2-bridge (the ``result`` topic's refusals) -------------------------------------------------
     #: The request on the ``request`` topic is not the JSON the bridge reads.

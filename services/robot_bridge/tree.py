@@ -8,9 +8,12 @@
         pick (retry: re-plan)      capture frame -> request plan (retry) -> open -> approach -> grasp -> close
         lift -> check holding
         turn to the person         the plan's to_person trajectory
-        find hand (retry)          detect hand (timeout)
-        plan presentation (retry)  the pose aligned with the hand, and the retreat
-        present -> wait for pull (timeout) -> release -> retreat -> done
+        present                    with the planner's servo permit: follow the hand until the pull
+                                   (:mod:`.present`) -> release -> retreat; else once:
+          find hand (retry)          detect hand (timeout)
+          plan presentation (retry)  the pose aligned with the hand, and the retreat
+          present -> wait for pull (timeout) -> release -> retreat
+        done
       safe abort                   stop, hold position, keep the object, report why
 
 Failures: plan requests are retried with a back-off unless the plan source says retrying cannot
@@ -30,150 +33,36 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass, field
 from enum import Enum, auto
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from services.robot_bridge.drivers.base import Drivers
+from services.robot_bridge.context import HandoverCommand as HandoverCommand
+from services.robot_bridge.context import (
+    HandoverContext,
+    PlanFailed,
+    Provenance,
+    Step,
+    describe_error,
+)
+from services.robot_bridge.context import PlanSource as PlanSource
+from services.robot_bridge.context import TreeConfig as TreeConfig
 from services.robot_bridge.events import EventLog
-from services.robot_bridge.motion import MotionController
-from shared.errors import CodedError, ErrorCode
+from services.robot_bridge.keep_state import KeepsObjectState
+from services.robot_bridge.present import presentation
+from shared.errors import ErrorCode
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
-from shared.wire.common import Frame, JointTrajectory
+from shared.wire.common import JointTrajectory
 
 log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------------------------------
-# the planning seam
-# --------------------------------------------------------------------------------------------------
-
-
-class PlanFailed(CodedError):
-    """A plan source could not plan, with its :class:`shared.errors.ErrorCode`; retryable unless said."""
-
-    def __init__(self, code: str, message: str, *, retryable: bool = True) -> None:
-        super().__init__(code, message, retryable=retryable)
-
-
-class PlanSource(Protocol):
-    """Where the bridge gets its motion from (the pipeline over the bus, or a script in tests).
-    Requests and answers are the wire models of ``shared.wire.bridge``, so an implementation in
-    ``shared/`` needs nothing from this package.
-
-    Every method may raise a :class:`shared.errors.CodedError` (:class:`PlanFailed`, a
-    ``shared.bus.BusError``, a ``PipelineError``); the tree retries unless ``retryable`` is false.
-    """
-
-    async def plan(self, request: PlanRequest) -> HandoverPlan:
-        """Grasp, handover pose and the chained trajectories approach, grasp, lift, to_person."""
-        ...
-
-    async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
-        """The presentation aligned with the detected hand ``hand_world`` (3,) m, from ``q_start``
-        (7,) rad (the end of ``to_person``), and the retreat from there."""
-        ...
-
-    async def plan_motion(self, q_start: np.ndarray, q_goal: np.ndarray, label: str) -> PlannedMotion:
-        """A trajectory from ``q_start`` to ``q_goal`` (7,) rad: the rest of an interrupted motion."""
-        ...
-
-
-# --------------------------------------------------------------------------------------------------
-# context
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TreeConfig:
-    """Retries and timeouts of the tree (seconds, counts)."""
-
-    tick_period_s: float = 0.02
-    plan_timeout_s: float = 60.0
-    plan_attempts: int = 3
-    plan_backoff_s: float = 0.5
-    grasp_attempts: int = 2
-    gripper_timeout_s: float = 5.0
-    pregrasp_margin_m: float = 0.02
-    hand_timeout_s: float = 10.0
-    hand_attempts: int = 2
-    release_timeout_s: float = 30.0
-    outage_timeout_s: float = 60.0
-    resume_attempts: int = 3
-    handover_timeout_s: float = 300.0
-
-
-@dataclass
-class HandoverCommand:
-    """One accepted handover command."""
-
-    handover_id: str
-    object_name: str
-    task: str
-    scene: str | None = None
-    frame: Frame | None = None
-    person_position_world: np.ndarray | None = None
-    #: Hand over a plan that is not task compliant (the robot holds the person's part), saying so.
-    allow_compromise: bool = False
-
-
-@dataclass
-class HandoverContext:
-    """Everything the nodes share: the command, the robot, and what the run has learnt so far."""
-
-    command: HandoverCommand
-    drivers: Drivers
-    motion: MotionController
-    events: EventLog
-    source: PlanSource
-    config: TreeConfig = field(default_factory=TreeConfig)
-    frame: Frame | None = None
-    plan: HandoverPlan | None = None
-    presentation: HandoverMotion | None = None
-    hand_world: np.ndarray | None = None
-    plan_requests: int = 0
-    #: Set by a node whose failure no retry can fix (the plan source said so).
-    fatal: str = ""
-    outcome: str = "running"
-    reason: str = ""
-
-    @property
-    def commander(self) -> str:
-        return f"tree:{self.command.handover_id}"
-
-
-#: Anything that says where a trajectory came from (``key``) and who made it (``source``).
-Provenance = HandoverPlan | HandoverMotion | PlannedMotion
-
-
-def describe_error(exc: BaseException) -> str:
-    """``CODE: message`` of a plan-source, bus or timeout failure."""
-    if isinstance(exc, TimeoutError):
-        return f"{ErrorCode.DEADLINE_EXCEEDED}: timed out"
-    code = getattr(exc, "code", None)
-    message = getattr(exc, "message", None) or str(exc)
-    return f"{code}: {message}" if code else f"{type(exc).__name__}: {message}"
-
-
-# --------------------------------------------------------------------------------------------------
 # nodes
 # --------------------------------------------------------------------------------------------------
-
-
-class Step(py_trees.behaviour.Behaviour):
-    """A node with the run's context; :meth:`fail` fails saying why."""
-
-    def __init__(self, name: str, ctx: HandoverContext) -> None:
-        super().__init__(name)
-        self.ctx = ctx
-
-    def fail(self, message: str) -> Status:
-        self.feedback_message = message
-        return Status.FAILURE
 
 
 class AsyncStep(Step):
@@ -500,16 +389,21 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
     main = Sequence("main", memory=True, children=[
         ReceiveCommand("receive command", ctx),
         retry("pick (re-plan)", pick, cfg.grasp_attempts),
+        KeepsObjectState("lift keeps the object's state", ctx, lambda c: _plan(c).lift),
         Execute("lift", ctx, lambda c: (_plan(c).lift, _plan(c))),
         CheckHolding("check holding", ctx),
+        KeepsObjectState("turn keeps the object's state", ctx, lambda c: _plan(c).to_person),
         Execute("turn to the person", ctx, lambda c: (_plan(c).to_person, _plan(c))),
-        retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
-              cfg.hand_attempts),
-        retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
-        Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
-        Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
-        gripper("release", lambda c: c.drivers.gripper.max_width_m),
-        Execute("retreat", ctx, lambda c: (_presentation(c).retreat, _presentation(c))),
+        presentation(ctx, once=[
+            retry("find hand", Timeout("detect hand", DetectHand("look for hand", ctx), cfg.hand_timeout_s),
+                  cfg.hand_attempts),
+            retry("plan presentation (retry)", PlanPresentation("plan presentation", ctx), cfg.plan_attempts),
+            KeepsObjectState("presentation keeps the object's state", ctx, lambda c: _presentation(c).present),
+            Execute("present", ctx, lambda c: (_presentation(c).present, _presentation(c))),
+            Timeout("wait for pull", WaitForPull("hold for the person", ctx), cfg.release_timeout_s),
+            gripper("release", lambda c: c.drivers.gripper.max_width_m),
+            Execute("retreat", ctx, lambda c: (_presentation(c).retreat, _presentation(c))),
+        ], release=lambda: gripper("release", lambda c: c.drivers.gripper.max_width_m)),
         Finish("done", ctx),
     ])
     return py_trees.composites.Selector("handover", memory=True, children=[
@@ -519,9 +413,10 @@ def build_tree(ctx: HandoverContext) -> py_trees.behaviour.Behaviour:
 
 
 def first_failure(root: py_trees.behaviour.Behaviour) -> str:
-    """``node: why`` of the deepest failed node under ``root`` (children come before parents)."""
+    """``node: why`` of the deepest failed node under ``root`` (children come before parents); a
+    condition (``is_condition``) that fails only chooses a branch and is not a failure."""
     for node in root.iterate():
-        if node.status == Status.FAILURE:
+        if node.status == Status.FAILURE and not getattr(node, "is_condition", False):
             return f"{node.name}: {node.feedback_message}"
     return ""
 
