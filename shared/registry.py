@@ -14,18 +14,18 @@ import importlib.metadata
 from collections.abc import Callable, Mapping
 from typing import Any, Generic, TypeVar
 
+from shared.errors import CodedError
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-class UnknownName(KeyError):
-    """No entry of that name: ``code`` (``UNKNOWN_<KIND>`` unless the registry names its own), a
-    one-line ``message`` naming the known entries, ``details`` ``{"name", "known"}``."""
+class UnknownName(CodedError, KeyError):
+    """No entry of that name: ``code`` (``UNKNOWN_<KIND>`` unless the registry names its own, a member of
+    :class:`shared.errors.ErrorCode`), a one-line ``message`` naming the known entries, ``details``
+    ``{"name", "known"}``."""
 
     def __init__(self, code: str, message: str, **details: Any) -> None:
-        super().__init__(message)
-        self.code = code
-        self.message = message
-        self.details = details
+        super().__init__(code, message, details)
 
     def __str__(self) -> str:
         return self.message

@@ -37,8 +37,8 @@ from services.grasp_planner.selection import (
     rank,
     select_distinct,
 )
+from shared.errors import ErrorCode
 from shared.robot import PANDA_READY_Q, PREGRASP_OFFSET_M, offset_along_approach
-from shared.wire.planner import PlannerErrorCode
 
 
 @dataclass
@@ -127,7 +127,7 @@ def plan_grasps(query: GraspQuery, *, scorer: GraspScorer, config: PlannerConfig
     T_world_ee = query.T_world_ee
     if query.platform == "legged":
         if T_world_ee is None:
-            raise PlannerInputError(PlannerErrorCode.MISSING_FIELD, "the legged platform needs current_ee_pose",
+            raise PlannerInputError(ErrorCode.MISSING_FIELD, "the legged platform needs current_ee_pose",
                                     {"field": "current_ee_pose"})
         T_world_ee = check_pose(T_world_ee, "current_ee_pose")
     table_normal = None if table is None else check_direction(table[0], "table.normal")

@@ -24,6 +24,7 @@ import numpy as np
 
 from services.grasp_planner.frames import GraspCandidates, ObservedScene
 from services.grasp_planner.gripper import FRANKA_HAND, ParallelJawHand
+from shared.errors import DefaultCodedError, ErrorCode
 from shared.registry import Registry
 
 log = logging.getLogger(__name__)
@@ -31,8 +32,10 @@ log = logging.getLogger(__name__)
 ENTRY_POINT_GROUP = "aft_handover.grasp_scorers"
 
 
-class ScorerUnavailable(RuntimeError):
+class ScorerUnavailable(DefaultCodedError, RuntimeError):
     """The scorer exists but cannot run here (package, weights or device missing)."""
+
+    default_code = ErrorCode.FAILED_PRECONDITION
 
 
 @runtime_checkable

@@ -16,7 +16,7 @@ from services.robot_bridge.drivers.base import Drivers
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.hand import HandTracker
 from services.robot_bridge.motion import MotionController
-from shared.messages import ErrorCode
+from shared.errors import CodedError, ErrorCode
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import Frame
 
@@ -25,14 +25,11 @@ from shared.wire.common import Frame
 # --------------------------------------------------------------------------------------------------
 
 
-class PlanFailed(Exception):
-    """A plan source could not plan; ``code`` as in :class:`shared.messages.ErrorCode` or a domain code."""
+class PlanFailed(CodedError):
+    """A plan source could not plan, with its :class:`shared.errors.ErrorCode`; retryable unless said."""
 
     def __init__(self, code: str, message: str, *, retryable: bool = True) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-        self.retryable = retryable
+        super().__init__(code, message, retryable=retryable)
 
 
 class PlanSource(Protocol):
@@ -40,8 +37,8 @@ class PlanSource(Protocol):
     Requests and answers are the wire models of ``shared.wire.bridge``, so an implementation in
     ``shared/`` needs nothing from this package.
 
-    Every method may raise :class:`PlanFailed` or a ``shared.bus.BusError`` (anything with ``code``,
-    ``message`` and ``retryable``); the tree retries unless ``retryable`` is false.
+    Every method may raise a :class:`shared.errors.CodedError` (:class:`PlanFailed`, a
+    ``shared.bus.BusError``, a ``PipelineError``); the tree retries unless ``retryable`` is false.
     """
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
@@ -94,10 +91,6 @@ class HandoverCommand:
     person_position_world: np.ndarray | None = None
     #: Hand over a plan that is not task compliant (the robot holds the person's part), saying so.
     allow_compromise: bool = False
-
-
-#: The plan's grasp closes on the person's part and the command did not allow a compromise.
-NOT_TASK_COMPLIANT = "NOT_TASK_COMPLIANT"
 
 
 @dataclass

@@ -13,8 +13,9 @@ import numpy as np
 from services.robot_bridge.drivers.base import ArmDriver, ArmState
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.kinematics import panda_tcp_pose
-from services.robot_bridge.safety import GateCode, GateConfig, Verdict, authorize, check_trajectory
+from services.robot_bridge.safety import GateConfig, Verdict, authorize, check_trajectory
 from services.robot_bridge.watchdog import ServiceWatch, Watchdog
+from shared.errors import ErrorCode
 from shared.signing import Verifier
 from shared.wire.bridge import ServoPermit
 from shared.wire.common import JointTrajectory
@@ -27,15 +28,15 @@ def servo_refusal(traj: JointTrajectory, permit: ServoPermit, admitted_id: str |
     (within ``radius_m`` of ``centre_world``, above ``z_min_m``)."""
     now_ns = time.time_ns() if now_ns is None else now_ns
     if permit.signature is None or admitted_id != permit.signature.id or traj.plan_id != permit.plan_id:
-        return Verdict.refuse(GateCode.NOT_THE_PLANNER, f"no admitted servo permit for plan {traj.plan_id}")
+        return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"no admitted servo permit for plan {traj.plan_id}")
     if now_ns > permit.valid_until_ns:
-        return Verdict.refuse(GateCode.EXPIRED, "the servo permit expired")
+        return Verdict.refuse(ErrorCode.TRAJECTORY_EXPIRED, "the servo permit expired")
     for i, q in enumerate(np.asarray(traj.q)):
         p = panda_tcp_pose(q)[:3, 3]
         off = float(np.linalg.norm(p - permit.centre_world))
         if off > permit.radius_m + 1e-6 or p[2] < permit.z_min_m - 1e-6:
-            return Verdict.refuse(GateCode.OUT_OF_WORKSPACE, f"sample {i}: the TCP leaves the permitted workspace "
-                                  f"({off:.3f} m from its centre, {p[2]:.3f} m high)", sample=i)
+            return Verdict.refuse(ErrorCode.OUT_OF_PERMITTED_WORKSPACE, f"sample {i}: the TCP leaves the permitted "
+                                  f"workspace ({off:.3f} m from its centre, {p[2]:.3f} m high)", sample=i)
     return Verdict(True)
 
 
@@ -107,7 +108,7 @@ class MotionController:
     def _gate_and_start(self, traj: JointTrajectory, verdict: Verdict, *, key: str, source: str,
                         commander: str, state: ArmState | None = None) -> Verdict:
         if verdict.ok and self.watch.gone:
-            verdict = Verdict.refuse(GateCode.OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
+            verdict = Verdict.refuse(ErrorCode.OFFBOARD_OUTAGE, f"offboard services gone: {', '.join(self.watch.gone)}")
         if verdict.ok:
             state = self.arm.state() if state is None else state
             verdict = check_trajectory(traj, state.q, self.config.gate, qd_now=state.qd,

@@ -14,7 +14,9 @@ import logging
 
 import numpy as np
 
-from shared.bus import Bus
+from shared.bus import Caller
+from shared.channels import PLAN_HANDOVER
+from shared.errors import ErrorCode
 from shared.object_state import held_object, pose_constraints
 from shared.pipeline import HandoverSpot, Pipeline, PipelineError, PlanResult, table_normal
 from shared.robot import FRANKA_HAND, PREGRASP_OFFSET_M, RETREAT_OFFSET_M, lift_pose, offset_along_approach
@@ -47,7 +49,7 @@ class PipelinePlanSource:
     for grasp and handover pose, the planner's ``plan_trajectory`` for the chained motions (so every
     trajectory comes from the grasp planner's key)."""
 
-    def __init__(self, bus: Bus, platform: str = "fixed") -> None:
+    def __init__(self, bus: Caller, platform: str = "fixed") -> None:
         self.pipeline = Pipeline(bus)
         self.platform = platform
         self._results: dict[str, PlanResult] = {}
@@ -94,11 +96,12 @@ class PipelinePlanSource:
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         result = self._results.get(plan.plan_id)
         if result is None:
-            raise PipelineError("handover_pose", "UNKNOWN_PLAN", f"no plan {plan.plan_id} was made by this source")
+            raise PipelineError("handover_pose", ErrorCode.UNKNOWN_PLAN,
+                                f"no plan {plan.plan_id} was made by this source")
         timings: dict[str, float] = {}
         spot = (HandoverSpot(palm=hand_world, platform="legged") if self.platform == "legged"
                 else HandoverSpot(position=hand_world))
-        handover = await self.pipeline._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
+        handover = await self.pipeline._call("handover_pose", PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=plan.T_world_grasp, object_points=result.segment.points_world,
             human_area=result.human_area, platform=spot.platform, handover_position=spot.position,
             palm_position=spot.palm, q_seed=q_start), timings)

@@ -40,22 +40,20 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from services.robot_bridge.context import HandoverCommand as HandoverCommand
 from services.robot_bridge.context import (
-    NOT_TASK_COMPLIANT,
     HandoverContext,
     PlanFailed,
     Provenance,
     Step,
     describe_error,
 )
-from services.robot_bridge.context import HandoverCommand as HandoverCommand
 from services.robot_bridge.context import PlanSource as PlanSource
 from services.robot_bridge.context import TreeConfig as TreeConfig
 from services.robot_bridge.events import EventLog
 from services.robot_bridge.keep_state import KeepsObjectState
 from services.robot_bridge.present import presentation
-from services.robot_bridge.safety import GateCode
-from shared.messages import ErrorCode
+from shared.errors import ErrorCode
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.common import JointTrajectory
 
@@ -126,7 +124,7 @@ class CaptureFrame(AsyncStep):
         try:
             self.ctx.frame = cmd.frame or await asyncio.to_thread(self.ctx.drivers.camera.capture, cmd.scene)
         except (OSError, ValueError) as exc:  # no such scene, not a scene file: asking again cannot help
-            raise PlanFailed("NO_FRAME", str(exc), retryable=False) from exc
+            raise PlanFailed(ErrorCode.NO_FRAME, str(exc), retryable=False) from exc
 
 
 class RequestPlan(AsyncStep):
@@ -156,9 +154,9 @@ class RequestPlan(AsyncStep):
                               allow_compromise=ctx.command.allow_compromise)
         plan = await asyncio.wait_for(ctx.source.plan(request), ctx.config.plan_timeout_s)
         if not plan.task_compliant and not ctx.command.allow_compromise:
-            raise PlanFailed(NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot would hold "
-                             f"the {plan.robot_holds or 'part the person holds'}); allow a compromise to hand it "
-                             "over anyway", retryable=False)
+            raise PlanFailed(ErrorCode.NOT_TASK_COMPLIANT, f"no grasp leaves the person's part free (the robot "
+                             f"would hold the {plan.robot_holds or 'part the person holds'}); allow a compromise to "
+                             "hand it over anyway", retryable=False)
         ctx.plan = plan
 
 
@@ -214,7 +212,7 @@ class Execute(Step):
     Any other refusal by the gate fails the node.
     """
 
-    RESUMABLE = frozenset({GateCode.OUTAGE, GateCode.EXPIRED})
+    RESUMABLE = frozenset({ErrorCode.OFFBOARD_OUTAGE, ErrorCode.TRAJECTORY_EXPIRED})
 
     def __init__(self, name: str, ctx: HandoverContext,
                  select: Callable[[HandoverContext], tuple[JointTrajectory, Provenance]]) -> None:

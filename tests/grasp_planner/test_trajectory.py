@@ -7,8 +7,8 @@ import pytest
 
 from services.grasp_planner.checks import PlannerInputError
 from services.grasp_planner.trajectory import WaypointSpec, plan_trajectory
+from shared.errors import ErrorCode
 from shared.robot import PANDA_READY_Q
-from shared.wire.planner import PlannerErrorCode
 
 
 def pose(position, rotation=None) -> np.ndarray:
@@ -67,11 +67,11 @@ def test_joint_waypoints_and_errors(kin):
     assert np.allclose(plan.q[-1], q_goal, atol=1e-6)
     with pytest.raises(PlannerInputError) as err:
         plan_trajectory(PANDA_READY_Q, [WaypointSpec("far", pose([1.5, 0.0, 0.3]), linear=False)], kin)
-    assert err.value.code == PlannerErrorCode.UNREACHABLE
+    assert err.value.code == ErrorCode.UNREACHABLE
     outside = PANDA_READY_Q.copy()
     outside[3] = 0.5  # joint 4 must stay below -0.0698
     with pytest.raises(PlannerInputError) as err:
         plan_trajectory(PANDA_READY_Q, [WaypointSpec("bad", q=outside)], kin)
-    assert err.value.code == PlannerErrorCode.JOINT_LIMITS
+    assert err.value.code == ErrorCode.JOINT_LIMITS
     still = plan_trajectory(PANDA_READY_Q, [WaypointSpec("stay", q=PANDA_READY_Q)], kin)
     assert len(still.t_s) == 2 and np.allclose(still.qd, 0.0)

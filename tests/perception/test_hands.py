@@ -25,10 +25,10 @@ from services.perception.hands import (
     observation,
     sample_depth,
 )
+from shared.errors import ErrorCode
 from shared.messages import decode, encode
 from shared.wire.bridge import HandPoint
 from shared.wire.common import Frame
-from shared.wire.perception import PerceptionErrorCode
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 580.0, 240.0], [0.0, 0.0, 1.0]])
 BACKGROUND_M = 1.2
@@ -188,7 +188,7 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
     from services.perception.service import PerceptionService
     from services.perception.settings import PerceptionSettings
     from shared.bus import Bus
-    from shared.channels import ROBOT_HAND, health, stream
+    from shared.channels import HAND, health, stream
     from shared.wire.common import HealthRequest
     from tests.helpers import client_settings, peer_settings, running, wait_healthy
 
@@ -199,7 +199,7 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
     async with (running(PerceptionService, peer_settings(router_endpoint), PerceptionSettings(hand_detector="x")),
                 await Bus.open(client_settings(router_endpoint), "test") as bus):
         await wait_healthy(bus, "perception")
-        hands = bus.subscribe(ROBOT_HAND)
+        hands = bus.subscribe(HAND)
         await asyncio.sleep(0.3)  # let the subscription reach the service
         await bus.publish(stream("perception", "frames"), Frame(
             rgb=np.zeros((480, 640, 3), np.uint8), depth=depth_image(points), K=K, T_world_camera=T, stamp_ns=42))
@@ -214,7 +214,7 @@ async def test_the_perception_service_publishes_the_hand_of_a_streamed_frame(rou
 def test_an_unknown_detector_is_a_coded_error():
     with pytest.raises(PerceptionError) as err:
         create_hand_detector("openpose")
-    assert err.value.code == PerceptionErrorCode.UNKNOWN_HAND_DETECTOR and "mediapipe" in err.value.message
+    assert err.value.code == ErrorCode.UNKNOWN_HAND_DETECTOR and "mediapipe" in err.value.message
 
 
 # ---- MediaPipe Hands on real frames (extra "hands", ../shared/data) ------------------------------------

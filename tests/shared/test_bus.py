@@ -21,7 +21,8 @@ import zenoh
 
 from shared.bus import BadReply, Bus, BusError, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
 from shared.channels import BENCH_ECHO, CHANNELS, RpcChannel, max_message_bytes
-from shared.messages import ErrorCode, array_to_wire, encode
+from shared.errors import ErrorCode
+from shared.messages import array_to_wire, encode
 from shared.settings import BusSettings, OnboardBusSettings, free_port
 from shared.wire.common import Echo
 from tests.helpers import REPO, endpoint, router, wait_alive

@@ -11,8 +11,9 @@ import numpy as np
 from services.perception.errors import PerceptionError
 from services.perception.frames import FrameView
 from services.perception.settings import PerceptionSettings
+from shared.errors import ErrorCode
 from shared.registry import Registry
-from shared.wire.perception import Candidate, PerceptionErrorCode
+from shared.wire.perception import Candidate
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class Segmenter(Protocol):
 SegmenterFactory = Callable[[PerceptionSettings], Segmenter]
 #: The segmenters by name (each module of this package registers its own); an unknown name is a
 #: :class:`PerceptionError` ``UNKNOWN_SEGMENTER``.
-SEGMENTERS: Registry[SegmenterFactory] = Registry("segmenter", code=PerceptionErrorCode.UNKNOWN_SEGMENTER,
+SEGMENTERS: Registry[SegmenterFactory] = Registry("segmenter", code=ErrorCode.UNKNOWN_SEGMENTER,
                                                   error=PerceptionError)
 
 
