@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 
 from cli.evaluation.toh.truth import RenderedTrial, area_scores, closing_region_counts, is_success
+from shared.bus import Caller
+from shared.messages import Meta
 
 #: The failure of a trial whose plan said honestly that no grasp leaves the part free.
 REFUSED = "refused honestly: no grasp leaves the part free"
@@ -42,13 +44,13 @@ class Outcome:
                 "failure": self.failure, **self.info}
 
 
-class CaseBus:
+class CaseBus(Caller):
     """The pipeline's bus for one trial: perception answers with the trial's segment reply (computed
     once for every method), ``match`` sees only ``exemplars`` when given, and every reply is kept by
     method name (the stages' answers, for the analysis, even when a later stage fails), and every
     request too."""
 
-    def __init__(self, inner: Any, segment: Any, exemplars: list[Any] | None = None) -> None:
+    def __init__(self, inner: Caller, segment: Any, exemplars: list[Any] | None = None) -> None:
         self.inner = inner
         self.robot = inner.robot
         self.segment = segment
@@ -56,16 +58,17 @@ class CaseBus:
         self.replies: dict[str, Any] = {}
         self.requests: dict[str, Any] = {}
 
-    async def call(self, channel: Any, request: Any, **kw: Any) -> Any:
+    async def call_with_meta(self, channel: Any, request: Any, **kw: Any) -> tuple[Any, Meta]:
         if (channel.service, channel.method) == ("perception", "segment"):
-            reply = self.segment
+            reply, meta = self.segment, Meta(schema=self.segment.SCHEMA, version=self.segment.VERSION,
+                                             src="perception/eval")
         else:
             if self.exemplars is not None and channel.method == "match":
                 request = request.model_copy(update={"exemplars": self.exemplars})
             self.requests[channel.method] = request
-            reply = await self.inner.call(channel, request, **kw)
+            reply, meta = await self.inner.call_with_meta(channel, request, **kw)
         self.replies[channel.method] = reply
-        return reply
+        return reply, meta
 
 
 class Evaluator:

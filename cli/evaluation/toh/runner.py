@@ -3,7 +3,7 @@
 Perception, the reasoner(s), the transfer and the grasp planner each go through their own
 lifecycle (:meth:`shared.service.Service.run`: a bus session of its own that listens nowhere, health,
 ``setup``, handlers, liveliness, ``teardown``); the methods call their handlers in this process,
-without transport, through the in-process bus (:class:`cli.bench.InProcessBus`).
+without transport, through the in-process bus (:class:`shared.testing.InProcessBus`).
 """
 
 from __future__ import annotations
@@ -58,13 +58,13 @@ async def in_process_stack(with_openai: bool, leave_out: tuple[str, ...] = (), a
     ``leave_out``: classes removed from the reasoner (:func:`reasoner_without`) and from every
     transfer's library; with ``ablations``, the buses ``xyz`` (xyz nearest neighbour) and
     ``untrained`` (a randomly initialised network of the same architecture) are added."""
-    from cli.bench import InProcessBus
     from services.grasp_planner.service import GraspPlannerService
     from services.llm_reasoner.service import ReasonerService
     from services.llm_reasoner.settings import ReasonerSettings
     from services.perception.service import PerceptionService
     from services.transfer.service import TransferService
     from shared.settings import BusSettings
+    from shared.testing import InProcessBus
 
     transfer, transfer_note = transfer_settings()
     local = BusSettings(mode="peer", connect=[], listen=[])
