@@ -29,6 +29,9 @@ _STOPWORDS = frozenset({
     "would", "want", "wants", "need", "needs", "going", "gonna", "like", "use", "using", "used",
     "as", "be", "is", "am", "are", "was", "hand", "give", "pass", "let", "lets", "just", "then",
 })
+#: Stop words that are a verb's particle in a phrase of the lexicon ("drive in", "dig in", "carry on"):
+#: read in tasks and phrases alike, so "drive a screw" does not hold "drive in".
+_PARTICLES = frozenset({"in", "on"})
 #: Words that introduce the part doing the work: "with its bottom", "using the tip".
 INSTRUMENT_WORDS = frozenset({"with", "using", "via"})
 #: Words that end such a phrase (the next clause or a place).
@@ -241,8 +244,8 @@ def read_function(functions: Iterable[FunctionWords], text: str, afforded: froze
     """
     ws = words(text)
     hidden = {i for inst in instrument_phrases(text) for i in inst.span}
-    content = tuple(stem(w) for i, w in enumerate(ws) if w not in _STOPWORDS and i not in hidden
-                    and stem(w) not in ignore)
+    content = tuple(stem(w) for i, w in enumerate(ws) if (w not in _STOPWORDS or w in _PARTICLES)
+                    and i not in hidden and stem(w) not in ignore)
     best: tuple[tuple, Reading] | None = None
     for order, f in enumerate(functions):
         verb = _best_hit(f.verbs, content, key=lambda h: (-h.position, h.length, h.score))
@@ -265,6 +268,12 @@ def read_function(functions: Iterable[FunctionWords], text: str, afforded: froze
 
 def _best_hit(phrases: Iterable[str], content: tuple[str, ...], key) -> tuple[Hit, str] | None:
     initials = {w[0] for w in content}  # a match, typo or not, keeps the first letter
-    hits = [(h, p) for p in phrases if (t := tokens(p)) and t[0][0] in initials
+    hits = [(h, p) for p in phrases if (t := _phrase_tokens(p)) and t[0][0] in initials
             and (h := find_phrase(t, content)) is not None]
     return max(hits, key=lambda hp: key(hp[0])) if hits else None
+
+
+@lru_cache(maxsize=8192)
+def _phrase_tokens(phrase: str) -> tuple[str, ...]:
+    """Stemmed content words of a lexicon phrase, its particles kept (see :data:`_PARTICLES`)."""
+    return tuple(stem(w) for w in words(phrase) if w not in _STOPWORDS or w in _PARTICLES)

@@ -49,12 +49,23 @@ def test_resolve_object(table, text, want):
 
 
 @pytest.mark.parametrize(("text", "want"), [("stir the soup", "stir"), ("to hammer a nail", "strike"),
-                                            ("tighten the screw", "drive"), ("tighten a bolt", "turn"),
-                                            ("open the jar", "pry"), ("brush my teeth", "brush"),
-                                            ("fly a kite", None)])
+                                            ("tighten the grub screw", "drive"), ("tighten the wheel nuts", "turn"),
+                                            ("pop the lid off", "pry"), ("brush my teeth", "brush"),
+                                            ("open the jar", None), ("fly a kite", None)])
 def test_resolve_task(table, text, want):
     got = table.resolve_task(text)
     assert (got.key if got else None) == want
+
+
+def test_no_thing_acted_on_of_the_lexicon_is_a_word_of_the_benchmarks_tasks(table):
+    """``eval toh`` measures the reading, not the table: no patient phrase of a function may occur in a
+    task sentence of the benchmark ("jar" under prying once did the work of the phrase "open a jar")."""
+    from cli.evaluation.toh import PAIRS
+    from database.lexicon import find_phrase
+
+    found = [(name, patient, pair.key) for name, f in table.functions.items() for patient in f.patients
+             for pair in PAIRS if find_phrase(tokens(patient), tokens(pair.task))]
+    assert found == []
 
 
 @pytest.mark.parametrize(("name", "candidates", "want"), [

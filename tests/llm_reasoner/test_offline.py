@@ -40,7 +40,7 @@ def test_task_reasoning_on_the_papers_pairs(table, obj, task, held, free):
 
 UNCONVENTIONAL = [  # derived from what the parts afford, at a derived use's confidence
     ("screwdriver", "I want to hammer a nail", ["shaft"], ["handle"]),
-    ("spoon", "open a jar", ["bowl"], ["handle"]),
+    ("spoon", "prise the lid off the tin", ["bowl"], ["handle"]),
     ("toothbrush", "push a pin", ["head"], ["handle"]),
 ]
 
@@ -75,7 +75,7 @@ def test_an_unknown_object_is_refused_honestly(table):
 
 @pytest.mark.parametrize(("obj", "task", "held", "free"), [
     ("knife", "hammer a nail", ["handle"], ["blade"]),  # no part of a knife strikes
-    ("knife", "open a jar", ["handle"], ["blade"]),     # nor is known to pry
+    ("knife", "lever the crate open", ["handle"], ["blade"]),  # nor is known to pry
 ])
 def test_a_known_task_no_part_affords_gets_the_conventional_use_at_low_confidence(table, obj, task, held, free):
     answer = reason_task(table, obj, task)
