@@ -96,14 +96,16 @@ def _axis_pairs(pairs: list[tuple[str, str]], query_centres: dict[str, np.ndarra
 def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
           query_centres: dict[str, np.ndarray] | None = None,
           exemplar_centres: dict[str, np.ndarray] | None = None, n_roll: int = N_ROLL,
-          up: np.ndarray | None = None) -> AlignmentResult:
+          up: np.ndarray | None = None,
+          choose: Callable[[list[AlignmentResult]], AlignmentResult] | None = None) -> AlignmentResult:
     """The similarity taking ``query`` (N, 3) into the frame of ``exemplar`` (V, 3).
 
     ``pairs`` are (query part, exemplar part) matches; the two whose centres are known and farthest
     apart define the axis (``method="part_axis"``); without them the principal axes are matched,
     both signs tried (``method="principal_axis"``), and with ``up`` (3,) in the query's frame the
-    upright search too (``method="upright"``) where it fits better. Scale = ratio of the extents
-    along the axis (upright: along the widest horizontal direction).
+    upright search too (``method="upright"``) where it fits better, or where ``choose`` (given the
+    candidates found without part centres) says so (:func:`services.transfer.flip.choose`). Scale =
+    ratio of the extents along the axis (upright: along the widest horizontal direction).
     """
     q = np.asarray(query, dtype=np.float64)
     x = np.asarray(exemplar, dtype=np.float64)
@@ -146,10 +148,12 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     score, roll, R, scale, t = _search_turns(poses, start, sample, x, tree, n_roll)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     result = AlignmentResult(Similarity(R, t, scale), method, float(np.degrees(roll)) % 360.0, score, used)
-    if used or up is None:
+    if used or (up is None and choose is None):
         return result
-    upright = align_upright(sample, x, tree, np.asarray(up, dtype=np.float64), n_roll)
-    return upright if upright.chamfer < result.chamfer else result
+    candidates = [result] if up is None else [result, align_upright(sample, x, tree, np.asarray(up, float), n_roll)]
+    if choose is not None:
+        return choose(candidates)
+    return min(candidates, key=lambda c: c.chamfer)
 
 
 def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarray,

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from services.transfer import flip
 from services.transfer.alignment import AlignmentResult, Similarity, align, part_centres
 from services.transfer.diffusion_net import DiffusionNet, ShapeTensors, input_features, load_weights
 from services.transfer.fmaps import nearest_neighbours
@@ -153,8 +154,14 @@ class Transferer:
 
     def align(self, points: np.ndarray, exemplar: Exemplar, pairs: list[tuple[str, str]],
               query_centres: dict[str, np.ndarray], up: np.ndarray | None = None) -> AlignmentResult:
+        """Without part centres the pose is chosen by size and the end by shape (:func:`flip.choose`)."""
+        areas = flip.vertex_areas(exemplar.vertices, exemplar.faces)
+
+        def choose(candidates: list[AlignmentResult]) -> AlignmentResult:
+            return flip.choose(points, exemplar.vertices, areas, candidates)[0]
+
         return align(points, exemplar.vertices, pairs=pairs, query_centres=query_centres,
-                     exemplar_centres=exemplar.centres, up=up)
+                     exemplar_centres=exemplar.centres, up=up, choose=choose)
 
     def transfer(self, points: np.ndarray, exemplar_id: str, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
                  query_centres: dict[str, np.ndarray] | None = None, normals: np.ndarray | None = None,
