@@ -104,7 +104,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     apart define the axis (``method="part_axis"``); without them the principal axes are matched,
     both signs tried (``method="principal_axis"``), and with ``up`` (3,) in the query's frame the
     upright search too (``method="upright"``) where it fits better, or where ``choose`` (given the
-    candidates found without part centres) says so (:func:`services.transfer.flip.choose`). Scale =
+    candidates found without part centres) says so (:func:`services.transfer.pose_choice.choose`). Scale =
     ratio of the extents along the axis (upright: along the widest horizontal direction).
     """
     q = np.asarray(query, dtype=np.float64)

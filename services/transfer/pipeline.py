@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from services.transfer import flip
+from services.transfer import pose_choice
 from services.transfer.alignment import AlignmentResult, Similarity, align, part_centres
 from services.transfer.diffusion_net import DiffusionNet, ShapeTensors, input_features, load_weights
 from services.transfer.fmaps import nearest_neighbours
@@ -154,11 +154,11 @@ class Transferer:
 
     def align(self, points: np.ndarray, exemplar: Exemplar, pairs: list[tuple[str, str]],
               query_centres: dict[str, np.ndarray], up: np.ndarray | None = None) -> AlignmentResult:
-        """Without part centres the pose is chosen by size and the end by shape (:func:`flip.choose`)."""
-        areas = flip.vertex_areas(exemplar.vertices, exemplar.faces)
+        """Without part centres the pose must fit the objects' sizes (:func:`pose_choice.choose`)."""
+        areas = pose_choice.vertex_areas(exemplar.vertices, exemplar.faces)
 
         def choose(candidates: list[AlignmentResult]) -> AlignmentResult:
-            return flip.choose(points, exemplar.vertices, areas, candidates)[0]
+            return pose_choice.choose(points, exemplar.vertices, areas, candidates)
 
         return align(points, exemplar.vertices, pairs=pairs, query_centres=query_centres,
                      exemplar_centres=exemplar.centres, up=up, choose=choose)
