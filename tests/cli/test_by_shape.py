@@ -42,14 +42,7 @@ async def _outcomes(shared_data) -> dict[str, tuple[dict, int, int]]:
 @pytest.mark.data
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # a stack with eleven exemplars' descriptors, three plans; minutes on a loaded 2-core VM
-@pytest.mark.parametrize("cls", [
-    "hammer",
-    # Known failure on merged main (it passed on the by-shape branch before the merge with issue 18's
-    # planner): the grasp closes wholly on the handle, i.e. the toothbrush exemplar's held part was
-    # transferred onto the blade end by the alignment without part centres. Open in issue 15.
-    pytest.param("knife", marks=pytest.mark.xfail(strict=True, reason="held part transferred onto the blade end")),
-    "mug",
-])
+@pytest.mark.parametrize("cls", ["hammer", "knife", "mug"])
 async def test_a_left_out_class_gets_a_by_shape_plan_that_keeps_the_held_part_free(shared_data, cls):
     choice, n_object, n_human = (await _outcomes(shared_data))[cls]
     assert is_success(n_object, n_human), (cls, choice, n_object, n_human)
