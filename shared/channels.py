@@ -18,10 +18,11 @@ from shared.wire.bridge import (
     ExecuteRequest,
     HandoverReply,
     HandoverRequest,
+    HandPoint,
     MotionHeartbeat,
 )
 from shared.wire.common import Echo, Frame, HealthReply, HealthRequest
-from shared.wire.perception import SegmentReply, SegmentRequest
+from shared.wire.perception import HandObservation, SegmentReply, SegmentRequest
 from shared.wire.planner import (
     PlanGraspReply,
     PlanGraspRequest,
@@ -101,6 +102,11 @@ def health(service: str) -> RpcChannel:
 
 
 #: Echo server of ``aft-handover bench bus`` and of the transport tests.
+#: The person's hand from the offboard camera detector (``AFT_PERCEPTION_HAND_DETECTOR``).
+PERCEPTION_HAND = StreamChannel("perception", "hand", HandObservation,
+                                "the person's hand (palm centre, palm normal) in the world, from the camera",
+                                latest_only=True, max_bytes=64 * 1024)
+
 BENCH_ECHO = RpcChannel("bench", "echo", Echo, Echo, "echo the request back (bus benchmark)",
                         timeout_s=5.0, max_request_bytes=8 * MiB, max_concurrency=64, max_pending=1024)
 
@@ -113,6 +119,7 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
                timeout_s=10.0, max_request_bytes=32 * MiB, max_concurrency=2, max_pending=16),
     StreamChannel("perception", "frames", Frame, "RGB-D camera frames to segment (latest wins)",
                   latest_only=True, max_bytes=32 * MiB),
+    PERCEPTION_HAND,
     # ---- llm-reasoner ----------------------------------------------------------------------------
     RpcChannel("llm-reasoner", "task", TaskRequest, TaskReply,
                "object + task -> how it is done, part(s) the person holds, part(s) kept free",
@@ -156,10 +163,27 @@ CHANNELS: list[RpcChannel | StreamChannel] = [
     StreamChannel("robot-bridge", "heartbeat", MotionHeartbeat,
                   "MOTION: the planner's heartbeat of the trajectory it commands (stale = stop)",
                   latest_only=True, max_bytes=64 * 1024),
+    StreamChannel("robot-bridge", "hand", HandPoint,
+                  "the person's hand (palm centre, normal, base frame) from a detector or ROS 2; steers only a "
+                  "presentation the planner permitted, inside its workspace and through the gate",
+                  latest_only=True, max_bytes=4 * 1024, queue_size=4),
     StreamChannel("robot-bridge", "events", BridgeEvent,
                   "every transition of the bridge: tree nodes, motion, safety refusals, outages",
                   max_bytes=256 * 1024, queue_size=1024),
 ]
+
+
+#: What zenoh adds to a payload on the wire (key, encoding, ids), at most, counted generously.
+TRANSPORT_OVERHEAD_BYTES = 64 * 1024
+
+
+def max_message_bytes() -> int:
+    """The longest message any process receives: the largest request, reply or stream limit of the
+    table, plus zenoh's overhead (zenoh's ``transport/link/rx/max_message_size``: longer ones are
+    dropped by the transport before they are assembled)."""
+    limits = [limit for ch in CHANNELS for limit in ((ch.max_request_bytes, ch.max_reply_bytes)
+                                                     if isinstance(ch, RpcChannel) else (ch.max_bytes,))]
+    return max(limits) + TRANSPORT_OVERHEAD_BYTES
 
 
 def rpc(service: str, method: str) -> RpcChannel:

@@ -53,9 +53,11 @@ class Service:
 
     name: ClassVar[str] = ""
     settings_model: ClassVar[type[EnvSettings] | None] = None
+    #: How the process joins the bus (:class:`OnboardBusSettings` for the robot's computer).
+    bus_settings_model: ClassVar[type[BusSettings]] = BusSettings
 
     def __init__(self, bus_settings: BusSettings | None = None, settings: EnvSettings | None = None) -> None:
-        self.bus_settings = bus_settings or load_settings(BusSettings)
+        self.bus_settings = bus_settings or load_settings(self.bus_settings_model)
         if settings is None and self.settings_model is not None:
             settings = load_settings(self.settings_model)
         self.settings = settings
@@ -109,11 +111,12 @@ class Service:
         if self.stop_event is not None:
             self.stop_event.set()
 
-    async def run(self, stop: asyncio.Event | None = None) -> None:
-        """Join the bus, serve until ``stop`` is set (or SIGTERM/SIGINT), then shut down cleanly."""
+    async def run(self, stop: asyncio.Event | None = None, *, handle_signals: bool = True) -> None:
+        """Join the bus, serve until ``stop`` is set (or SIGTERM/SIGINT, unless ``handle_signals`` is
+        off: several services in one process leave the signals to it), then shut down cleanly."""
         self.stop_event = stop or asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in (signal.SIGTERM, signal.SIGINT) if handle_signals else ():
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.request_stop)
         bus = await Bus.open(self.bus_settings, name=self.name)
@@ -152,8 +155,8 @@ def bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instance", help="instance name (AFT_INSTANCE, default random)")
 
 
-def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
-    return load_settings(BusSettings, robot=args.robot, mode=args.mode, connect=args.connect,
+def bus_settings_from_args(args: argparse.Namespace, model: type[BusSettings] = BusSettings) -> BusSettings:
+    return load_settings(model, robot=args.robot, mode=args.mode, connect=args.connect,
                          listen=args.listen, zenoh_config=args.zenoh_config, instance=args.instance)
 
 
@@ -170,5 +173,5 @@ def run_service(cls: type[S], argv: list[str] | None = None) -> None:
     parser.add_argument("--log-level", default=None)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    service = cls(bus_settings_from_args(args))
+    service = cls(bus_settings_from_args(args, cls.bus_settings_model))
     asyncio.run(service.run())

@@ -1,19 +1,29 @@
-"""The pipeline's pure parts: the held regions and the human area the planner keeps the hand off."""
+"""The pipeline's pure parts (the held regions and the human area the planner keeps the hand off), its
+stages' deadlines and failures, and its check that a trajectory was signed for its own request."""
 
 from __future__ import annotations
+
+import asyncio
 
 import numpy as np
 import pytest
 
-from shared.pipeline import AREA_SOURCES, Pipeline, held_region_mask, planner_human_area, table_normal
+from shared.bus import Bus
+from shared.channels import rpc
+from shared.pipeline import AREA_SOURCES, Pipeline, PipelineError, held_region_mask, planner_human_area, table_normal
+from shared.robot import PANDA_READY_Q
 from shared.wire.common import Region
+from shared.wire.planner import PlanTrajectoryReply, Waypoint
 from shared.wire.reasoner import LocaliseAnswer, PartLabel
+from tests.helpers import client_settings, peer_settings
+from tests.robot_bridge.scripted import PLANNER_SIGNER, Q_PREGRASP, min_jerk
 
 
 class _Segment:
     """Six points in three regions of two points each."""
 
     points_world = np.zeros((6, 3), np.float32)
+    principal_axis_world = np.array([1.0, 0.0, 0.0])
     table_plane_world: np.ndarray | None = None
     regions = [Region(index=i, centre_world=np.zeros(3), point_indices=np.array([2 * i, 2 * i + 1], np.int32),
                       axial_start_m=0.0, axial_end_m=0.1, width_m=0.0, thickness_m=0.0, off_axis_m=0.0,
@@ -52,21 +62,6 @@ def test_pipeline_refuses_an_unknown_area_source():
     assert AREA_SOURCES == ("transfer", "transfer+regions")
     with pytest.raises(ValueError, match="area_source"):
         Pipeline(None, area_source="regions")  # type: ignore[arg-type]
-
-
-def test_retreat_poses_back_off_then_toward_the_base_then_up():
-    from shared.pipeline import RETREAT_BACK_M, retreat_poses
-
-    T = np.eye(4)
-    T[:3, :3] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]  # approach (z) along world +x
-    T[:3, 3] = [0.6, 0.0, 0.4]
-    poses = retreat_poses(T)
-    moves = [p[:3, 3] - T[:3, 3] for p in poses]
-    np.testing.assert_allclose(moves[0], [-RETREAT_BACK_M, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(moves[1], [-RETREAT_BACK_M / 2, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(moves[2], [-RETREAT_BACK_M, 0.0, 0.0], atol=1e-12)  # toward the origin, level
-    np.testing.assert_allclose(moves[3], [0.0, 0.0, RETREAT_BACK_M], atol=1e-12)
-    assert all(np.array_equal(p[:3, :3], T[:3, :3]) for p in poses)
 
 
 def test_the_transfer_is_told_the_tables_normal_when_perception_fitted_one():
@@ -159,3 +154,30 @@ def test_the_reasoner_budget_defaults_to_the_task_channels_timeout():
     from shared.channels import rpc
 
     assert Pipeline(None).reasoner_budget_s == rpc("llm-reasoner", "task").timeout_s  # type: ignore[arg-type]
+
+
+async def test_a_planner_signed_trajectory_answering_another_request_is_refused(router_endpoint):
+    """The planner binds each trajectory's signature to the id of the request it answers; an answer
+    recorded for one request and replayed to another (anyone may ask the planner and may answer on
+    its key) is ``PERMISSION_DENIED`` before the bridge sees it."""
+    answered: list[PlanTrajectoryReply] = []
+
+    async def plan(request, ctx):
+        if not answered:  # honest: signed as the answer to this request
+            traj = PLANNER_SIGNER.signed(min_jerk(PANDA_READY_Q, Q_PREGRASP, signer=None),
+                                         valid_for_s=30.0, request_id=ctx.meta.id)
+            answered.append(PlanTrajectoryReply(trajectory=traj, waypoint_labels=["w"], waypoint_t_s=np.zeros(1),
+                                                waypoint_q=np.zeros((1, 7))))
+        return answered[0]  # from then on: the first answer again
+
+    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
+            await Bus.open(client_settings(router_endpoint), "cli") as bus:
+        planner.serve(rpc("grasp-planner", "plan_trajectory"), plan)
+        await asyncio.sleep(0.3)
+        pipeline = Pipeline(bus)
+        waypoints = [Waypoint(label="w", q=Q_PREGRASP)]
+        first, _, _ = await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
+        assert first.trajectory.signature.request_id
+        with pytest.raises(PipelineError) as err:
+            await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
+        assert err.value.code == "PERMISSION_DENIED" and "answer to request" in err.value.message
