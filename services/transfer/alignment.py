@@ -13,6 +13,7 @@ it searched, the query's foot on the exemplar's; the better fit of the two searc
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
