@@ -171,7 +171,7 @@ def run_episode(case: Case, reach: Reach, reach_delay_s: float, method: str, noi
     permit = signer.signed(ServoPermit(plan_id=plan_id, centre_world=HAND_CENTRE, radius_m=0.45, z_min_m=0.1,
                                        valid_until_ns=time.time_ns() + int(600e9)),
                            valid_until_ns=time.time_ns() + int(600e9))
-    verdict = motion.admit_permit(permit, key=PLANNER_KEY)
+    verdict = motion.admit_permit(permit, key=PLANNER_KEY, plan_id=plan_id)
     if not verdict.ok:
         raise RuntimeError(f"the bench's permit was refused: {verdict.reason}")
     one_shot = method == "one_shot"

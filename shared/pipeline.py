@@ -209,8 +209,10 @@ class Pipeline:
                 self.progress(stage, outcome, timings[stage])
 
     async def plan(self, frame: Frame | None, object_name: str, task_text: str,
-                   spot: HandoverSpot | None = None) -> PlanResult:
-        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose."""
+                   spot: HandoverSpot | None = None, *, servo_plan_id: str | None = None,
+                   servo_valid_for_s: float = 60.0) -> PlanResult:
+        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose (with
+        the planner's servo permit for the bridge's plan ``servo_plan_id``, if given)."""
         spot = spot or HandoverSpot()
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
@@ -266,7 +268,8 @@ class Pipeline:
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
-            q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
+            q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0], servo_plan_id=servo_plan_id,
+            servo_valid_for_s=servo_valid_for_s), timings)
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
                           heat, area, choice)

@@ -20,6 +20,11 @@ PANDA_FINGER_JOINT_NAMES: tuple[str, ...] = ("panda_finger_joint1", "panda_finge
 #: Franka's "ready" configuration, rad (7,), read-only.
 PANDA_READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 PANDA_READY_Q.flags.writeable = False
+#: Where the Panda's shoulder (joint 2) is in the base, and how far past it no TCP pose is
+#: reachable (the 0.855 m of Franka's datasheet, to the flange, plus the hand's 0.107 m), m.
+PANDA_SHOULDER_M = np.array([0.0, 0.0, 0.333])
+PANDA_SHOULDER_M.flags.writeable = False
+PANDA_MAX_REACH_M = 0.855 + 0.107
 
 #: The motions around a grasp, m: the pre-grasp this far back along the approach axis, the lift this
 #: high above the grasp, the retreat from the handover pose this far (see the bridge's plan source).

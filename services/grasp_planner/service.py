@@ -23,6 +23,7 @@ from services.grasp_planner.handover import (
     legged_target,
 )
 from services.grasp_planner.kinematics import panda
+from services.grasp_planner.permit import PermitConfig, permit_workspace
 from services.grasp_planner.planning import GraspPlan, GraspQuery, PlannerConfig, plan_grasps
 from services.grasp_planner.scorers import SCORERS, GraspScorer, ScorerUnavailable, make_scorer
 from services.grasp_planner.selection import Weights
@@ -32,6 +33,7 @@ from shared.robot import PANDA_JOINT_NAMES, PREGRASP_OFFSET_M
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer
+from shared.wire.bridge import ServoPermit
 from shared.wire.common import JointTrajectory
 from shared.wire.planner import (
     GraspCounts,
@@ -62,6 +64,10 @@ class GraspPlannerSettings(EnvSettings):
     #: The planner's private key, PEM, mode 0600 (``AFT_GRASP_SIGNING_KEY``): it signs every trajectory;
     #: the robot bridge runs only trajectories signed by it.
     signing_key: Path | None = None
+    #: The servo permit's sphere around the handover pose (``AFT_GRASP_SERVO_RADIUS_M``, clipped to the
+    #: reach) and its longest validity (``AFT_GRASP_SERVO_MAX_VALID_S``), see :mod:`.permit`.
+    servo_radius_m: float = Field(default=PermitConfig.radius_m, gt=0.0, le=0.6)
+    servo_max_valid_s: float = Field(default=PermitConfig.max_valid_for_s, gt=0.0, le=600.0)
 
 
 def _warm_up() -> None:
@@ -166,8 +172,23 @@ class GraspPlannerService(Service):
                                  T_world_object_delta=pose.T_world_object_delta, object_centre=pose.object_centre,
                                  facing_direction=pose.facing_direction, person_direction=pose.person_direction,
                                  facing_error_deg=pose.facing_error_deg, reachable=pose.reachable, q_handover=pose.q,
-                                 faces=pose.faces,
+                                 faces=pose.faces, servo_permit=self._servo_permit(request, pose, ctx),
                                  timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})
+
+    def _servo_permit(self, request: PlanHandoverRequest, pose: HandoverPose, ctx: RequestContext
+                      ) -> ServoPermit | None:
+        """The permit asked for (fixed base, reachable pose), signed as the answer to this request."""
+        if request.servo_plan_id is None or self.signer is None or request.platform != "fixed" or not pose.reachable:
+            return None
+        s = self.planner_settings
+        config = PermitConfig(radius_m=s.servo_radius_m, max_valid_for_s=s.servo_max_valid_s)
+        space = permit_workspace(pose.T_world_grasp, request.object_points, request.T_world_grasp, config)
+        if space is None:
+            return None
+        valid_until_ns = time.time_ns() + int(min(request.servo_valid_for_s, config.max_valid_for_s) * 1e9)
+        permit = ServoPermit(plan_id=request.servo_plan_id, centre_world=space.centre_world, radius_m=space.radius_m,
+                             z_min_m=space.z_min_m, valid_until_ns=valid_until_ns)
+        return self.signer.signed(permit, valid_until_ns=valid_until_ns, request_id=ctx.meta.id[:64])
 
     @handles("plan_trajectory")
     async def plan_trajectory(self, request: PlanTrajectoryRequest, ctx: RequestContext) -> PlanTrajectoryReply:

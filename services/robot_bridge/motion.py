@@ -77,11 +77,14 @@ class MotionController:
         verdict = authorize(traj, key, self.robot, self.verifier, use=False)
         return self._gate_and_start(traj, verdict, key=key, source=source, commander=commander)
 
-    def admit_permit(self, permit: ServoPermit, *, key: str) -> Verdict:
-        """Take the planner's servo permit (:class:`ServoPermit`) that came on ``key``: signed by the
-        planner, on the planner's keys, used once; afterwards :meth:`submit_servo` accepts the bridge's
-        own segments of its plan until it expires. A refusal is reported as a ``safety`` event."""
-        verdict = authorize(permit, key, self.robot, self.verifier)
+    def admit_permit(self, permit: ServoPermit, *, key: str, plan_id: str) -> Verdict:
+        """Take the planner's servo permit (:class:`ServoPermit`) for the plan ``plan_id`` being
+        presented, that came on ``key``: of that plan, signed by the planner, on the planner's keys,
+        unexpired, used once; afterwards :meth:`submit_servo` accepts the bridge's own segments of
+        its plan until it expires. A refusal is reported as a ``safety`` event."""
+        verdict = (authorize(permit, key, self.robot, self.verifier) if permit.plan_id == plan_id else
+                   Verdict.refuse(GateCode.OTHER_PLAN, f"the servo permit is for plan {permit.plan_id}, "
+                                  f"not {plan_id}", plan_id=plan_id))
         if verdict.ok:
             assert permit.signature is not None
             self._permits[permit.plan_id] = permit.signature.id

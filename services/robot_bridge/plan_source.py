@@ -4,8 +4,11 @@
 pose, then the planner's ``plan_trajectory`` for each leg: approach (to the pre-grasp, the hand
 open), grasp, lift (:data:`shared.robot.LIFT_M` straight up), to the person; at the handover,
 present, then retreat to the first of :func:`retreat_poses` the arm reaches. A straight-line leg
-the arm cannot follow within its limits is planned in joint space. Imports only ``shared/``: the
-bridge stands on the kernel alone.
+the arm cannot follow within its limits is planned in joint space. When the request says where the
+person stands (fixed base), the plan carries the planner's signed servo permit around the handover
+pose planned toward them (asked for with that pose), so the tree follows the hand while it
+presents; else the hand may be anywhere and the tree presents once, planned to the hand it sees.
+Imports only ``shared/`` and the tree's context: the bridge stands on the kernel alone.
 """
 
 from __future__ import annotations
@@ -14,17 +17,22 @@ import logging
 
 import numpy as np
 
+from services.robot_bridge.context import TreeConfig
 from shared.bus import Bus
 from shared.object_state import held_object, pose_constraints
 from shared.pipeline import HandoverSpot, Pipeline, PipelineError, PlanResult, table_normal
 from shared.robot import FRANKA_HAND, PREGRASP_OFFSET_M, RETREAT_OFFSET_M, lift_pose, offset_along_approach
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
-from shared.wire.planner import PlanHandoverRequest, PlanTrajectoryReply, Waypoint
+from shared.wire.planner import PlanHandoverRequest, PlanTrajectoryReply, PlanTrajectoryRequest, Waypoint
 
 log = logging.getLogger(__name__)
 
 #: Planner codes after which a straight-line leg is retried as a joint-space one.
 STRAIGHT_LINE_FAILURES = frozenset({"JOINT_LIMITS", "UNREACHABLE", "TRAJECTORY_FAILED"})
+#: How long the servo permit is asked for, s: the plan's trajectories are valid this long (the turn to
+#: the person starts within it), then the tree follows the hand at most its hand and release timeouts.
+SERVO_PERMIT_S = (PlanTrajectoryRequest.model_fields["valid_for_s"].default + TreeConfig.hand_timeout_s
+                  + TreeConfig.release_timeout_s)
 
 
 def retreat_poses(T_present: np.ndarray, back_m: float = RETREAT_OFFSET_M) -> list[np.ndarray]:
@@ -45,16 +53,21 @@ def retreat_poses(T_present: np.ndarray, back_m: float = RETREAT_OFFSET_M) -> li
 class PipelinePlanSource:
     """The robot bridge's plan source over the bus (``AFT_BRIDGE_PLAN_SOURCE`` default): the pipeline
     for grasp and handover pose, the planner's ``plan_trajectory`` for the chained motions (so every
-    trajectory comes from the grasp planner's key)."""
+    trajectory comes from the grasp planner's key); ``servo_permit_s``: how long the servo permit
+    is asked for."""
 
-    def __init__(self, bus: Bus, platform: str = "fixed") -> None:
+    def __init__(self, bus: Bus, platform: str = "fixed", servo_permit_s: float = SERVO_PERMIT_S) -> None:
         self.pipeline = Pipeline(bus)
         self.platform = platform
+        self.servo_permit_s = servo_permit_s
         self._results: dict[str, PlanResult] = {}
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
         spot = HandoverSpot(position=request.person_position_world, platform=self.platform)
-        result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot)
+        follow = request.person_position_world is not None and self.platform == "fixed"
+        result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot,
+                                          servo_plan_id=request.handover_id if follow else None,
+                                          servo_valid_for_s=self.servo_permit_s)
         g, width = result.grasp, float(result.grasp.width_m[0])
         T_grasp = result.T_world_grasp
         q_pre = None if g.q_pregrasp is None else np.asarray(g.q_pregrasp[0])
@@ -88,7 +101,7 @@ class PipelinePlanSource:
                                                              "human_parts": ",".join(result.task.human_parts)},
                             task_compliant=result.task_compliant, robot_holds=result.robot_holds,
                             held=held_object(T_grasp, result.segment.points_world, result.human_area),
-                            constraints=constraints, **trajectories)
+                            constraints=constraints, servo_permit=result.handover.servo_permit, **trajectories)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         result = self._results.get(plan.plan_id)

@@ -69,7 +69,7 @@ class FollowHand(Step):
         self._failure, self._last, self._action = "", None, None
         if ctx.hands is None:
             ctx.hands = HandTracker()
-        verdict = ctx.motion.admit_permit(ctx.plan.servo_permit, key=ctx.plan.key)
+        verdict = ctx.motion.admit_permit(ctx.plan.servo_permit, key=ctx.plan.key, plan_id=ctx.plan.plan_id)
         if not verdict.ok:
             self._failure = f"servo permit refused, {verdict.code}: {verdict.reason}"
             return

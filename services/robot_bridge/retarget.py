@@ -40,14 +40,10 @@ from services.robot_bridge.safety import PANDA_LIMITS, JointLimits
 from services.robot_bridge.servo import ServoBounds, acceleration_bound, rest_segment
 from shared.geometry import axis_angle, rotation_between
 from shared.object_state import margin_deg, worst_margin_deg
-from shared.robot import PANDA_JOINT_NAMES
+from shared.robot import PANDA_JOINT_NAMES, PANDA_MAX_REACH_M, PANDA_SHOULDER_M
 from shared.wire.bridge import HeldObject, PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory
 
-#: Where the Panda's shoulder (joint 2) is in the base, and how far past it no TCP pose is
-#: reachable (the 0.855 m of Franka's datasheet, to the flange, plus the hand's 0.107 m), m.
-PANDA_SHOULDER_M = np.array([0.0, 0.0, 0.333])
-PANDA_MAX_REACH_M = 0.855 + 0.107
 #: An IK left this far from the point (m) has no turn worth trying: the point is out of reach.
 FAR_FROM_REACH_M = 0.08
 

@@ -79,6 +79,8 @@ class GateCode(StrEnum):
     OUTAGE = "OFFBOARD_OUTAGE"
     #: A segment the bridge made under a servo permit leaves the permit's workspace.
     OUT_OF_WORKSPACE = "OUT_OF_PERMITTED_WORKSPACE"
+    #: A servo permit the planner signed for another plan than the one presented.
+    OTHER_PLAN = "PERMIT_FOR_ANOTHER_PLAN"
 
 
 #: The codes of a path outside the robot's limits.

@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
+from shared.wire.bridge import ServoPermit
 from shared.wire.common import JointTrajectory, Transform, Vector3
 
 #: (N, 3) float32 rows, world frame.
@@ -154,6 +155,9 @@ class PlanHandoverRequest(WireModel):
     Legged: ``palm_position`` (3,) the detected palm; the object's centre goes ``standoff_m`` in
     front of it toward ``current_ee_pose`` unless ``handover_position`` is given.
     ``q_seed`` (7,) seeds the IK (e.g. the configuration at grasp time).
+    ``servo_plan_id``: the robot bridge's plan, for which the planner (if it has a key) signs a
+    :class:`ServoPermit` around the pose it plans, valid ``servo_valid_for_s`` (capped by the planner)
+    from the turn to the person until the release.
     """
 
     T_world_grasp: Transform
@@ -167,6 +171,8 @@ class PlanHandoverRequest(WireModel):
     current_ee_pose: Transform | None = None
     standoff_m: float = Field(default=0.12, ge=0.0, le=0.5)
     q_seed: JointVector | None = None
+    servo_plan_id: str | None = Field(default=None, min_length=1, max_length=64)
+    servo_valid_for_s: float = Field(default=60.0, gt=0.0, le=600.0)
 
 
 class PlanHandoverReply(WireModel):
@@ -178,6 +184,8 @@ class PlanHandoverReply(WireModel):
     ``faces``: ``human_area``, or ``away_from_grasp`` where the area marks no point or is centred on
     the object (then the side away from the hand faces the person).
     ``reachable``: Panda IK found ``q_handover`` (fixed base); ``None`` on the legged platform.
+    ``servo_permit``: the signed permit asked for with ``servo_plan_id`` (``None``: not asked, no
+    key, or no room to follow around the pose: the bridge presents once).
     """
 
     T_world_grasp_at_handover: Transform
@@ -189,6 +197,7 @@ class PlanHandoverReply(WireModel):
     reachable: bool | None
     faces: Literal["human_area", "away_from_grasp"] = "human_area"
     q_handover: JointVector | None = None
+    servo_permit: ServoPermit | None = None
     timings_ms: dict[str, float] = Field(default_factory=dict)
 
 
