@@ -1,7 +1,10 @@
 """The real pipeline's handover follows the hand: the four offboard services (perception, the offline
 reasoner, transfer, the grasp planner with its signing key) over a real zenoh router, the bridge's own
 plan source, the handover tree on the sim driver whose person reaches with a moving hand. The
-planner's signed servo permit reaches the tree, which re-targets and releases."""
+planner's signed servo permit reaches the tree, which re-targets and releases.
+
+The transfer runs its no-network lookup on the hammer's exemplar only (its network's start, 60 s
+here, is not what this tests); the arm moves in real time (about 8 s of the test's 25 s)."""
 
 from __future__ import annotations
 
@@ -10,7 +13,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cli.evaluation.toh.runner import transfer_settings
 from database.scenes import bundled_scene
 from services.grasp_planner.service import GraspPlannerService, GraspPlannerSettings
 from services.llm_reasoner.service import ReasonerService
@@ -18,7 +20,7 @@ from services.llm_reasoner.settings import ReasonerSettings
 from services.perception.service import PerceptionService
 from services.robot_bridge.plan_source import PipelinePlanSource
 from services.robot_bridge.tree import HandoverCommand, HandoverContext, HandoverRun
-from services.transfer.service import TransferService
+from services.transfer.service import TransferService, TransferSettings
 from shared.bus import Bus
 from shared.scene import load_scene, scene_to_frame
 from tests.helpers import client_settings, peer_settings, running, wait_healthy
@@ -38,7 +40,8 @@ async def test_the_pipeline_s_plan_carries_the_planner_s_permit_and_the_handover
         await stack.enter_async_context(running(PerceptionService, peer))
         await stack.enter_async_context(running(ReasonerService, peer, ReasonerSettings(provider="offline",
                                                                                          audit_log="off")))
-        await stack.enter_async_context(running(TransferService, peer, transfer_settings()[0]))
+        await stack.enter_async_context(running(TransferService, peer, TransferSettings(method="xyz_nearest",
+                                                                                       exemplars=["hammer-hammer"])))
         await stack.enter_async_context(running(GraspPlannerService, peer,
                                                 GraspPlannerSettings(signing_key=PLANNER_SIGNING_KEY)))
         bus = await stack.enter_async_context(await Bus.open(client_settings(router_endpoint)))
@@ -54,5 +57,7 @@ async def test_the_pipeline_s_plan_carries_the_planner_s_permit_and_the_handover
     assert ctx.plan.servo_permit.plan_id == "h-follow"
     np.testing.assert_allclose(ctx.plan.servo_permit.centre_world, ctx.plan.T_world_handover[:3, 3])
     assert not bench.events_of("safety"), [e.message for e in bench.events_of("safety")]
-    assert bench.motion.segments > 6  # the plan's four legs, then the bridge's own segments (follow, retreat)
+    started = [e.node for e in bench.events_of("motion", status="started")]
+    assert started == ["approach", "grasp", "lift", "to_person"], started  # no one-shot "present" / "retreat"
+    assert bench.motion.segments > 6  # then the bridge's own segments: following, and the retreat
     assert not bench.drivers.gripper.state().holding  # released on the pull
