@@ -185,8 +185,9 @@ class Pipeline:
         self.progress = progress
 
     async def _call(self, stage: str, service: str, method: str, request: WireModel,
-                    timings: dict[str, float], deadline: float | None = None) -> Any:
-        """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget."""
+                    timings: dict[str, float], deadline: float | None = None, *, signed_answer: str = "") -> Any:
+        """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget;
+        ``signed_answer`` names a signed field of the reply that must answer this request (if signed)."""
         t0 = time.perf_counter()
         channel = rpc(service, method)
         timeout_s = self.timeouts_s.get(method, channel.timeout_s)
@@ -199,7 +200,16 @@ class Pipeline:
                     raise PipelineError(stage, "DEADLINE_EXCEEDED", f"the reasoner's budget of "
                                         f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
                 timeout_s = min(timeout_s, deadline - time.monotonic())
-            reply = await self.bus.call(channel, request, timeout_s=timeout_s)
+            if not signed_answer:
+                reply = await self.bus.call(channel, request, timeout_s=timeout_s)
+            else:  # a planner-signed answer to somebody else's request, replayed as the answer to this one?
+                reply, meta = await self.bus.call_with_meta(channel, request, timeout_s=timeout_s)
+                signature = getattr(getattr(reply, signed_answer), "signature", None)
+                try:
+                    if signature is not None:
+                        check_answers(signature, meta.id)  # the bus checked that meta.id is this request's
+                except SignatureError as exc:
+                    raise PipelineError(stage, ErrorCode.PERMISSION_DENIED, exc.message) from None
             outcome = "done"
             return reply
         except BusError as exc:
@@ -270,7 +280,7 @@ class Pipeline:
             human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
             q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0], servo_plan_id=servo_plan_id,
-            servo_valid_for_s=servo_valid_for_s), timings)
+            servo_valid_for_s=servo_valid_for_s), timings, signed_answer="servo_permit" if servo_plan_id else "")
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
                           heat, area, choice)

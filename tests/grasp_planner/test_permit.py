@@ -1,6 +1,9 @@
-"""The servo permit's workspace on known answers, and the permit the service signs with its key."""
+"""The servo permit's workspace on known answers, the permit the service signs with its key, and the
+pipeline's check that the permit answers its own request."""
 
 from __future__ import annotations
+
+import asyncio
 
 import numpy as np
 import pytest
@@ -8,10 +11,13 @@ import pytest
 from services.grasp_planner.permit import PermitConfig, permit_workspace
 from services.grasp_planner.service import GraspPlannerService, GraspPlannerSettings
 from services.grasp_planner.synthetic import box_cloud
-from shared.bus import RequestContext
+from shared.bus import Bus, RequestContext
+from shared.channels import rpc
 from shared.messages import Meta
+from shared.pipeline import Pipeline, PipelineError
 from shared.signing import SignatureCode, SignatureError, Verifier, write_keypair
-from shared.wire.planner import PlanHandoverRequest
+from shared.wire.planner import PlanHandoverReply, PlanHandoverRequest
+from tests.helpers import client_settings, peer_settings
 
 
 def at(x: float, y: float, z: float) -> np.ndarray:
@@ -69,3 +75,30 @@ async def test_the_planner_signs_a_permit_for_the_plan_asked_as_the_answer_to_th
     assert (await svc.plan_handover(handover_request(), ctx)).servo_permit is None  # not asked
     unsigned = GraspPlannerService(settings=GraspPlannerSettings())
     assert (await unsigned.plan_handover(handover_request(servo_plan_id="h7"), ctx)).servo_permit is None
+
+
+async def test_a_permit_answering_another_request_is_refused_by_the_pipeline(tmp_path, router_endpoint):
+    """A permit recorded as the answer to one request and replayed to another (anyone may ask the
+    planner for one) is ``PERMISSION_DENIED`` before the bridge's plan carries it."""
+    private, _ = write_keypair(tmp_path, "planner")
+    svc = GraspPlannerService(settings=GraspPlannerSettings(signing_key=private))
+    answered: list[PlanHandoverReply] = []
+
+    async def plan_handover(request, ctx):
+        if not answered:
+            answered.append(await svc.plan_handover(request, ctx))
+        return answered[0]  # from then on: the first answer again
+
+    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
+            await Bus.open(client_settings(router_endpoint), "cli") as bus:
+        planner.serve(rpc("grasp-planner", "plan_handover"), plan_handover)
+        await asyncio.sleep(0.3)
+        pipeline = Pipeline(bus)
+        request = handover_request(servo_plan_id="h7")
+        first = await pipeline._call("handover_pose", "grasp-planner", "plan_handover", request, {},
+                                     signed_answer="servo_permit")
+        assert first.servo_permit is not None
+        with pytest.raises(PipelineError) as err:
+            await pipeline._call("handover_pose", "grasp-planner", "plan_handover", request, {},
+                                 signed_answer="servo_permit")
+        assert err.value.code == "PERMISSION_DENIED" and "answer to request" in err.value.message
