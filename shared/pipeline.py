@@ -220,10 +220,13 @@ class Pipeline:
                 self.progress(stage, outcome, timings[stage])
 
     async def plan(self, frame: Frame | None, object_name: str, task_text: str,
-                   spot: HandoverSpot | None = None, *, servo_plan_id: str | None = None,
-                   servo_valid_for_s: float = 60.0) -> PlanResult:
+                   spot: HandoverSpot | None = None, *, allow_compromise: bool = True,
+                   servo_plan_id: str | None = None, servo_valid_for_s: float = 60.0) -> PlanResult:
         """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose (with
-        the planner's servo permit for the bridge's plan ``servo_plan_id``, if given)."""
+        the planner's servo permit for the bridge's plan ``servo_plan_id``, if given). Without
+        ``allow_compromise``, a grasp that is not task compliant is refused (``NOT_TASK_COMPLIANT``)
+        before the handover pose is sought (facing the person's part to them with the hand on it is
+        rarely reachable, and the search for it tries every roll)."""
         spot = spot or HandoverSpot()
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
@@ -275,6 +278,10 @@ class Pipeline:
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", "NO_GRASP", f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
+        if not grasp.task_compliant and not allow_compromise:
+            raise PipelineError("grasp_planning", "NOT_TASK_COMPLIANT", "no grasp leaves the person's part free "
+                                f"(the robot would hold the {', '.join(task.human_parts) or 'part the person holds'}); "
+                                "allow a compromise to hand it over anyway")
         handover = await self._call("handover_pose", "grasp-planner", "plan_handover", PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
@@ -357,13 +364,22 @@ def exemplar_parts(names: list[str], exemplar: RetrievedExemplar) -> list[str]:
 
 def held_region_mask(segment: SegmentReply, localise: LocaliseReply, human_parts: list[str]) -> np.ndarray:
     """(N,) bool: the points of ``segment``'s coarse regions that the reasoner labelled with one of
-    ``human_parts`` (the part localisation of paper Sec. 3.2.2 ii)."""
-    mask = np.zeros(len(segment.points_world), dtype=bool)
+    ``human_parts`` (the part localisation of paper Sec. 3.2.2 ii); held slabs along the axis are
+    grown along the part into the next slab while its cross-section goes on
+    (:func:`shared.held_area.grow_along_part`)."""
+    from shared.held_area import grow_along_part
+
+    n = len(segment.points_world)
+    slabs, sides = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     labels = {label.region_index: label.part for label in localise.labels}
     for region in segment.regions:
         if labels.get(region.index) in human_parts:
-            mask[np.asarray(region.point_indices, dtype=np.int64)] = True
-    return mask
+            (sides if region.side else slabs)[np.asarray(region.point_indices, dtype=np.int64)] = True
+    lengths = [r.axial_end_m - r.axial_start_m for r in segment.regions if not r.side]
+    if slabs.any() and lengths:
+        slabs = grow_along_part(np.asarray(segment.points_world), np.asarray(segment.principal_axis_world), slabs,
+                                float(np.median(lengths)))
+    return slabs | sides
 
 
 def planner_human_area(transfer_heat: np.ndarray, transfer_area: np.ndarray,

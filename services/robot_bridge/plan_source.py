@@ -66,6 +66,7 @@ class PipelinePlanSource:
         spot = HandoverSpot(position=request.person_position_world, platform=self.platform)
         follow = request.person_position_world is not None and self.platform == "fixed"
         result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot,
+                                          allow_compromise=request.allow_compromise,
                                           servo_plan_id=request.handover_id if follow else None,
                                           servo_valid_for_s=self.servo_permit_s)
         g, width = result.grasp, float(result.grasp.width_m[0])

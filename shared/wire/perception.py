@@ -42,6 +42,10 @@ class PerceptionErrorCode(StrEnum):
     UNKNOWN_SEGMENTER = "UNKNOWN_SEGMENTER"
     #: The segmenter exists but cannot load here (package or weights absent).
     SEGMENTER_UNAVAILABLE = "SEGMENTER_UNAVAILABLE"
+    #: No hand detector of that name (``AFT_PERCEPTION_HAND_DETECTOR``).
+    UNKNOWN_HAND_DETECTOR = "UNKNOWN_HAND_DETECTOR"
+    #: The hand detector cannot load here (its extra, ``hands``, is not installed).
+    HAND_DETECTOR_UNAVAILABLE = "HAND_DETECTOR_UNAVAILABLE"
 
 
 class SegmentRequest(WireModel):
