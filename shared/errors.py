@@ -134,6 +134,8 @@ class ErrorCode(StrEnum):
     OFFBOARD_OUTAGE = "OFFBOARD_OUTAGE"
     #: A segment the bridge made under a servo permit leaves the permit's workspace.
     OUT_OF_PERMITTED_WORKSPACE = "OUT_OF_PERMITTED_WORKSPACE"
+    #: A servo permit the planner signed for another plan than the one presented.
+    PERMIT_FOR_ANOTHER_PLAN = "PERMIT_FOR_ANOTHER_PLAN"
 
     # ---- ros2-bridge (the ``result`` topic's refusals) -------------------------------------------------
     #: The request on the ``request`` topic is not the JSON the bridge reads.

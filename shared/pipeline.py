@@ -199,8 +199,9 @@ class Pipeline:
         self.progress = progress
 
     async def _call(self, stage: str, channel: RpcChannel[Req, Rep], request: Req,
-                    timings: dict[str, float], deadline: float | None = None) -> Rep:
-        """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget."""
+                    timings: dict[str, float], deadline: float | None = None, *, signed_answer: str = "") -> Rep:
+        """One stage's RPC; ``deadline`` (``time.monotonic()``) shortens its timeout to a shared budget;
+        ``signed_answer`` names a signed field of the reply that must answer this request (if signed)."""
         t0 = time.perf_counter()
         timeout_s = self.timeouts_s.get(channel.method, channel.timeout_s)
         outcome = "failed"
@@ -212,7 +213,16 @@ class Pipeline:
                     raise PipelineError(stage, ErrorCode.DEADLINE_EXCEEDED, f"the reasoner's budget of "
                                         f"{self.reasoner_budget_s:g} s was spent before this stage", retryable=True)
                 timeout_s = min(timeout_s, deadline - time.monotonic())
-            reply = await self.bus.call(channel, request, timeout_s=timeout_s)
+            if not signed_answer:
+                reply = await self.bus.call(channel, request, timeout_s=timeout_s)
+            else:  # a planner-signed answer to somebody else's request, replayed as the answer to this one?
+                reply, meta = await self.bus.call_with_meta(channel, request, timeout_s=timeout_s)
+                signature = getattr(getattr(reply, signed_answer), "signature", None)
+                try:
+                    if signature is not None:
+                        check_answers(signature, meta.id)  # the bus checked that meta.id is this request's
+                except SignatureError as exc:
+                    raise PipelineError(stage, ErrorCode.PERMISSION_DENIED, exc.message) from None
             outcome = "done"
             return reply
         except BusError as exc:
@@ -223,8 +233,10 @@ class Pipeline:
                 self.progress(stage, outcome, timings[stage])
 
     async def plan(self, frame: Frame | None, object_name: str, task_text: str,
-                   spot: HandoverSpot | None = None, *, allow_compromise: bool = True) -> PlanResult:
-        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose. Without
+                   spot: HandoverSpot | None = None, *, allow_compromise: bool = True,
+                   servo_plan_id: str | None = None, servo_valid_for_s: float = 60.0) -> PlanResult:
+        """Frame (``None`` = the latest streamed one) -> the chosen grasp and the handover pose (with
+        the planner's servo permit for the bridge's plan ``servo_plan_id``, if given). Without
         ``allow_compromise``, a grasp that is not task compliant is refused (``NOT_TASK_COMPLIANT``)
         before the handover pose is sought (facing the person's part to them with the hand on it is
         rarely reachable, and the search for it tries every roll)."""
@@ -288,7 +300,8 @@ class Pipeline:
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
-            q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0]), timings)
+            q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0], servo_plan_id=servo_plan_id,
+            servo_valid_for_s=servo_valid_for_s), timings, signed_answer="servo_permit" if servo_plan_id else "")
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
                           heat, area, choice)
