@@ -12,7 +12,7 @@ from services.grasp_planner.permit import PermitConfig, permit_workspace
 from services.grasp_planner.service import GraspPlannerService, GraspPlannerSettings
 from services.grasp_planner.synthetic import box_cloud
 from shared.bus import Bus, RequestContext
-from shared.channels import rpc
+from shared.channels import PLAN_HANDOVER, rpc
 from shared.messages import Meta
 from shared.pipeline import Pipeline, PipelineError
 from shared.signing import SignatureCode, SignatureError, Verifier, write_keypair
@@ -95,10 +95,10 @@ async def test_a_permit_answering_another_request_is_refused_by_the_pipeline(tmp
         await asyncio.sleep(0.3)
         pipeline = Pipeline(bus)
         request = handover_request(servo_plan_id="h7")
-        first = await pipeline._call("handover_pose", "grasp-planner", "plan_handover", request, {},
+        first = await pipeline._call("handover_pose", PLAN_HANDOVER, request, {},
                                      signed_answer="servo_permit")
         assert first.servo_permit is not None
         with pytest.raises(PipelineError) as err:
-            await pipeline._call("handover_pose", "grasp-planner", "plan_handover", request, {},
+            await pipeline._call("handover_pose", PLAN_HANDOVER, request, {},
                                  signed_answer="servo_permit")
         assert err.value.code == "PERMISSION_DENIED" and "answer to request" in err.value.message

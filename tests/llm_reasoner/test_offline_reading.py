@@ -75,7 +75,16 @@ def test_no_benchmark_task_is_written_in_the_table(table):
         assert len(t) == 1 or t not in written, pair.key
 
 
-@pytest.mark.parametrize("pair", [p for p in TOH_PAIRS if p.group == "unconventional"], ids=lambda p: p.key)
+#: Pairs the reader cannot derive once no word of the benchmark's own task sentences is in the lexicon
+#: (issue 15): "open a jar" names neither a function nor a working part, so the spoon gets its
+#: conventional use; the honest failure, not a phrase to add.
+NOT_DERIVABLE = {"spoon/open a jar"}
+
+
+@pytest.mark.parametrize("pair", [pytest.param(p, marks=pytest.mark.xfail(strict=True, reason="not derivable "
+                                                                          "without a benchmark word"))
+                                  if p.key in NOT_DERIVABLE else p
+                                  for p in TOH_PAIRS if p.group == "unconventional"], ids=lambda p: p.key)
 def test_unconventional_benchmark_pairs_are_derived_not_listed(table, pair):
     answer = reason_task(table, pair.object_class, pair.task)
     held = table.canonical_part(pair.human_part, table.objects[pair.object_class].part_names)
