@@ -126,7 +126,6 @@ def cmd_handover(args: argparse.Namespace) -> int:
     from cli.frames import frame_from_args
     from cli.plan import EXIT_PIPELINE_FAILED, run_reported, stack_bus
     from cli.rerun_view import close_recording, log_event, open_frame_view
-    from shared.signing import SignatureCode
 
     view = None
 
@@ -136,7 +135,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
         if args.json:
             return
         if refused is not None:
-            if refused.code != SignatureCode.NO_TRUSTED_KEY:  # that one is said once, in the outcome
+            if refused.code != ErrorCode.SIGNATURE_NO_TRUSTED_KEY:  # that one is said once, in the outcome
                 print(f"  [rejected {event.kind} event {event.status!r}: {refused.code}: {refused.message}]",
                       flush=True)
         else:

@@ -137,6 +137,22 @@ class ErrorCode(StrEnum):
     #: A servo permit the planner signed for another plan than the one presented.
     PERMIT_FOR_ANOTHER_PLAN = "PERMIT_FOR_ANOTHER_PLAN"
 
+    # ---- signatures (the ``signature`` detail of a ``PERMISSION_DENIED``; shared/signing.py) ---------
+    SIGNATURE_NO_TRUSTED_KEY = "SIGNATURE_NO_TRUSTED_KEY"
+    SIGNATURE_MISSING = "SIGNATURE_MISSING"
+    SIGNATURE_MALFORMED = "SIGNATURE_MALFORMED"
+    SIGNATURE_UNKNOWN_KEY = "SIGNATURE_UNKNOWN_KEY"
+    SIGNATURE_INVALID = "SIGNATURE_INVALID"
+    SIGNATURE_NOT_YET_VALID = "SIGNATURE_NOT_YET_VALID"
+    SIGNATURE_EXPIRED = "SIGNATURE_EXPIRED"
+    SIGNATURE_VALID_TOO_LONG = "SIGNATURE_VALID_TOO_LONG"
+    SIGNATURE_REPLAYED = "SIGNATURE_REPLAYED"
+    SIGNATURE_REPLAY_CACHE_FULL = "SIGNATURE_REPLAY_CACHE_FULL"
+    #: Valid, but made as the answer to a request where a command is required (a receiver's rule).
+    SIGNATURE_NOT_A_COMMAND = "SIGNATURE_NOT_A_COMMAND"
+    #: Valid, but made as the answer to another request than the one it is offered for (a replay).
+    SIGNATURE_WRONG_REQUEST = "SIGNATURE_WRONG_REQUEST"
+
     # ---- ros2-bridge (the ``result`` topic's refusals) -------------------------------------------------
     #: The request on the ``request`` topic is not the JSON the bridge reads.
     BAD_REQUEST = "BAD_REQUEST"

@@ -9,7 +9,7 @@ A :class:`Signature` rides in the message body (a ``signature`` field) and cover
 :func:`signed_bytes`: a domain tag, the message's schema and version, the signature's key id, its
 own random id, signing time ``t_ns`` and ``valid_until_ns``, and the canonical bytes of the body
 without the signature (:func:`canonical_bytes`: msgpack with map keys sorted, arrays as
-``{dtype, shape, data}``). A :class:`Verifier` refuses, each with its :class:`SignatureCode`, a
+``{dtype, shape, data}``). A :class:`Verifier` refuses, each with its ``SIGNATURE_*`` code, a
 signature that is missing, malformed, by a key it does not trust, wrong, not yet valid (signed in the
 future beyond ``max_skew_s``), expired, valid for longer than ``max_validity_s``, or whose id was used
 already (replay: a signed command is carried out at most once; ids are remembered until their
@@ -26,7 +26,6 @@ import heapq
 import os
 import time
 from collections.abc import Iterable
-from enum import StrEnum
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -63,34 +62,15 @@ class Signature(WireModel):
     request_id: str = Field(default="", max_length=64)
 
 
-class SignatureCode(StrEnum):
-    """Why a signature was refused (the ``gate``/``signature`` detail of a ``PERMISSION_DENIED``)."""
-
-    NO_TRUSTED_KEY = "SIGNATURE_NO_TRUSTED_KEY"
-    MISSING = "SIGNATURE_MISSING"
-    MALFORMED = "SIGNATURE_MALFORMED"
-    UNKNOWN_KEY = "SIGNATURE_UNKNOWN_KEY"
-    INVALID = "SIGNATURE_INVALID"
-    NOT_YET_VALID = "SIGNATURE_NOT_YET_VALID"
-    EXPIRED = "SIGNATURE_EXPIRED"
-    TOO_LONG = "SIGNATURE_VALID_TOO_LONG"
-    REPLAYED = "SIGNATURE_REPLAYED"
-    REPLAY_FULL = "SIGNATURE_REPLAY_CACHE_FULL"
-    #: Valid, but made as the answer to a request where a command is required (a receiver's rule).
-    NOT_A_COMMAND = "SIGNATURE_NOT_A_COMMAND"
-    #: Valid, but made as the answer to another request than the one it is offered for (a replay).
-    WRONG_REQUEST = "SIGNATURE_WRONG_REQUEST"
-
-
 class SignatureError(CodedError):
-    """A signature was refused; ``code`` (a :class:`SignatureCode`) says why."""
+    """A signature was refused; ``code`` (a ``SIGNATURE_*`` :class:`~shared.errors.ErrorCode`) says why."""
 
 
 def check_answers(signature: Signature, request_id: str) -> None:
     """Raise :class:`SignatureError` unless ``signature`` was made as the answer to the request
     ``request_id`` (an envelope id; ids are bound at most 64 characters long)."""
     if signature.request_id != request_id[:64]:
-        raise SignatureError(SignatureCode.WRONG_REQUEST, f"signed as the answer to request "
+        raise SignatureError(ErrorCode.SIGNATURE_WRONG_REQUEST, f"signed as the answer to request "
                              f"{signature.request_id[:32]!r}, not to this one")
 
 
@@ -198,9 +178,9 @@ class ReplayGuard:
         """Raise :class:`SignatureError` if ``ident`` was used, or no room is left to record it."""
         self._forget_expired(now_ns)
         if ident in self._seen:
-            raise SignatureError(SignatureCode.REPLAYED, f"signature {ident[1]} was already used")
+            raise SignatureError(ErrorCode.SIGNATURE_REPLAYED, f"signature {ident[1]} was already used")
         if len(self._seen) >= self.capacity:
-            raise SignatureError(SignatureCode.REPLAY_FULL,
+            raise SignatureError(ErrorCode.SIGNATURE_REPLAY_CACHE_FULL,
                                  f"{self.capacity} signatures are still valid; refusing more until some expire")
 
     def admit(self, ident: tuple[str, str], forget_after_ns: int, now_ns: int) -> None:
@@ -235,29 +215,32 @@ class Verifier:
         once it is carried out. The replay memory only ever takes verified signatures."""
         now_ns = time.time_ns() if now_ns is None else now_ns
         if not self.keys:
-            raise SignatureError(SignatureCode.NO_TRUSTED_KEY, "no trusted public key is configured")
+            raise SignatureError(ErrorCode.SIGNATURE_NO_TRUSTED_KEY, "no trusted public key is configured")
         sig = getattr(model, "signature", None)
         if sig is None:
-            raise SignatureError(SignatureCode.MISSING, f"{model.SCHEMA} is not signed")
+            raise SignatureError(ErrorCode.SIGNATURE_MISSING, f"{model.SCHEMA} is not signed")
         if not isinstance(sig, Signature) or len(sig.sig) != ED25519_SIGNATURE_BYTES:
-            raise SignatureError(SignatureCode.MALFORMED,
+            raise SignatureError(ErrorCode.SIGNATURE_MALFORMED,
                                  f"an Ed25519 signature has {ED25519_SIGNATURE_BYTES} bytes")
         public_key = self.keys.get(sig.key_id)
         if public_key is None:
-            raise SignatureError(SignatureCode.UNKNOWN_KEY, f"signed by key {sig.key_id[:16]!r}, which is not trusted")
+            raise SignatureError(ErrorCode.SIGNATURE_UNKNOWN_KEY,
+                                 f"signed by key {sig.key_id[:16]!r}, which is not trusted")
         if sig.t_ns > now_ns + self.max_skew_ns:
-            raise SignatureError(SignatureCode.NOT_YET_VALID,
+            raise SignatureError(ErrorCode.SIGNATURE_NOT_YET_VALID,
                                  f"signed {(sig.t_ns - now_ns) / 1e9:.3f} s in the future")
         if now_ns > sig.valid_until_ns:
-            raise SignatureError(SignatureCode.EXPIRED, f"expired {(now_ns - sig.valid_until_ns) / 1e9:.3f} s ago")
+            raise SignatureError(ErrorCode.SIGNATURE_EXPIRED,
+                                 f"expired {(now_ns - sig.valid_until_ns) / 1e9:.3f} s ago")
         if sig.valid_until_ns - sig.t_ns > self.max_validity_ns:
-            raise SignatureError(SignatureCode.TOO_LONG, f"valid for {(sig.valid_until_ns - sig.t_ns) / 1e9:.0f} s, "
+            raise SignatureError(ErrorCode.SIGNATURE_VALID_TOO_LONG,
+                                 f"valid for {(sig.valid_until_ns - sig.t_ns) / 1e9:.0f} s, "
                                  f"at most {self.max_validity_ns / 1e9:.0f} s is accepted")
         try:
             public_key.verify(sig.sig, signed_bytes(model, sig.key_id, sig.id, sig.t_ns, sig.valid_until_ns,
                                                     sig.request_id))
         except InvalidSignature:
-            raise SignatureError(SignatureCode.INVALID, "the signature does not match the message") from None
+            raise SignatureError(ErrorCode.SIGNATURE_INVALID, "the signature does not match the message") from None
         if answers is not None:
             check_answers(sig, answers)
         if use:

@@ -31,7 +31,7 @@ from services.robot_bridge.interpolation import Interpolation, cubic_hermite
 from shared.errors import ErrorCode
 from shared.messages import WireModel
 from shared.robot import PANDA_JOINT_NAMES
-from shared.signing import SignatureCode, SignatureError, Verifier
+from shared.signing import SignatureError, Verifier
 from shared.wire.common import JointTrajectory
 
 #: The planner, the only service that may command motion.
@@ -112,14 +112,14 @@ def authorize(command: WireModel, key: str, robot: str, verifier: Verifier, *, u
     try:
         signature = verifier.verify(command, use=use)
     except SignatureError as exc:
-        if exc.code == SignatureCode.EXPIRED:  # past its time, whoever signed it: the tree plans afresh
+        if exc.code == ErrorCode.SIGNATURE_EXPIRED:  # past its time, whoever signed it: the tree plans afresh
             return Verdict.refuse(ErrorCode.TRAJECTORY_EXPIRED, f"signature {exc.message}", key=key, signature=exc.code)
         return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"not signed by {MOTION_SOURCE_SERVICE}: {exc.message}",
                               key=key, signature=exc.code)
     if signature.request_id and not key.startswith(prefixes[2]):
         return Verdict.refuse(ErrorCode.NOT_THE_PLANNER, f"signed by {MOTION_SOURCE_SERVICE} as the answer to request "
                               f"{signature.request_id}, not as a command", key=key,
-                              signature=SignatureCode.NOT_A_COMMAND)
+                              signature=ErrorCode.SIGNATURE_NOT_A_COMMAND)
     return Verdict(True, details={"key_id": signature.key_id})
 
 

@@ -13,9 +13,10 @@ from services.grasp_planner.service import GraspPlannerService, GraspPlannerSett
 from services.grasp_planner.synthetic import box_cloud
 from shared.bus import Bus, RequestContext
 from shared.channels import PLAN_HANDOVER, rpc
+from shared.errors import ErrorCode
 from shared.messages import Meta
 from shared.pipeline import Pipeline, PipelineError
-from shared.signing import SignatureCode, SignatureError, Verifier, write_keypair
+from shared.signing import SignatureError, Verifier, write_keypair
 from shared.wire.planner import PlanHandoverReply, PlanHandoverRequest
 from tests.helpers import client_settings, peer_settings
 
@@ -71,7 +72,7 @@ async def test_the_planner_signs_a_permit_for_the_plan_asked_as_the_answer_to_th
     forged = permit.model_copy(update={"radius_m": 0.6})  # a wider sphere than signed
     with pytest.raises(SignatureError) as err:
         Verifier.from_files([public]).verify(forged)
-    assert err.value.code == SignatureCode.INVALID
+    assert err.value.code == ErrorCode.SIGNATURE_INVALID
     assert (await svc.plan_handover(handover_request(), ctx)).servo_permit is None  # not asked
     unsigned = GraspPlannerService(settings=GraspPlannerSettings())
     assert (await unsigned.plan_handover(handover_request(servo_plan_id="h7"), ctx)).servo_permit is None

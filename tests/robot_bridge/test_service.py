@@ -20,7 +20,7 @@ from shared.channels import health, rpc, stream
 from shared.errors import ErrorCode
 from shared.messages import new_id
 from shared.scene import load_scene
-from shared.signing import SignatureCode, SignatureError, Signer, Verifier
+from shared.signing import SignatureError, Signer, Verifier
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.common import HealthRequest, JointTrajectory
 from tests.helpers import REPO, peer_settings, running, spawn, stop_process, wait_healthy
@@ -105,7 +105,7 @@ async def test_a_commanded_handover_runs_the_tree_in_sim_and_publishes_events(ro
         assert events_key.verify(final, answers=meta.id).key_id == first.signature.key_id
         with pytest.raises(SignatureError) as replayed:
             events_key.verify(final, answers=new_id())
-        assert replayed.value.code == SignatureCode.WRONG_REQUEST
+        assert replayed.value.code == ErrorCode.SIGNATURE_WRONG_REQUEST
         assert np.allclose(final.q, Q_PERSON)
         served = load_scene(scene).rgb.shape
         assert ScriptedBridge.source.requests[0].frame.rgb.shape == served  # the sim camera served the scene

@@ -7,10 +7,10 @@ import time
 import numpy as np
 import pytest
 
+from shared.errors import ErrorCode
 from shared.messages import decode, encode
 from shared.signing import (
     KeyFileError,
-    SignatureCode,
     SignatureError,
     Signer,
     Verifier,
@@ -49,20 +49,20 @@ def test_a_signature_survives_the_wire_and_covers_the_whole_body() -> None:
     assert Verifier([SIGNER.public_key]).verify(JointTrajectory.model_validate(swapped))
     for change in ({"plan_id": "q"}, {"label": "x"}, {"valid_until_ns": signed.valid_until_ns + 1},
                    {"q": signed.q + 1e-12}, {"joint_names": [*signed.joint_names[1:], "j0"]}):
-        assert refused(Verifier([SIGNER.public_key]), signed.model_copy(update=change)) == SignatureCode.INVALID
+        assert refused(Verifier([SIGNER.public_key]), signed.model_copy(update=change)) == ErrorCode.SIGNATURE_INVALID
 
 
 def test_a_signature_is_bound_to_its_message_kind_its_times_and_its_request() -> None:
     verifier = Verifier([SIGNER.public_key])
     beat = SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_for_s=1)
     event = BridgeEvent(seq=0, t_ns=0, kind="motion", message="p", signature=beat.signature)
-    assert refused(verifier, event) == SignatureCode.INVALID  # another schema
+    assert refused(verifier, event) == ErrorCode.SIGNATURE_INVALID  # another schema
     sig = beat.signature
     assert sig is not None
     for change in ({"t_ns": sig.t_ns - 1}, {"valid_until_ns": sig.valid_until_ns + 10**9},
                    {"request_id": "r"}, {"id": "0" * 32}):
         assert refused(verifier, beat.model_copy(update={"signature": sig.model_copy(update=change)})) == \
-            SignatureCode.INVALID
+            ErrorCode.SIGNATURE_INVALID
     answer = SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_for_s=1, request_id="abc")
     assert verifier.verify(answer).request_id == "abc"
 
@@ -74,21 +74,22 @@ def test_every_bad_signature_gets_its_code() -> None:
     sig = good.signature
     assert sig is not None
     cases = {
-        SignatureCode.MISSING: MotionHeartbeat(plan_id="p"),
-        SignatureCode.UNKNOWN_KEY: Signer.generate().signed(MotionHeartbeat(plan_id="p"), valid_for_s=5),
-        SignatureCode.MALFORMED: good.model_copy(update={"signature": sig.model_copy(update={"sig": b"\0" * 10})}),
-        SignatureCode.INVALID: good.model_copy(update={"signature": sig.model_copy(update={"sig": bytes(64)})}),
-        SignatureCode.EXPIRED: SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_until_ns=now - 1),
-        SignatureCode.NOT_YET_VALID: SIGNER.signed(MotionHeartbeat(plan_id="p"), now_ns=now + 10 * 10**9,
+        ErrorCode.SIGNATURE_MISSING: MotionHeartbeat(plan_id="p"),
+        ErrorCode.SIGNATURE_UNKNOWN_KEY: Signer.generate().signed(MotionHeartbeat(plan_id="p"), valid_for_s=5),
+        ErrorCode.SIGNATURE_MALFORMED:
+            good.model_copy(update={"signature": sig.model_copy(update={"sig": b"\0" * 10})}),
+        ErrorCode.SIGNATURE_INVALID: good.model_copy(update={"signature": sig.model_copy(update={"sig": bytes(64)})}),
+        ErrorCode.SIGNATURE_EXPIRED: SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_until_ns=now - 1),
+        ErrorCode.SIGNATURE_NOT_YET_VALID: SIGNER.signed(MotionHeartbeat(plan_id="p"), now_ns=now + 10 * 10**9,
                                                    valid_for_s=5),
-        SignatureCode.TOO_LONG: SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_for_s=3600),
+        ErrorCode.SIGNATURE_VALID_TOO_LONG: SIGNER.signed(MotionHeartbeat(plan_id="p"), valid_for_s=3600),
     }
     for code, message in cases.items():
         assert refused(verifier, message) == code, code
-    assert refused(Verifier(), good) == SignatureCode.NO_TRUSTED_KEY
+    assert refused(Verifier(), good) == ErrorCode.SIGNATURE_NO_TRUSTED_KEY
     assert len(verifier.replay) == 0  # nothing refused was remembered
     verifier.verify(good)
-    assert refused(verifier, good) == SignatureCode.REPLAYED
+    assert refused(verifier, good) == ErrorCode.SIGNATURE_REPLAYED
 
 
 def test_checking_without_using_and_the_replay_memory_s_bounds() -> None:
@@ -97,7 +98,7 @@ def test_checking_without_using_and_the_replay_memory_s_bounds() -> None:
     assert verifier.verify(a, use=False) and verifier.verify(a, use=False)  # checked twice, not used
     verifier.verify(a)
     verifier.verify(b)
-    assert refused(verifier, c) == SignatureCode.REPLAY_FULL  # two still valid: full
+    assert refused(verifier, c) == ErrorCode.SIGNATURE_REPLAY_CACHE_FULL  # two still valid: full
     later = time.time_ns() + 10**9
     fresh = SIGNER.signed(MotionHeartbeat(plan_id="d"), valid_for_s=5, now_ns=later)
     assert verifier.verify(fresh, now_ns=later) and len(verifier.replay) == 1  # the expired ones are forgotten
