@@ -111,3 +111,20 @@ async def wait_alive(bus: Bus, ok, service: str = "*", timeout_s: float = 10.0) 
             return True
         await asyncio.sleep(0.1)
     return False
+
+
+@contextlib.contextmanager
+def local_stack(services: tuple[str, ...] | None = None, healthy_within_s: float | None = 240.0):
+    """A local stack (``aft-handover up``'s, or ``services``) on a free port, stopped afterwards;
+    waited healthy for ``healthy_within_s`` unless ``None``."""
+    from cli.stack import LocalStack
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    s = LocalStack(endpoint=endpoint) if services is None else LocalStack(endpoint=endpoint, services=services)
+    s.start()
+    try:
+        if healthy_within_s is not None:
+            asyncio.run(s.wait_healthy(healthy_within_s))
+        yield s
+    finally:
+        s.stop()

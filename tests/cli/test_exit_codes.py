@@ -9,7 +9,6 @@ to light the way (the planner's known-answer test, ``test_task_compliance``, on 
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 
@@ -19,9 +18,8 @@ import pytest
 from cli.handover import EXIT_NOT_TASK_COMPLIANT as HANDOVER_NOT_COMPLIANT
 from cli.main import main
 from cli.plan import EXIT_NOT_TASK_COMPLIANT, EXIT_PIPELINE_FAILED
-from cli.stack import LocalStack
 from database.scenes import bundled_scene
-from shared.settings import free_port
+from tests.helpers import local_stack
 
 pytestmark = pytest.mark.slow  # one stack of five processes (about a minute to start) and a rendered scene
 FLASHLIGHT_TASK = ("flashlight", "look under the bed")
@@ -60,13 +58,8 @@ def no_object_scene(path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def stack():
-    s = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
-    s.start()
-    try:
-        asyncio.run(s.wait_healthy(240))
+    with local_stack() as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")

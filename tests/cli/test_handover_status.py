@@ -5,7 +5,9 @@ polled past and listed, and the outcome comes from the bridge's own word."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
+from collections.abc import AsyncIterator
 
 import numpy as np
 
@@ -18,6 +20,20 @@ from shared.wire.bridge import BridgeEvent, BridgeStatusReply, BridgeStatusReque
 from tests.helpers import client_settings, peer_settings
 from tests.robot_bridge.conftest import tiny_frame
 from tests.robot_bridge.scripted import BRIDGE_PUBLIC_KEY, BRIDGE_SIGNING_KEY
+
+
+@contextlib.asynccontextmanager
+async def bridge_double(router_endpoint: str, status) -> AsyncIterator[tuple[Bus, Bus]]:
+    """A bridge that accepts handover ``h1`` and answers ``status`` with ``status``, and a CLI bus."""
+    async def handover(request: HandoverRequest, ctx: RequestContext) -> HandoverReply:
+        return HandoverReply(accepted=True, handover_id="h1")
+
+    async with await Bus.open(peer_settings(router_endpoint), "robot-bridge") as bridge, \
+            await Bus.open(client_settings(router_endpoint), "cli") as cli:
+        bridge.serve(rpc("robot-bridge", "status"), status)
+        bridge.serve(rpc("robot-bridge", "handover"), handover)
+        await asyncio.sleep(0.3)  # let the queryables reach the router
+        yield bridge, cli
 
 
 async def test_forged_and_replayed_status_replies_are_not_believed(router_endpoint):
@@ -40,14 +56,7 @@ async def test_forged_and_replayed_status_replies_are_not_believed(router_endpoi
                 seq=1, t_ns=time.time_ns(), kind="handover", handover_id="h1", status="aborted"), valid_for_s=5.0))
         return bridge_key.signed(reply("aborted"), valid_for_s=5.0, request_id=ctx.meta.id)
 
-    async def handover(request: HandoverRequest, ctx: RequestContext) -> HandoverReply:
-        return HandoverReply(accepted=True, handover_id="h1")
-
-    async with await Bus.open(peer_settings(router_endpoint), "robot-bridge") as bridge, \
-            await Bus.open(client_settings(router_endpoint), "cli") as cli:
-        bridge.serve(rpc("robot-bridge", "status"), status)
-        bridge.serve(rpc("robot-bridge", "handover"), handover)
-        await asyncio.sleep(0.3)
+    async with bridge_double(router_endpoint, status) as (bridge, cli):
         outcome = await run_handover(cli, tiny_frame(), "mug", "drink", timeout_s=20.0,
                                      verifier=Verifier.from_files([BRIDGE_PUBLIC_KEY]))
     assert outcome["state"] == "aborted", outcome  # not the forged "succeeded"
@@ -61,14 +70,7 @@ async def test_a_bridge_that_does_not_sign_its_status_ends_unconfirmed_in_second
         return BridgeStatusReply(state="running", handover_id="h1", driver="sim", q=np.zeros(7), gripper_width_m=0.0,
                                  holding=False, motion="moving")
 
-    async def handover(request: HandoverRequest, ctx: RequestContext) -> HandoverReply:
-        return HandoverReply(accepted=True, handover_id="h1")
-
-    async with await Bus.open(peer_settings(router_endpoint), "robot-bridge") as bridge, \
-            await Bus.open(client_settings(router_endpoint), "cli") as cli:
-        bridge.serve(rpc("robot-bridge", "status"), status)
-        bridge.serve(rpc("robot-bridge", "handover"), handover)
-        await asyncio.sleep(0.3)
+    async with bridge_double(router_endpoint, status) as (_, cli):
         outcome = await run_handover(cli, tiny_frame(), "mug", "drink", timeout_s=60.0,
                                      verifier=Verifier.from_files([BRIDGE_PUBLIC_KEY]))
     assert outcome["state"] == "unconfirmed" and "SIGNATURE_MISSING" in outcome["reason"], outcome

@@ -15,29 +15,24 @@ import pytest
 
 from cli.demo import ground_truth_check
 from cli.handover import run_handover
-from cli.stack import LocalStack, open_client
+from cli.stack import open_client
 from database.scenes import bundled_scene
 from shared.bus import Bus, RemoteError
 from shared.channels import rpc, stream
 from shared.pipeline import Pipeline
 from shared.scene import load_scene, scene_to_frame
-from shared.settings import free_port
 from shared.signing import Signer
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.planner import PlanTrajectoryRequest, Waypoint
-from tests.helpers import peer_settings, wait_healthy
+from tests.helpers import local_stack, peer_settings, wait_healthy
 from tests.robot_bridge.scripted import min_jerk
 
 
 @pytest.fixture(scope="module")
 def stack():
     """One default local stack (what ``up`` and ``demo`` run) for the tests of this module, in order."""
-    s = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
-    s.start()
-    try:
+    with local_stack(healthy_within_s=None) as s:
         yield s
-    finally:
-        s.stop()
 
 
 def hammer_scene():

@@ -13,14 +13,13 @@ import pytest
 import zenoh
 
 from cli.main import main
-from cli.stack import LocalStack
 from database.scenes import bundled_scene
 from shared.channels import SERVICES
 from shared.messages import decode, encode
 from shared.scene import load_scene
-from shared.settings import free_port
 from shared.wire.bridge import BridgeEvent
 from shared.wire.common import Frame
+from tests.helpers import local_stack
 from tests.ros2.camera import TS, camera_messages, write_bag
 from tests.ros2.test_messages import JAZZY_HASHES
 
@@ -33,13 +32,8 @@ RESULT_KEY = f"0/aft/result/std_msgs::msg::dds_::String_/{JAZZY_HASHES['std_msgs
 
 @pytest.fixture(scope="module")
 def stack():
-    s = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}", services=(*SERVICES, "ros2-bridge"))
-    s.start()
-    try:
-        asyncio.run(s.wait_healthy(240))
+    with local_stack((*SERVICES, "ros2-bridge")) as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")
