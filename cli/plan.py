@@ -215,6 +215,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if choice.get("how") == "by_shape":
             print(f"exemplar chosen by shape: similarity {choice['similarity']:.2f}, confidence "
                   f"{choice['confidence']:.2f}: {choice['reason']}")
+        h = summary["handover"]
+        if h["constraints"]:
+            kept = ", ".join(f"{c['kind']} {c['part']} ({c['bound_deg']:g} deg)".replace("  ", " ")
+                             for c in h["constraints"])
+            print(f"handover keeps {kept}: margin {h['constraint_margin_deg']:.1f} deg, "
+                  f"facing error {h['facing_error_deg']:.1f} deg")
+        for why in h["constraints_not_kept"]:
+            print(f"plan: constraint not kept: {why}", file=sys.stderr)
         if args.out:
             print(f"wrote {args.out}/result.json, cloud.npz, result.png")
     if not result.task_compliant:

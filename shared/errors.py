@@ -96,6 +96,8 @@ class ErrorCode(StrEnum):
     JOINT_LIMITS = "JOINT_LIMITS"
     #: The time parameterisation (toppra) found no feasible trajectory.
     TRAJECTORY_FAILED = "TRAJECTORY_FAILED"
+    #: No pose (handover) or planned leg (bridge) keeps the object-state constraints (upright, point away).
+    OBJECT_STATE = "OBJECT_STATE"
 
     # ---- the pipeline (shared.pipeline, shared.preview) ---------------------------------------------
     #: The reasoner does not know how the object is held for the task (or is not confident).

@@ -36,7 +36,9 @@ from shared.channels import (
 )
 from shared.errors import CodedError, ErrorCode
 from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
+from shared.object_state import pose_constraints
 from shared.signing import SignatureError, check_answers
+from shared.wire.bridge import PoseConstraint
 from shared.wire.common import Frame
 from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
@@ -120,6 +122,10 @@ class PlanResult:
     #: How the exemplar was chosen: ``how`` (``by_name``: the reasoner's match; ``by_shape``:
     #: retrieval for an object the reasoner does not know), ``similarity``, ``confidence``, ``reason``.
     exemplar_choice: dict[str, Any] = field(default_factory=dict)
+    #: The reasoner's object-state constraints made concrete for the chosen grasp (the handover pose
+    #: keeps them), and those that could not be (``kind part: why``).
+    constraints: list[PoseConstraint] = field(default_factory=list)
+    constraints_missing: list[str] = field(default_factory=list)
 
     @property
     def T_world_grasp(self) -> np.ndarray:
@@ -164,6 +170,10 @@ class PlanResult:
                 "T_world_grasp": np.round(np.asarray(self.handover.T_world_grasp_at_handover), 6).tolist(),
                 "reachable": self.handover.reachable,
                 "facing_error_deg": round(float(self.handover.facing_error_deg), 2),
+                "constraints": [{"kind": c.kind, "part": c.part, "bound_deg": c.bound_deg} for c in self.constraints],
+                "constraints_not_kept": list(self.constraints_missing),
+                "constraint_margin_deg": (None if self.handover.constraint_margin_deg is None
+                                          else round(float(self.handover.constraint_margin_deg), 2)),
             },
             "part_centres_frame_id": BASE_FRAME,
             "part_centres": {k: np.round(np.asarray(v), 4).tolist() for k, v in self.localise.part_centres.items()},
@@ -296,15 +306,19 @@ class Pipeline:
                                 "no grasp leaves the person's part free "
                                 f"(the robot would hold the {', '.join(task.human_parts) or 'part the person holds'}); "
                                 "allow a compromise to hand it over anyway")
+        constraints, missing = pose_constraints(task.constraints, grasp.T_world_grasp[0],
+                                                np.asarray(segment.points_world).mean(axis=0),
+                                                localise.part_centres, table_normal(segment))
         handover = await self._call("handover_pose", PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=grasp.T_world_grasp[0], object_points=segment.points_world,
             human_area=area, platform=spot.platform, handover_position=spot.position,
             person_axis=spot.axis, palm_position=spot.palm, current_ee_pose=spot.ee_pose,
             q_seed=None if grasp.q_grasp is None else grasp.q_grasp[0], servo_plan_id=servo_plan_id,
-            servo_valid_for_s=servo_valid_for_s), timings, signed_answer="servo_permit" if servo_plan_id else "")
+            servo_valid_for_s=servo_valid_for_s, constraints=constraints), timings,
+            signed_answer="servo_permit" if servo_plan_id else "")
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
-                          heat, area, choice)
+                          heat, area, choice, constraints, missing)
 
     async def _by_shape(self, segment: SegmentReply, object_name: str, task_text: str, timings: dict[str, float],
                         reasoner_deadline: float) -> tuple[LocaliseReply, MatchReply, TransferReply, dict[str, Any]]:

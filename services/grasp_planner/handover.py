@@ -7,6 +7,12 @@ facing exact); rolls are tried from the smallest total change of the gripper's o
 the first the Panda reaches is taken (fixed base). The gripper is then placed so the object's centre
 sits at the handover position.
 
+With object-state constraints (:mod:`shared.object_state`: a full mug kept upright, a blade kept
+pointing away from the person), only orientations that keep them are tried: the rolls that do, then
+the level turn (about the world's up, taking the horizontal part of ``u`` onto that of ``d``), tipped
+toward ``d`` within the bound: the facing is then only as exact as ``u`` is level. None keeping them
+is an ``OBJECT_STATE`` error.
+
 Where there is no human area to face the person (the reasoner labelled no part held, or the area's
 centre is the object's centre, as when the person takes a bottle by its whole body), the object's
 side away from the hand faces the person instead (``u`` = grasp -> object centre): the end a person
@@ -15,6 +21,7 @@ offers when holding the other.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -25,6 +32,8 @@ from services.grasp_planner.kinematics import PandaKinematics
 from services.grasp_planner.selection import rotation_angle
 from shared.errors import ErrorCode
 from shared.geometry import axis_angle, rotation_between
+from shared.object_state import WORLD_UP, margin_deg
+from shared.wire.bridge import HeldObject, PoseConstraint
 
 #: Default fixed-base handover spot (object centre), world metres: 0.5 m in front of the robot, 0.45 m up.
 DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
@@ -32,6 +41,9 @@ DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
 DEFAULT_PERSON_AXIS = np.array([1.0, 0.0, 0.0])
 #: Shortest object-centre -> human-area-centre offset that still gives a direction to face, metres.
 MIN_FACING_M = 1e-3
+#: Where the person is taken to stand for ``point_away`` constraints: this far beyond the handover
+#: position along the person direction, metres (an arm's length).
+PERSON_BEYOND_M = 0.6
 
 
 @dataclass(frozen=True)
@@ -48,6 +60,8 @@ class HandoverPose:
     reachable: bool | None
     q: np.ndarray | None
     faces: Literal["human_area", "away_from_grasp"] = "human_area"
+    #: How far inside the constraints the chosen pose is, deg (``inf``: none given).
+    constraint_margin_deg: float = float("inf")
 
 
 def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
@@ -67,13 +81,37 @@ def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
     return np.asarray(object_points, dtype=float)[np.asarray(human_area, dtype=bool)].mean(axis=0)
 
 
+def level_turn(u_world: np.ndarray, d: np.ndarray) -> np.ndarray | None:
+    """The rotation (3, 3) about the world's up taking the horizontal part of ``u_world`` (3,) onto
+    that of ``d`` (3,); ``None`` when either is (nearly) vertical."""
+    u_h, d_h = u_world - (u_world @ WORLD_UP) * WORLD_UP, d - (d @ WORLD_UP) * WORLD_UP
+    if np.linalg.norm(u_h) < 1e-6 or np.linalg.norm(d_h) < 1e-6:
+        return None
+    return axis_angle(WORLD_UP, float(np.arctan2(np.cross(u_h, d_h) @ WORLD_UP, u_h @ d_h)))
+
+
+def level_options(u_world: np.ndarray, d: np.ndarray, R: np.ndarray, bound_deg: float) -> list[np.ndarray]:
+    """Orientations (3, 3) of the gripper (now ``R``) that turn the object level about the world's up
+    (:func:`level_turn`) and then tip it toward facing ``d`` by up to 0.9 of ``bound_deg``, best
+    facing first (none when ``u_world`` or ``d`` is vertical)."""
+    turn = level_turn(u_world, d)
+    if turn is None:
+        return []
+    tip_axis = np.cross(turn @ u_world, d)
+    if np.linalg.norm(tip_axis) < 1e-9:  # already facing exactly
+        return [turn @ R]
+    tip_max = min(float(np.arccos(np.clip((turn @ u_world) @ d, -1.0, 1.0))), np.radians(0.9 * bound_deg))
+    return [axis_angle(tip_axis, f * tip_max) @ turn @ R for f in (1.0, 0.5, 0.0)]
+
+
 def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_centre: np.ndarray | None,
                   handover_position: np.ndarray, person_direction: np.ndarray, *,
                   kin: PandaKinematics | None = None, q_seed: np.ndarray | None = None,
-                  n_roll: int = 24) -> HandoverPose:
+                  n_roll: int = 24, constraints: Sequence[PoseConstraint] = ()) -> HandoverPose:
     """Gripper pose presenting the human area (centre ``human_centre`` (3,), or ``None``: the side away
-    from the hand) toward ``person_direction`` with the object centre at ``handover_position``; with
-    ``kin`` (fixed base) the first reachable roll is taken."""
+    from the hand) toward ``person_direction`` with the object centre at ``handover_position``,
+    keeping the ``constraints`` (made for this grasp); with ``kin`` (fixed base) the first reachable
+    orientation is taken."""
     T_grasp = check_pose(T_world_grasp, "T_world_grasp")
     if len(object_points) == 0:
         raise PlannerInputError(ErrorCode.CLOUD_TOO_SMALL, "object_points is empty", {"points": 0})
@@ -89,29 +127,41 @@ def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_ce
                                 "the object centre: no direction to face", {"field": "human_area"})
     u_world /= np.linalg.norm(u_world)
     c_grip, u_grip = R.T @ (centre - t), R.T @ u_world
+    position = np.asarray(handover_position, dtype=float)
     R_face = rotation_between(u_world, d) @ R
     rolls = np.linspace(-np.pi, np.pi, n_roll, endpoint=False)
     options = [axis_angle(d, a) @ R_face for a in rolls]
-    order = np.argsort([float(rotation_angle(Rn, R)) for Rn in options], kind="stable")
+    options = [options[i] for i in np.argsort([float(rotation_angle(Rn, R)) for Rn in options], kind="stable")]
 
     def pose(Rn: np.ndarray) -> np.ndarray:
         T = np.eye(4)
-        T[:3, :3], T[:3, 3] = Rn, np.asarray(handover_position, dtype=float) - Rn @ c_grip
+        T[:3, :3], T[:3, 3] = Rn, position - Rn @ c_grip
         return T
 
-    chosen, reachable, q = pose(options[order[0]]), None, None
+    margins = [float("inf")] * len(options)
+    if constraints:
+        options += level_options(u_world, d, R, min(c.bound_deg for c in constraints))
+        held, person = HeldObject(centre_grip=c_grip), position + PERSON_BEYOND_M * d
+        margins = [min(margin_deg(pose(Rn), c, held, person) for c in constraints) for Rn in options]
+        if max(margins) < 0:
+            raise PlannerInputError(ErrorCode.OBJECT_STATE, "no handover orientation keeps the object's "
+                                    f"{', '.join(f'{c.kind} {c.part}'.strip() for c in constraints)} constraint "
+                                    f"(best misses by {-max(margins):.1f} deg)", {"margin_deg": max(margins)})
+    kept = [i for i, m in enumerate(margins) if m >= 0]
+    chosen_i, reachable, q = kept[0], None, None
     if kin is not None:
         reachable = False
-        for i in order:
+        for i in kept:
             res = kin.ik(pose(options[i]), q_seed)
             if res.success:
-                chosen, reachable, q = pose(options[i]), True, res.q
+                chosen_i, reachable, q = i, True, res.q
                 break
+    chosen = pose(options[chosen_i])
     facing = chosen[:3, :3] @ u_grip
     delta = chosen @ np.linalg.inv(T_grasp)
     error = float(np.degrees(np.arccos(np.clip(facing @ d, -1.0, 1.0))))
     return HandoverPose(chosen, delta, chosen[:3, :3] @ c_grip + chosen[:3, 3], facing, d, error, reachable, q,
-                        faces)
+                        faces, margins[chosen_i])
 
 
 def legged_target(palm_position: np.ndarray, ee_position: np.ndarray, standoff_m: float,

@@ -86,11 +86,12 @@ def _handover(req: PlanHandoverRequest, settings: GraspPlannerSettings) -> Hando
         ee = None if req.current_ee_pose is None else check_pose(req.current_ee_pose, "current_ee_pose")[:3, 3]
         position, direction = legged_target(req.palm_position, ee if ee is not None else req.palm_position,
                                             req.standoff_m, req.handover_position)
-        return handover_pose(req.T_world_grasp, req.object_points, centre, position, direction)
+        return handover_pose(req.T_world_grasp, req.object_points, centre, position, direction,
+                             constraints=req.constraints)
     position = np.asarray(settings.handover_position if req.handover_position is None else req.handover_position)
     axis = np.asarray(settings.person_axis if req.person_axis is None else req.person_axis)
     return handover_pose(req.T_world_grasp, req.object_points, centre, position, axis, kin=panda(),
-                         q_seed=req.q_seed)
+                         q_seed=req.q_seed, constraints=req.constraints)
 
 
 def _trajectory(req: PlanTrajectoryRequest) -> TrajectoryPlan:
@@ -161,6 +162,8 @@ class GraspPlannerService(Service):
                                  facing_direction=pose.facing_direction, person_direction=pose.person_direction,
                                  facing_error_deg=pose.facing_error_deg, reachable=pose.reachable, q_handover=pose.q,
                                  faces=pose.faces, servo_permit=self._servo_permit(request, pose, ctx),
+                                 constraint_margin_deg=(pose.constraint_margin_deg if request.constraints
+                                                        else None),
                                  timings_ms={"total_ms": (time.perf_counter() - t0) * 1e3})
 
     def _servo_permit(self, request: PlanHandoverRequest, pose: HandoverPose, ctx: RequestContext

@@ -13,12 +13,10 @@ from py_trees.common import Status
 
 from services.robot_bridge.context import HandoverContext, Step
 from services.robot_bridge.kinematics import panda_tcp_pose
+from shared.errors import ErrorCode
 from shared.object_state import worst_margin_deg
 from shared.wire.bridge import HandoverPlan
 from shared.wire.common import JointTrajectory
-
-#: The tree's code for a planned leg that would break an object-state constraint.
-OBJECT_STATE = "OBJECT_STATE"
 
 
 def leg_margin_deg(traj: JointTrajectory, plan: HandoverPlan, person_world: np.ndarray | None,
@@ -46,7 +44,8 @@ class KeepsObjectState(Step):
         person = ctx.hand_world if ctx.hand_world is not None else ctx.command.person_position_world
         worst, which = leg_margin_deg(self.select(ctx), ctx.plan, person)
         if worst < 0:
-            ctx.fatal = f"{self.name}: {OBJECT_STATE}"
-            return self.fail(f"{OBJECT_STATE}: the planned leg would break the {which} constraint by {-worst:.1f} deg")
+            ctx.fatal = f"{self.name}: {ErrorCode.OBJECT_STATE}"
+            return self.fail(f"{ErrorCode.OBJECT_STATE}: the planned leg would break the {which} constraint "
+                             f"by {-worst:.1f} deg")
         self.feedback_message = f"keeps {len(ctx.plan.constraints)} constraint(s)" if ctx.plan.constraints else ""
         return Status.SUCCESS

@@ -4,7 +4,10 @@
 pose, then the planner's ``plan_trajectory`` for each leg: approach (to the pre-grasp, the hand
 open), grasp, lift (:data:`shared.robot.LIFT_M` straight up), to the person; at the handover,
 present, then retreat to the first of :func:`retreat_poses` the arm reaches. A straight-line leg
-the arm cannot follow within its limits is planned in joint space. When the request says where the
+the arm cannot follow within its limits is planned in joint space. With object-state constraints
+(the pipeline's, made for the grasp: a full mug upright), the turn to the person and the
+presentation go in a straight line too, with the orientation slerped between two poses that keep
+them (a joint-space path may tip the mug on the way; the tree checks every leg). When the request says where the
 person stands (fixed base), the plan carries the planner's signed servo permit around the handover
 pose planned toward them (asked for with that pose), so the tree follows the hand while it
 presents; else the hand may be anywhere and the tree presents once, planned to the hand it sees.
@@ -21,8 +24,8 @@ from services.robot_bridge.context import TreeConfig
 from shared.bus import Caller
 from shared.channels import PLAN_HANDOVER
 from shared.errors import ErrorCode
-from shared.object_state import held_object, pose_constraints
-from shared.pipeline import HandoverSpot, Pipeline, PipelineError, PlanResult, table_normal
+from shared.object_state import held_object
+from shared.pipeline import HandoverSpot, Pipeline, PipelineError, PlanResult
 from shared.robot import FRANKA_HAND, PREGRASP_OFFSET_M, RETREAT_OFFSET_M, lift_pose, offset_along_approach
 from shared.wire.bridge import HandoverMotion, HandoverPlan, PlannedMotion, PlanRequest
 from shared.wire.planner import PlanHandoverRequest, PlanTrajectoryReply, PlanTrajectoryRequest, Waypoint
@@ -74,6 +77,7 @@ class PipelinePlanSource:
         g, width = result.grasp, float(result.grasp.width_m[0])
         T_grasp = result.T_world_grasp
         q_pre = None if g.q_pregrasp is None else np.asarray(g.q_pregrasp[0])
+        keep_state = bool(result.constraints)
         approach_wp = (Waypoint(label="pregrasp", q=q_pre) if q_pre is not None else
                        Waypoint(label="pregrasp", T_world_grasp=offset_along_approach(T_grasp, PREGRASP_OFFSET_M),
                                 linear=False))
@@ -82,7 +86,7 @@ class PipelinePlanSource:
             ("grasp", Waypoint(label="grasp", T_world_grasp=T_grasp, linear=True), width),
             ("lift", Waypoint(label="lift", T_world_grasp=lift_pose(T_grasp), linear=True), None),
             ("to_person", Waypoint(label="handover", T_world_grasp=np.asarray(
-                result.handover.T_world_grasp_at_handover), linear=False), None),
+                result.handover.T_world_grasp_at_handover), linear=keep_state), None),
         ]
         q = np.asarray(request.q_start, dtype=np.float64)
         trajectories = {}
@@ -93,18 +97,16 @@ class PipelinePlanSource:
             q = np.asarray(reply.trajectory.q[-1])
         plan_id = request.handover_id
         self._results[plan_id] = result
-        centre = np.asarray(result.segment.points_world).mean(axis=0)
-        constraints, missing = pose_constraints(result.task.constraints, T_grasp, centre,
-                                                result.localise.part_centres, table_normal(result.segment))
-        if missing:
-            log.warning("object-state constraints not kept (parts not located): %s", "; ".join(missing))
+        if result.constraints_missing:
+            log.warning("object-state constraints not kept (parts not located): %s",
+                        "; ".join(result.constraints_missing))
         return HandoverPlan(plan_id=plan_id, T_world_grasp=T_grasp, width_m=width,
                             T_world_handover=np.asarray(result.handover.T_world_grasp_at_handover),
                             source=source, key=key, details={"exemplar": str(result.match.exemplar_id),
                                                              "human_parts": ",".join(result.task.human_parts)},
                             task_compliant=result.task_compliant, robot_holds=result.robot_holds,
                             held=held_object(T_grasp, result.segment.points_world, result.human_area),
-                            constraints=constraints, servo_permit=result.handover.servo_permit, **trajectories)
+                            constraints=result.constraints, servo_permit=result.handover.servo_permit, **trajectories)
 
     async def plan_handover(self, plan: HandoverPlan, q_start: np.ndarray, hand_world: np.ndarray) -> HandoverMotion:
         result = self._results.get(plan.plan_id)
@@ -117,10 +119,11 @@ class PipelinePlanSource:
         handover = await self.pipeline._call("handover_pose", PLAN_HANDOVER, PlanHandoverRequest(
             T_world_grasp=plan.T_world_grasp, object_points=result.segment.points_world,
             human_area=result.human_area, platform=spot.platform, handover_position=spot.position,
-            palm_position=spot.palm, q_seed=q_start), timings)
+            palm_position=spot.palm, q_seed=q_start, constraints=plan.constraints), timings)
         T_present = np.asarray(handover.T_world_grasp_at_handover)
-        present, source, key = await self.pipeline.trajectory(
-            q_start, [Waypoint(label="present", T_world_grasp=T_present, linear=False)], label="present")
+        present, source, key = await self._leg(
+            q_start, Waypoint(label="present", T_world_grasp=T_present, linear=bool(plan.constraints)), "present",
+            None)
         q_present = np.asarray(present.trajectory.q[-1])
         options = retreat_poses(T_present)
         for k, T_retreat in enumerate(options):

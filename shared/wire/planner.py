@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import Field
 
 from shared.messages import Array, WireModel
-from shared.wire.bridge import ServoPermit
+from shared.wire.bridge import PoseConstraint, ServoPermit
 from shared.wire.common import JointTrajectory, Transform, Vector3
 
 #: (N, 3) float32 rows, world frame.
@@ -134,6 +134,7 @@ class PlanHandoverRequest(WireModel):
     ``servo_plan_id``: the robot bridge's plan, for which the planner (if it has a key) signs a
     :class:`ServoPermit` around the pose it plans, valid ``servo_valid_for_s`` (capped by the planner)
     from the turn to the person until the release.
+    ``constraints``: the object-state constraints made for this grasp, which the pose must keep.
     """
 
     T_world_grasp: Transform
@@ -149,6 +150,7 @@ class PlanHandoverRequest(WireModel):
     q_seed: JointVector | None = None
     servo_plan_id: str | None = Field(default=None, min_length=1, max_length=64)
     servo_valid_for_s: float = Field(default=60.0, gt=0.0, le=600.0)
+    constraints: list[PoseConstraint] = Field(default_factory=list, max_length=8)
 
 
 class PlanHandoverReply(WireModel):
@@ -162,6 +164,7 @@ class PlanHandoverReply(WireModel):
     ``reachable``: Panda IK found ``q_handover`` (fixed base); ``None`` on the legged platform.
     ``servo_permit``: the signed permit asked for with ``servo_plan_id`` (``None``: not asked, no
     key, or no room to follow around the pose: the bridge presents once).
+    ``constraint_margin_deg``: how far inside the request's constraints the pose is (``None``: none).
     """
 
     T_world_grasp_at_handover: Transform
@@ -174,6 +177,7 @@ class PlanHandoverReply(WireModel):
     faces: Literal["human_area", "away_from_grasp"] = "human_area"
     q_handover: JointVector | None = None
     servo_permit: ServoPermit | None = None
+    constraint_margin_deg: float | None = None
     timings_ms: dict[str, float] = Field(default_factory=dict)
 
 

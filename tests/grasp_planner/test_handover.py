@@ -13,6 +13,8 @@ from services.grasp_planner.handover import (
 )
 from services.grasp_planner.synthetic import box_cloud
 from shared.errors import ErrorCode
+from shared.object_state import WORLD_UP, tilt_deg
+from shared.wire.bridge import PoseConstraint
 
 # a 6 x 4 x 10 cm box held from above at its top; the person will hold its lower half
 CLOUD = box_cloud((0.06, 0.04, 0.10), n_points=800)
@@ -82,3 +84,32 @@ def test_handover_input_errors():
     with pytest.raises(PlannerInputError) as err:
         human_area_centre(POINTS, AREA[:-1], None)
     assert err.value.code == ErrorCode.LENGTH_MISMATCH
+
+
+def _upright(bound_deg: float = 15.0) -> PoseConstraint:
+    """Keep the box (grasped from above by GRASP) upright: its up is the world's up at the grasp."""
+    return PoseConstraint(kind="upright", bound_deg=bound_deg, axis_grip=GRASP[:3, :3].T @ WORLD_UP)
+
+
+def test_an_upright_constraint_keeps_the_object_level_while_it_still_faces_the_person(kin):
+    side = POINTS[:, 0] < POINTS[:, 0].mean() - 0.02  # the back side: it turns half round to face +x
+    spot, axis = np.array([0.5, 0.0, 0.45]), np.array([1.0, 0.0, 0.0])
+    free = handover_pose(GRASP, POINTS, human_area_centre(POINTS, side, None), spot, axis, kin=kin)
+    kept = handover_pose(GRASP, POINTS, human_area_centre(POINTS, side, None), spot, axis, kin=kin,
+                         constraints=[_upright()])
+    up_grip = GRASP[:3, :3].T @ WORLD_UP
+    assert tilt_deg(free.T_world_grasp, up_grip) > 45  # the first reachable turn that faces it tips the box
+    # the visible side's centre sits above the box's centre (its top is seen): level, it faces 22.6 deg
+    # off; tipped toward the person within the bound, 9 deg less
+    assert kept.reachable and 0.0 <= kept.constraint_margin_deg <= 15.0
+    assert tilt_deg(kept.T_world_grasp, up_grip) == pytest.approx(13.5, abs=0.1)
+    assert kept.facing_error_deg == pytest.approx(22.57 - 13.5, abs=0.1)
+    assert free.constraint_margin_deg == float("inf")
+
+
+def test_no_orientation_that_faces_a_part_right_below_the_object_keeps_it_upright(kin):
+    below = POINTS.mean(axis=0) - [0.0, 0.0, 0.03]  # facing it sideways tips the box 90 deg
+    with pytest.raises(PlannerInputError) as err:
+        handover_pose(GRASP, POINTS, below, np.array([0.5, 0.0, 0.45]), np.array([1.0, 0.0, 0.0]), kin=kin,
+                      constraints=[_upright()])
+    assert err.value.code == ErrorCode.OBJECT_STATE and "upright" in err.value.message
