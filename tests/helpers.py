@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
+
+import psutil
 
 from shared.bus import Bus, BusError
 from shared.channels import health
@@ -128,3 +131,55 @@ def local_stack(services: tuple[str, ...] | None = None, healthy_within_s: float
         yield s
     finally:
         s.stop()
+
+
+CLI = [sys.executable, "-m", "cli.main"]
+
+
+class DetachedStack:
+    """What ``up --detach`` left running: its endpoint and its processes (from its state file)."""
+
+    def __init__(self, endpoint: str, state: dict) -> None:
+        self.endpoint = endpoint
+        self.pids: dict[str, int] = {name: proc["pid"] for name, proc in state["processes"].items()}
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        """Until every service of the stack answers ``health`` with ``ok``; raises ``TimeoutError``."""
+        from cli.stack import open_client
+
+        async with await open_client(self.endpoint, wait_s=min(60.0, timeout_s)) as bus:
+            deadline = time.monotonic() + timeout_s
+            for service in self.pids:
+                if service != "router":
+                    await wait_healthy(bus, service, max(1.0, deadline - time.monotonic()))
+
+
+@contextlib.contextmanager
+def detached_stack(timeout_s: float = 240.0) -> Iterator[DetachedStack]:
+    """A stack started with ``up --detach`` on a free port (its state, keys and logs in this
+    process's ``AFT_STATE_DIR``, where ``handover`` looks for the bridge's key), stopped with ``down``
+    afterwards. Checks what ``up`` prints, that ``down`` of another endpoint leaves it alone, that
+    ``down`` stops every process of it and removes the keys ``up`` made."""
+    from cli.stack import stack_keys_dir, state_file
+
+    ep = endpoint(free_port())
+    up = subprocess.run([*CLI, "up", "--detach", "--endpoint", ep, "--timeout", str(timeout_s)], cwd=REPO,
+                        capture_output=True, text=True, timeout=timeout_s + 60)
+    assert up.returncode == 0, up.stderr
+    assert len(up.stdout.strip().splitlines()) == 2, up.stdout  # "up on ..." and "detached ...": no service output
+    keys_dir = stack_keys_dir(ep)
+    assert sorted(keys_dir.glob("*-ed25519.key")), f"up made no signing keys in {keys_dir}"
+    detached = DetachedStack(ep, json.loads(state_file(ep).read_text()))
+    try:
+        other = subprocess.run([*CLI, "down", "--endpoint", endpoint(free_port())], cwd=REPO,
+                               capture_output=True, text=True, timeout=60)
+        assert other.returncode == 1 and all(psutil.pid_exists(p) for p in detached.pids.values())
+        yield detached
+    finally:
+        down = subprocess.run([*CLI, "down", "--endpoint", ep], cwd=REPO, capture_output=True, text=True,
+                              timeout=60)
+        assert down.returncode == 0, down.stdout + down.stderr
+        gone = psutil.wait_procs([psutil.Process(p) for p in detached.pids.values() if psutil.pid_exists(p)],
+                                 timeout=30)[1]
+        assert not gone, f"still running after down: {gone}"
+        assert not keys_dir.exists(), f"down left the stack's keys behind: {list(keys_dir.iterdir())}"

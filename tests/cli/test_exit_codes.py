@@ -1,7 +1,7 @@
 """``plan`` and ``handover`` exit codes end to end (README, "Exit codes"), their ``main()`` on one real
-stack of five processes: 0 for a task-compliant grasp, 2 when a stage fails, 3 with the one-line
-compromise when no grasp leaves the person's part free; ``handover`` refuses that plan before the
-arm moves unless ``--allow-compromise``.
+stack of five processes (the session's shared one): 0 for a task-compliant grasp, 2 when a stage
+fails, 3 with the one-line compromise when no grasp leaves the person's part free; ``handover``
+refuses that plan before the arm moves unless ``--allow-compromise``.
 
 The scene with no free grasp is a procedural flashlight standing on its 3 cm head: a level hand's
 palm needs its centre 3.5 cm above the table, so every grasp closes on the body the person holds
@@ -19,9 +19,9 @@ from cli.handover import EXIT_NOT_TASK_COMPLIANT as HANDOVER_NOT_COMPLIANT
 from cli.main import main
 from cli.plan import EXIT_NOT_TASK_COMPLIANT, EXIT_PIPELINE_FAILED
 from database.scenes import bundled_scene
-from tests.helpers import local_stack
+from tests.helpers import DetachedStack
 
-pytestmark = pytest.mark.slow  # one stack of five processes (about a minute to start) and a rendered scene
+pytestmark = pytest.mark.slow  # the shared stack of five processes (about a minute to start) and a rendered scene
 FLASHLIGHT_TASK = ("flashlight", "look under the bed")
 
 
@@ -57,9 +57,8 @@ def no_object_scene(path: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def stack():
-    with local_stack() as s:
-        yield s
+def stack(shared_stack: DetachedStack) -> DetachedStack:
+    return shared_stack
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """The five services as separate processes through a router: a plan and a whole simulated handover
-from a rendered scene; on the same default stack a process without the planner's key cannot move the
-arm nor pass off events as the bridge's; then the transfer service killed mid-request and brought
-back."""
+from a rendered scene; on the same default stack (the session's shared one) a process without the
+planner's key cannot move the arm nor pass off events as the bridge's; then, on a stack of its own
+(the kill would take a service from under the other tests), the transfer service killed
+mid-request and brought back."""
 
 from __future__ import annotations
 
@@ -24,13 +25,19 @@ from shared.scene import load_scene, scene_to_frame
 from shared.signing import Signer
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.planner import PlanTrajectoryRequest, Waypoint
-from tests.helpers import local_stack, peer_settings, wait_healthy
+from tests.helpers import DetachedStack, local_stack, peer_settings, wait_healthy
 from tests.robot_bridge.scripted import min_jerk
 
 
 @pytest.fixture(scope="module")
-def stack():
-    """One default local stack (what ``up`` and ``demo`` run) for the tests of this module, in order."""
+def stack(shared_stack: DetachedStack) -> DetachedStack:
+    """The default stack (what ``up`` and ``demo`` run) the session shares."""
+    return shared_stack
+
+
+@pytest.fixture
+def own_stack():
+    """A default stack for one test alone, waited healthy by the test."""
     with local_stack(healthy_within_s=None) as s:
         yield s
 
@@ -128,22 +135,22 @@ async def test_without_the_planner_s_key_a_process_moves_nothing_and_its_events_
         assert ("handover", "succeeded") in {(e["kind"], e["status"]) for e in outcome["events"]}
 
 
-async def test_transfer_killed_mid_request_stops_safely_and_the_handover_succeeds_after_restart(stack):
+async def test_transfer_killed_mid_request_stops_safely_and_the_handover_succeeds_after_restart(own_stack):
     _, frame, target, task = hammer_scene()
-    await stack.wait_healthy(180)
-    async with await open_client(stack.endpoint) as bus:
+    await own_stack.wait_healthy(180)
+    async with await open_client(own_stack.endpoint) as bus:
         reply = await bus.call(rpc("robot-bridge", "handover"), HandoverRequest(object_name=target, task=task,
                                                                                  frame=frame))
         # the bridge plans at once; transfer is the third stage, a few hundred ms in: kill it there
         await asyncio.sleep(0.6)
-        stack.signal("transfer", signal.SIGKILL)
+        own_stack.signal("transfer", signal.SIGKILL)
         # a clear failure: the bridge names the service that is gone, and nothing moves meanwhile
         status = await _wait_status(bus, reply.handover_id, lambda s: "transfer" in s.outage or s.state == "aborted",
                                     60)
         assert status.motion != "moving" and not status.holding
         assert "transfer" in status.outage or "transfer" in status.reason, status
-        stack.restart("transfer")
-        await stack.wait_healthy(180)
+        own_stack.restart("transfer")
+        await own_stack.wait_healthy(180)
         # the interrupted handover resumes once transfer is back (or, had it given up, a new one runs)
         status = await _wait_status(bus, reply.handover_id, lambda s: s.state in ("succeeded", "aborted"), 240)
         if status.state == "aborted":

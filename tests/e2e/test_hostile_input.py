@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import statistics
 import subprocess
-import sys
 import time
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
@@ -28,10 +26,9 @@ from shared.errors import ErrorCode
 from shared.scene import load_scene
 from shared.settings import free_port
 from shared.wire.common import HealthRequest
-from tests.helpers import REPO
+from tests.helpers import CLI, REPO, DetachedStack
 from tests.shared.test_decode_bounds import DEEP_BOMB, MAPS_BOMB, NESTED_BOMB
 
-CLI = [sys.executable, "-m", "cli.main"]
 #: The issue's figure for the bridge's health while bombs arrive is 100 ms. On the shared 2-core
 #: development VM (load average 6-10 from other jobs) a plain health call's own latency swings to a
 #: few hundred ms now and then, so the test asserts the median against 100 ms and the worst call
@@ -50,40 +47,11 @@ RSS_GROWTH_MB = 50
 RSS_BOUND_MB = 128
 
 
-class DetachedStack:
-    """What ``up --detach`` left running: its endpoint and its processes (from its state file)."""
-
-    def __init__(self, endpoint: str, state: dict) -> None:
-        self.endpoint = endpoint
-        self.pids = {name: proc["pid"] for name, proc in state["processes"].items()}
-
-
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    """A stack started with ``up --detach`` (state and logs in a temporary AFT_STATE_DIR), stopped
-    with ``down`` at the end; checks that ``down`` of another endpoint leaves it alone."""
-    env = {**os.environ, "AFT_STATE_DIR": str(tmp_path_factory.mktemp("state"))}
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    up = subprocess.run([*CLI, "up", "--detach", "--endpoint", ep, "--timeout", "240"], cwd=REPO, env=env,
-                        capture_output=True, text=True, timeout=300)
-    assert up.returncode == 0, up.stderr
-    assert len(up.stdout.strip().splitlines()) == 2, up.stdout  # "up on ..." and "detached ...": no service output
-    (state_path,) = Path(env["AFT_STATE_DIR"]).glob("stack-*.json")
-    (keys_dir,) = {k.parent for k in Path(env["AFT_STATE_DIR"]).glob("keys/*/*-ed25519.key")}
-    detached = DetachedStack(ep, json.loads(state_path.read_text()))
-    try:
-        other = subprocess.run([*CLI, "down", "--endpoint", f"tcp/127.0.0.1:{free_port()}"], cwd=REPO, env=env,
-                               capture_output=True, text=True, timeout=60)
-        assert other.returncode == 1 and all(psutil.pid_exists(p) for p in detached.pids.values())
-        yield detached
-    finally:
-        down = subprocess.run([*CLI, "down", "--endpoint", ep], cwd=REPO, env=env, capture_output=True, text=True,
-                              timeout=60)
-        assert down.returncode == 0, down.stdout + down.stderr
-        gone = psutil.wait_procs([psutil.Process(p) for p in detached.pids.values() if psutil.pid_exists(p)],
-                                 timeout=30)[1]
-        assert not gone, f"still running after down: {gone}"
-        assert not keys_dir.exists(), f"down left the stack's keys behind: {list(keys_dir.iterdir())}"
+def stack(shared_stack: DetachedStack) -> DetachedStack:
+    """The session's shared stack: started with ``up --detach`` and stopped with ``down``, which
+    :func:`tests.helpers.detached_stack` checks (``down`` of another endpoint leaves it alone)."""
+    return shared_stack
 
 
 def _rss_mb(stack: DetachedStack) -> dict[str, float]:

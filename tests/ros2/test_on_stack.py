@@ -1,12 +1,14 @@
-"""On a real stack (router + five services + the ROS 2 role, separate processes): ``plan --bag`` gives
-the grasp ``plan --scene`` gives, ``plan --rerun`` writes a recording Rerun reads back, and a ROS 2
-peer on its own zenoh session drives the role over rmw_zenoh keys and decodes what it publishes."""
+"""On a real stack (the session's router + five services, and the ROS 2 role: separate processes):
+``plan --bag`` gives the grasp ``plan --scene`` gives, ``plan --rerun`` writes a recording Rerun
+reads back, and a ROS 2 peer on its own zenoh session drives the role over rmw_zenoh keys and
+decodes what it publishes."""
 
 from __future__ import annotations
 
 import asyncio
 import json
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -14,12 +16,11 @@ import zenoh
 
 from cli.main import main
 from database.scenes import bundled_scene
-from shared.channels import SERVICES
 from shared.messages import decode, encode
 from shared.scene import load_scene
 from shared.wire.bridge import BridgeEvent
 from shared.wire.common import Frame
-from tests.helpers import local_stack
+from tests.helpers import DetachedStack, peer_settings, spawn, stop_process, wait_healthy
 from tests.ros2.camera import TS, camera_messages, write_bag
 from tests.ros2.test_messages import JAZZY_HASHES
 
@@ -31,9 +32,24 @@ RESULT_KEY = f"0/aft/result/std_msgs::msg::dds_::String_/{JAZZY_HASHES['std_msgs
 
 
 @pytest.fixture(scope="module")
-def stack():
-    with local_stack((*SERVICES, "ros2-bridge")) as s:
-        yield s
+def stack(shared_stack: DetachedStack) -> Iterator[DetachedStack]:
+    """The shared stack with the ROS 2 role started beside it for this module (as ``up --ros2``
+    starts it: a peer on the stack's router with the stack's keys)."""
+    from cli.certs import signing_env
+    from cli.stack import open_client, stack_keys_dir
+
+    role = spawn("services.ros2_bridge", peer_settings(shared_stack.endpoint),
+                 env=signing_env(stack_keys_dir(shared_stack.endpoint)))
+
+    async def healthy() -> None:
+        async with await open_client(shared_stack.endpoint, wait_s=10.0) as bus:
+            await wait_healthy(bus, "ros2-bridge", 120.0)
+
+    try:
+        asyncio.run(healthy())
+        yield shared_stack
+    finally:
+        stop_process(role)
 
 
 @pytest.fixture(scope="module")
