@@ -117,13 +117,14 @@ async def wait_alive(bus: Bus, ok, service: str = "*", timeout_s: float = 10.0) 
 
 
 @contextlib.contextmanager
-def local_stack(services: tuple[str, ...] | None = None, healthy_within_s: float | None = 240.0):
-    """A local stack (``aft-handover up``'s, or ``services``) on a free port, stopped afterwards;
-    waited healthy for ``healthy_within_s`` unless ``None``."""
+def local_stack(services: tuple[str, ...] | None = None, healthy_within_s: float | None = 240.0,
+                env: dict[str, str] | None = None):
+    """A local stack (``aft-handover up``'s, or ``services``) on a free port, its processes with
+    ``env`` added, stopped afterwards; waited healthy for ``healthy_within_s`` unless ``None``."""
     from cli.stack import LocalStack
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    s = LocalStack(endpoint=endpoint) if services is None else LocalStack(endpoint=endpoint, services=services)
+    s = LocalStack(endpoint=endpoint, env=env, **({} if services is None else {"services": services}))
     s.start()
     try:
         if healthy_within_s is not None:
@@ -134,6 +135,11 @@ def local_stack(services: tuple[str, ...] | None = None, healthy_within_s: float
 
 
 CLI = [sys.executable, "-m", "cli.main"]
+#: For a stack whose test is not about the exemplar library: the transfer loads the hammer's exemplar
+#: alone (the network, its warm-up and each request's work unchanged). Its start then takes seconds
+#: instead of the half minute (on a quiet 2-core machine) that the descriptors and shape signatures
+#: of the whole library take.
+HAMMER_ONLY_TRANSFER = {"AFT_TRANSFER_EXEMPLARS": "hammer-hammer"}
 
 
 class DetachedStack:

@@ -11,7 +11,7 @@ import time
 
 from shared.channels import SERVICES
 from shared.settings import free_port
-from tests.helpers import REPO
+from tests.helpers import HAMMER_ONLY_TRANSFER, REPO
 
 CLI = [sys.executable, "-m", "cli.main"]
 
@@ -22,7 +22,8 @@ def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]
 
 def test_up_then_status_shows_all_five_alive_and_ctrl_c_stops_them(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    env = {**os.environ, "AFT_STATE_DIR": str(tmp_path)}
+    # the commands are under test, not the library: the default one loads in the shared stack (tests/conftest.py)
+    env = {**os.environ, "AFT_STATE_DIR": str(tmp_path), **HAMMER_ONLY_TRANSFER}
     up = subprocess.Popen([*CLI, "up", "--endpoint", ep], cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120

@@ -40,7 +40,7 @@ from shared.wire.bridge import (
 from shared.wire.common import HealthReply, HealthRequest
 from shared.wire.reasoner import TaskRequest
 from tests.deploy.split import RouterProcess, eventually, open_client, spawn_service
-from tests.helpers import REPO, stop_process, wait_alive
+from tests.helpers import HAMMER_ONLY_TRANSFER, REPO, stop_process, wait_alive
 from tests.robot_bridge.scripted import min_jerk
 
 #: Stands for the reasoner's provider key: it must never show up on the onboard side.
@@ -79,8 +79,9 @@ def split(configs: Path, pki: Path, tmp_path_factory: pytest.TempPathFactory) ->
     env = {"llm-reasoner": {"AFT_LLM_API_KEY": API_KEY},
            "grasp-planner": {"AFT_GRASP_SIGNING_KEY": keys["AFT_GRASP_SIGNING_KEY"]},
            "robot-bridge": {k: keys[k] for k in ("AFT_BRIDGE_PLANNER_KEY", "AFT_BRIDGE_SIGNING_KEY")},
-           # the transport is under test here, not the network: the lookup that needs no weights
-           "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1"}}
+           # the transport is under test here, not the network: the lookup that needs no weights, on the
+           # one exemplar the screwdriver for hammering is planned with
+           "transfer": {"AFT_TRANSFER_METHOD": "xyz_nearest", "AFT_TRANSFER_THREADS": "1", **HAMMER_ONLY_TRANSFER}}
     services = {s: spawn_service(configs, s, endpoint, logs / f"{s}.log", env.get(s)) for s in SERVICES}
     stack = Split(configs, endpoint, router, services, logs)
     try:

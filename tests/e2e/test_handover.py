@@ -25,7 +25,7 @@ from shared.scene import load_scene, scene_to_frame
 from shared.signing import Signer
 from shared.wire.bridge import BridgeEvent, BridgeStatusRequest, ExecuteRequest, HandoverRequest, MotionHeartbeat
 from shared.wire.planner import PlanTrajectoryRequest, Waypoint
-from tests.helpers import DetachedStack, local_stack, peer_settings, wait_healthy
+from tests.helpers import HAMMER_ONLY_TRANSFER, DetachedStack, local_stack, peer_settings, wait_healthy
 from tests.robot_bridge.scripted import min_jerk
 
 
@@ -37,8 +37,9 @@ def stack(shared_stack: DetachedStack) -> DetachedStack:
 
 @pytest.fixture
 def own_stack():
-    """A default stack for one test alone, waited healthy by the test."""
-    with local_stack(healthy_within_s=None) as s:
+    """A stack for one test alone, waited healthy by the test; the hammer is all it hands over, so its
+    transfer loads the hammer's exemplar alone (it starts twice: at first and after the kill)."""
+    with local_stack(healthy_within_s=None, env=HAMMER_ONLY_TRANSFER) as s:
         yield s
 
 
