@@ -198,8 +198,9 @@ def test_a_huge_depth_is_refused_from_its_header_in_milliseconds(tmp_path):
 
 def test_status_with_nothing_running_is_one_line_and_json_stays_json():
     ep = f"tcp/127.0.0.1:{free_port()}"
-    plain = _run("status", "--endpoint", ep, "--timeout", "0.5")
+    with ThreadPoolExecutor(2) as pool:  # side by side: each waits seconds for a router that is not there
+        plain, as_json = pool.map(lambda extra: _run("status", "--endpoint", ep, "--timeout", "0.5", *extra),
+                                  ([], ["--json"]))
     assert plain.returncode == 3 and len(plain.stdout.strip().splitlines()) == 1, plain
-    as_json = _run("status", "--endpoint", ep, "--timeout", "0.5", "--json")
     report = json.loads(as_json.stdout)
     assert sorted(report) == sorted(SERVICES) and not any(v["alive"] for v in report.values())
