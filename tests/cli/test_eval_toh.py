@@ -3,9 +3,12 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
+from collections.abc import Callable, Iterator
+from subprocess import CompletedProcess
 
 import numpy as np
 import pytest
@@ -32,7 +35,7 @@ from cli.evaluation.toh import (
 )
 from services.grasp_planner.gripper import FRANKA_HAND
 from shared.settings import free_port
-from tests.cli.test_stack import CLI, run_cli
+from tests.cli.test_stack import CLI
 from tests.helpers import REPO
 
 
@@ -157,8 +160,40 @@ def test_real_scans_join_the_pairs_of_their_class(shared_data):
     assert ((rt.scene.instance_ids == 1) & (rt.scene.part_ids == rt.part_id)).any()
 
 
-def test_eval_toh_quick_json_reports_every_method_and_trial():
-    out = run_cli("eval", "toh", "--quick", "--json", "--no-openai", timeout=300)
+@pytest.fixture(scope="module")
+def eval_runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Callable[[], CompletedProcess[str]]]]:
+    """The two ``eval toh`` runs of the tests below, started side by side at the first one's setup
+    (each keeps about one core busy: together they take about the longer one's time on two cores;
+    OpenMP threads wait passively so that neither spins on the core the other needs). Each test gets
+    its run's outcome, waited for up to 300 s."""
+    openai = {"AFT_LLM_PROVIDER": "openai", "AFT_LLM_BASE_URL": f"http://127.0.0.1:{free_port()}/v1",
+              "AFT_LLM_MODEL": "none", "AFT_LLM_MAX_RETRIES": "0", "AFT_LLM_TIMEOUT_S": "3", "AFT_LLM_AUDIT_LOG": "off"}
+    runs = {"quick": (["eval", "toh", "--quick", "--json", "--no-openai"], {}),
+            "openai": (["eval", "toh", "--pairs", "mug/drink", "--shapes", "1", "--views", "1", "--no-real", "--json"],
+                       openai)}
+    out = tmp_path_factory.mktemp("eval_runs")
+    procs = {}
+    for name, (args, env) in runs.items():
+        with open(out / f"{name}.out", "w") as stdout, open(out / f"{name}.err", "w") as stderr:  # files: no pipe fills
+            procs[name] = subprocess.Popen([*CLI, *args], cwd=REPO, stdout=stdout, stderr=stderr, text=True,
+                                           env={**os.environ, "OMP_WAIT_POLICY": "PASSIVE", **env})
+
+    def outcome(name: str) -> CompletedProcess[str]:
+        procs[name].wait(300)
+        return CompletedProcess(procs[name].args, procs[name].returncode, (out / f"{name}.out").read_text(),
+                                (out / f"{name}.err").read_text())
+
+    try:
+        yield {name: functools.partial(outcome, name) for name in procs}
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(30)
+
+
+def test_eval_toh_quick_json_reports_every_method_and_trial(eval_runs):
+    out = eval_runs["quick"]()
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout)
     assert set(report) == {"rows", "pairs"}
@@ -177,11 +212,8 @@ def test_eval_toh_quick_json_reports_every_method_and_trial():
     assert "eval toh" in out.stderr  # the progress bar
 
 
-def test_openai_row_runs_when_configured_and_records_the_providers_coded_error():
-    env = {**os.environ, "AFT_LLM_PROVIDER": "openai", "AFT_LLM_BASE_URL": f"http://127.0.0.1:{free_port()}/v1",
-           "AFT_LLM_MODEL": "none", "AFT_LLM_MAX_RETRIES": "0", "AFT_LLM_TIMEOUT_S": "3", "AFT_LLM_AUDIT_LOG": "off"}
-    out = subprocess.run([*CLI, "eval", "toh", "--pairs", "mug/drink", "--shapes", "1", "--views", "1", "--no-real",
-                          "--json"], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+def test_openai_row_runs_when_configured_and_records_the_providers_coded_error(eval_runs):
+    out = eval_runs["openai"]()
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout)
     row = next(r for r in report["rows"] if r["method"].startswith(METHODS["ours_openai"]))
