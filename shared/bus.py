@@ -97,6 +97,7 @@ def _keep_thread_state() -> None:
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
+_M_ARENA_MAX = -8
 
 
 #: ``release``: buffers from this size up are mapped apart and unmapped when freed.
@@ -113,27 +114,37 @@ def set_payload_buffers(policy: str = "recycle") -> None:
     freed heap is kept. With glibc's defaults, freeing them trims the heap back to the OS as soon as
     its free top exceeds twice the largest buffer seen, so the next message faults all those pages in
     again (about 200 page faults per 240 KB echo on the server, a third of its time); these are the
-    values glibc's own sliding threshold settles on after one 32 MiB message. The price: a worker
-    thread's arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does not hand back (it
-    trims only the main arena's top): a bridge kept +50 MB after the decoding bombs. ``release``:
-    buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap above 2 MiB
-    is trimmed, in every arena: memory stays flat, but every large message faults its pages in
-    (``bench bus`` with both ends releasing, load 16: a 4 MiB round trip 88-121 ms against 7-8 ms
-    recycled; 240 KB unchanged)."""
+    values glibc's own sliding threshold settles on after one 32 MiB message. Every thread allocates
+    from the one main arena (``M_ARENA_MAX`` 1, set before zenoh and the worker threads start), so
+    that the trim after a large request (:meth:`Bus._release_heap_soon`) reaches the payloads freed
+    on any thread: a thread's own arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does
+    not hand back (it trims only the main arena's top). After the decoding bombs the offboard
+    services kept +44 to +91 MB with an arena per thread, +1 to +3 MB of their own heap with one; a
+    4 MiB round trip is unchanged (``bench bus``, load 7-9: 7.2-8.0 ms against 7.0-8.3 ms).
+    ``release``: buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap
+    above 2 MiB is trimmed, in every arena: memory stays flat without a trim, but every large
+    message faults its pages in (``bench bus``, load 6-7: a 4 MiB round trip 31-57 ms against
+    7-8 ms recycled, with or without zenoh's shared memory; 240 KB unchanged)."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
     if mallopt is None:
         return
     mmap_bytes = 32 << 20 if policy == "recycle" else _RELEASE_MMAP_BYTES
     mallopt(_M_MMAP_THRESHOLD, mmap_bytes)
     mallopt(_M_TRIM_THRESHOLD, 2 * mmap_bytes)
+    if policy == "recycle":
+        mallopt(_M_ARENA_MAX, 1)
 
 
 #: After a request at least this large, freed heap is handed back to the OS (glibc ``malloc_trim``,
 #: in a worker thread): without it the payload-sized buffers zenoh and the codec freed stay in the
-#: main arena (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB, +42 to +115 MB with
-#: it). What it leaves is the worker threads' arenas (see :func:`set_payload_buffers`) and the
-#: shared-memory pools of the senders mapped in (``BusSettings.shared_memory``).
+#: heap (a stack's services kept +75 to +119 MB after 48 bombs of 16-33 MB). What it leaves is the
+#: shared-memory pools of the senders mapped in (``BusSettings.shared_memory``): shared pages, a
+#: 16 MiB pool per sender on the host, mapped by the first large message from it.
 _TRIM_AFTER_BYTES = 8 << 20
+#: The trim runs this long after a large request (once per interval however many arrive): zenoh
+#: lets go of a request's buffers on its own threads after the reply, so a trim on the loop's next
+#: turn still found them held (a bare server kept +22 MB of 16-33 MB bombs, +5 MB 50 ms later).
+_TRIM_DELAY_S = 0.1
 
 
 @functools.cache
@@ -379,6 +390,7 @@ class Bus(Caller):
         self._closed = False
         self._instances: dict[str, dict[str, int]] = {}
         self._round_robin = 0
+        self._trim_timer: asyncio.TimerHandle | None = None
 
     # ---- lifecycle ----------------------------------------------------------------------------------
 
@@ -401,6 +413,8 @@ class Bus(Caller):
         if self._closed:
             return
         self._closed = True
+        if self._trim_timer is not None:
+            self._trim_timer.cancel()
         for ep in self.endpoints.values():
             for queryable in (ep.queryable, ep.instance_queryable):
                 with contextlib.suppress(Exception):
@@ -417,6 +431,15 @@ class Bus(Caller):
             with contextlib.suppress(Exception):
                 entity.undeclare()
         await asyncio.to_thread(self.session.close)
+
+    def _release_heap_soon(self) -> None:
+        """Hand freed heap back to the OS :data:`_TRIM_DELAY_S` after a large request."""
+        if self._trim_timer is None:
+            self._trim_timer = self.loop.call_later(_TRIM_DELAY_S, self._release_heap)
+
+    def _release_heap(self) -> None:
+        self._trim_timer = None
+        self.loop.run_in_executor(None, _release_freed_heap)
 
     def _post(self, fn: Callable[..., Any], *args: Any) -> None:
         """Hand work to the event loop from a zenoh thread; a closed loop just drops it."""
@@ -637,8 +660,8 @@ class Bus(Caller):
                 query.drop()
             # here rather than as a done callback, which would cost the loop one more turn per request
             self._tasks.discard(asyncio.current_task())  # type: ignore[arg-type]
-            if size >= _TRIM_AFTER_BYTES:  # on the next turn, once this task has let go of the payload
-                self.loop.call_soon(self.loop.run_in_executor, None, _release_freed_heap)
+            if size >= _TRIM_AFTER_BYTES:
+                self._release_heap_soon()
 
     def _reply_error(self, query: zenoh.Query, ep: _Endpoint, err: ErrorReply) -> None:
         ep.stats.errors += 1

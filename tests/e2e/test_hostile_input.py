@@ -25,9 +25,10 @@ from database.scenes import bundled_scene
 from shared.bus import RemoteError
 from shared.channels import BENCH_ECHO, CHANNELS, SERVICES, RpcChannel, health
 from shared.errors import ErrorCode
+from shared.messages import encode
 from shared.scene import load_scene
 from shared.settings import free_port
-from shared.wire.common import HealthRequest
+from shared.wire.common import Echo, HealthRequest
 from tests.helpers import REPO
 from tests.shared.test_decode_bounds import DEEP_BOMB, MAPS_BOMB, NESTED_BOMB
 
@@ -39,15 +40,20 @@ CLI = [sys.executable, "-m", "cli.main"]
 #: before the bounds) and 1 s is still 5x under that.
 HEALTH_MEDIAN_S = 0.1
 HEALTH_WORST_S = 1.0
-#: The issue's target for the bridge's RSS growth after the bombs (it measured 67 -> 283 MB). Before
-#: the onboard bus settings the bridge kept +42 to +115 MB: +34.5 MB was zenoh's shared-memory pools
-#: of the senders mapped in (shared pages), the rest payloads freed in worker threads' malloc arenas,
-#: which ``malloc_trim`` does not hand back. The bridge now maps no shared memory and releases freed
-#: payloads (``shared.settings.OnboardBusSettings``). The offboard services keep recycling (their
-#: throughput depends on it): they are held to no more than 128 MB each (the unbounded unpacker
-#: builds ~2 GB of dicts for one maps bomb) and to less than the target for a second round of 48.
+#: The issue's target for every service's RSS growth after the bombs (the bridge went 67 -> 283 MB).
+#: RSS counts two kinds of pages (``/proc/PID/status``): RssAnon, the process's own heap, and
+#: RssShmem, the 16 MiB shared-memory pool of each sender on the host, mapped once by the first large
+#: message from it (the offboard services keep zenoh's shared memory for its speed; the bridge maps
+#: none, ``OnboardBusSettings``). Before one malloc arena per process (``set_payload_buffers``) the
+#: offboard services kept +44 to +91 MB; the bridge stayed under +6 MB.
 RSS_GROWTH_MB = 50
-RSS_BOUND_MB = 128
+#: The ordinary messages sent first, twice two at once to each service's largest key: a sender sets
+#: its pool up on its first large message (which goes by TCP, and the router copies it into its own
+#: pool), and a message that finds the pool taken goes by TCP too, so ordinary traffic maps both the
+#: client's and the router's pool. The bombs after it must map no more than this (plus the slack).
+ORDINARY_BYTES = 15 << 20
+SHMEM_SLACK_MB = 1.0
+SECOND_ROUND_MB = 10
 
 
 class DetachedStack:
@@ -86,9 +92,15 @@ def stack(tmp_path_factory):
         assert not keys_dir.exists(), f"down left the stack's keys behind: {list(keys_dir.iterdir())}"
 
 
-def _rss_mb(stack: DetachedStack) -> dict[str, float]:
-    return {name: psutil.Process(pid).memory_info().rss / 2**20 for name, pid in stack.pids.items()
-            if name != "router"}
+def _memory_mb(stack: DetachedStack) -> dict[str, dict[str, float]]:
+    """``{service: {"rss": VmRSS, "anon": RssAnon, "shmem": RssShmem}}`` in MB, from ``/proc/PID/status``."""
+    fields = {"rss": "VmRSS", "anon": "RssAnon", "shmem": "RssShmem"}
+    out = {}
+    for name, pid in stack.pids.items():
+        if name != "router":
+            status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+            out[name] = {k: int(status[f].split()[0]) / 1024 for k, f in fields.items()}
+    return out
 
 
 @pytest.mark.slow
@@ -96,7 +108,7 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
     keys = [ch for ch in CHANNELS if isinstance(ch, RpcChannel) and ch is not BENCH_ECHO]
     assert {ch.service for ch in keys} == set(SERVICES)
     async with await open_client(stack.endpoint) as bus:
-        rss = [_rss_mb(stack)]
+        mem = [_memory_mb(stack)]
         latencies: list[float] = []
         stop = asyncio.Event()
 
@@ -111,6 +123,15 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
         codes: dict[str, str] = {}
         t0 = time.perf_counter()
         try:
+            # ordinary traffic first: the pools it maps of the senders are no growth the bombs cause
+            ordinary = encode(Echo(data=os.urandom(ORDINARY_BYTES)))
+            largest = [max((c for c in keys if c.service == s), key=lambda c: c.max_request_bytes) for s in SERVICES]
+            for ch in [*largest, *largest]:
+                replies = await asyncio.gather(*(bus.request_raw(ch.key(bus.robot), ordinary, 30.0) for _ in range(2)),
+                                               return_exceptions=True)
+                assert all(isinstance(r, RemoteError) and r.code == ErrorCode.SCHEMA_MISMATCH for r in replies), replies
+            await asyncio.sleep(1.0)
+            mem.append(_memory_mb(stack))
             for round_ in range(2):  # the second round shows whether memory keeps growing per message
                 for ch in keys:
                     for name, bomb in (("maps", MAPS_BOMB), ("nested", NESTED_BOMB), ("deep", DEEP_BOMB)):
@@ -118,24 +139,34 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
                             await bus.request_raw(ch.key(bus.robot), bomb, 30.0)
                         codes[f"{ch.service}/{ch.method} {name} {round_}"] = err.value.code
                 await asyncio.sleep(1.0)
-                rss.append(_rss_mb(stack))
+                mem.append(_memory_mb(stack))
         finally:
             stop.set()
             await prober
         elapsed = time.perf_counter() - t0
-    growth = {n: round(rss[2][n] - rss[0][n], 1) for n in rss[0]}
-    second_round = {n: round(rss[2][n] - rss[1][n], 1) for n in rss[0]}
+    start, after_ordinary, after_one, after_two = mem
+
+    def grown(a: dict, b: dict, kind: str) -> dict[str, float]:
+        return {n: round(b[n][kind] - a[n][kind], 1) for n in a}
+
+    growth = grown(start, after_two, "rss")
     median, worst = statistics.median(latencies), max(latencies)
     print(f"\n{len(codes)} bombs in {elapsed:.1f} s: {sorted(set(codes.values()))}; bridge health "
-          f"{len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; RSS growth MB "
-          f"{growth}, of it in the second round {second_round}; load {psutil.getloadavg()}")
+          f"{len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; "
+          f"load {psutil.getloadavg()}\nMB from the start (the ordinary messages, then the bombs):")
+    for n in start:
+        print(f"  {n:14} RSS {start[n]['rss']:6.1f} {growth[n]:+6.1f} | " + " | ".join(
+            f"{kind} {grown(start, after_ordinary, kind)[n]:+6.1f}, {grown(after_ordinary, after_two, kind)[n]:+6.1f}"
+            for kind in ("anon", "shmem")) + f" | second round {grown(after_one, after_two, 'rss')[n]:+5.1f}")
     assert set(codes.values()) <= {ErrorCode.PAYLOAD_TOO_LARGE, ErrorCode.BAD_MESSAGE}, codes
     assert len(codes) == 2 * 3 * len(keys)
     assert median < HEALTH_MEDIAN_S and worst < HEALTH_WORST_S
-    assert growth["robot-bridge"] < RSS_GROWTH_MB, growth
-    assert all(g < RSS_BOUND_MB for g in growth.values()), growth
-    # no growth per message: 48 more bombs of up to 33.5 MB add noise (allocator, zenoh pools), not their size
-    assert all(g < RSS_GROWTH_MB for g in second_round.values()), second_round
+    assert all(g < RSS_GROWTH_MB for g in growth.values()), growth  # shared pages included
+    bombs_shmem = grown(after_ordinary, after_two, "shmem")
+    assert all(g < SHMEM_SLACK_MB for g in bombs_shmem.values()), bombs_shmem
+    # no growth per message: 48 more bombs of up to 33.5 MB add allocator noise, not their size
+    second_round = grown(after_one, after_two, "rss")
+    assert all(g < SECOND_ROUND_MB for g in second_round.values()), second_round
 
 
 # ---- plan and handover with a stack already up --------------------------------------------------------

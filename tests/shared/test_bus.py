@@ -281,9 +281,11 @@ def test_payload_buffers_are_recycled_instead_of_faulted_in_again():
 
 
 _WORKER_ARENA = """
-import ctypes, re, sys, threading
+import ctypes, os, re, sys, threading
 from shared.bus import set_payload_buffers
-set_payload_buffers(sys.argv[1])
+set_payload_buffers(sys.argv[1].split()[0])
+if sys.argv[1].endswith("per-thread arenas"):  # glibc's default: up to 8 arenas per core
+    ctypes.CDLL(None).mallopt(-8, 8 * os.cpu_count())  # M_ARENA_MAX
 def anon_mb():
     return int(re.search(r"RssAnon:\\s+(\\d+)", open("/proc/self/status").read()).group(1)) / 1024
 def worker():  # payloads copied out and decoded in a worker thread, as the bus does with large ones
@@ -300,13 +302,14 @@ print(anon_mb() - before)
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator settings are glibc's")
-def test_released_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
+def test_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
+    """``recycle`` keeps every thread in the one arena ``malloc_trim`` empties; ``release`` unmaps."""
     kept = {mode: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
                                        text=True, check=True).stdout)
-            for mode in ("recycle", "release")}
+            for mode in ("recycle per-thread arenas", "recycle", "release")}
     print(f"MB kept after 28 MB of payloads freed in a worker thread and malloc_trim: {kept}")
-    assert kept["recycle"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
-    assert kept["release"] < 4, kept
+    assert kept["recycle per-thread arenas"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
+    assert kept["recycle"] < 4 and kept["release"] < 4, kept
 
 
 def test_every_process_drops_messages_longer_than_any_channel_allows_and_the_bridge_maps_no_shared_memory():
