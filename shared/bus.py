@@ -7,9 +7,9 @@ closed explicitly in :meth:`Bus.close`.
 
 Two process-wide settings keep the per-message cost flat (see ``bench bus``): zenoh's own threads
 keep one Python thread state for their lifetime (:func:`_keep_thread_state`), and glibc recycles
-payload-sized buffers instead of faulting fresh pages in for every message
-(:func:`set_payload_buffers`; the onboard bridge hands them back to the OS instead, so that its
-memory stays flat whatever it is sent).
+payload-sized buffers, in one arena, instead of faulting fresh pages in for every message, and
+hands them back shortly after a large request (:func:`set_payload_buffers`; the onboard bridge hands
+them back to the OS at once instead, so that its memory stays flat whatever it is sent).
 
 Callers tell apart four failures: :class:`RpcTimeout` (deadline passed), :class:`NoResponder`
 (nobody serves the key), :class:`RemoteError` (the service answered with a coded error) and

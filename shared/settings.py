@@ -73,10 +73,12 @@ class BusSettings(EnvSettings):
     connect_timeout_s: float = 10.0
     #: zenoh's shared-memory transport to processes on the same host (``None``: the file's or zenoh's
     #: default, on). Payloads over 3 KB then travel in the sender's 16 MiB pool, which the receiver
-    #: maps: its RSS grows by the pools of everyone who sent it something large.
+    #: maps: its RSS (RssShmem) grows once by the pool of each process that sent it something large.
     shared_memory: bool | None = None
     #: What this process does with freed payload-sized buffers (``shared.bus.set_payload_buffers``):
-    #: ``recycle`` (kept for the next message) or ``release`` (handed back to the OS at once).
+    #: ``recycle`` (kept for the next message, in one malloc arena, handed back shortly after a large
+    #: request) or ``release`` (buffers of 1 MiB and more handed back to the OS at once). Trade-offs
+    #: measured: deploy/README, "Memory under decoding bombs".
     payload_buffers: Literal["recycle", "release"] = "recycle"
 
     def zenoh_config_json(self) -> dict[str, Any]:
