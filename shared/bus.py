@@ -23,6 +23,7 @@ import contextlib
 import ctypes
 import functools
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -115,7 +116,8 @@ def set_payload_buffers(policy: str = "recycle") -> None:
     its free top exceeds twice the largest buffer seen, so the next message faults all those pages in
     again (about 200 page faults per 240 KB echo on the server, a third of its time); these are the
     values glibc's own sliding threshold settles on after one 32 MiB message. Every thread allocates
-    from the one main arena (``M_ARENA_MAX`` 1, set before zenoh and the worker threads start), so
+    from the one main arena (``M_ARENA_MAX`` 1, set before zenoh and the worker threads start, unless
+    the environment sets glibc's ``MALLOC_ARENA_MAX``), so
     that the trim after a large request (:meth:`Bus._release_heap_soon`) reaches the payloads freed
     on any thread: a thread's own arena keeps up to 64 MiB of freed heap, which ``malloc_trim`` does
     not hand back (it trims only the main arena's top). After the decoding bombs the offboard
@@ -131,7 +133,7 @@ def set_payload_buffers(policy: str = "recycle") -> None:
     mmap_bytes = 32 << 20 if policy == "recycle" else _RELEASE_MMAP_BYTES
     mallopt(_M_MMAP_THRESHOLD, mmap_bytes)
     mallopt(_M_TRIM_THRESHOLD, 2 * mmap_bytes)
-    if policy == "recycle":
+    if policy == "recycle" and "MALLOC_ARENA_MAX" not in os.environ:  # glibc's own variable wins
         mallopt(_M_ARENA_MAX, 1)
 
 

@@ -281,11 +281,9 @@ def test_payload_buffers_are_recycled_instead_of_faulted_in_again():
 
 
 _WORKER_ARENA = """
-import ctypes, os, re, sys, threading
+import ctypes, re, sys, threading
 from shared.bus import set_payload_buffers
-set_payload_buffers(sys.argv[1].split()[0])
-if sys.argv[1].endswith("per-thread arenas"):  # glibc's default: up to 8 arenas per core
-    ctypes.CDLL(None).mallopt(-8, 8 * os.cpu_count())  # M_ARENA_MAX
+set_payload_buffers(sys.argv[1])
 def anon_mb():
     return int(re.search(r"RssAnon:\\s+(\\d+)", open("/proc/self/status").read()).group(1)) / 1024
 def worker():  # payloads copied out and decoded in a worker thread, as the bus does with large ones
@@ -303,12 +301,16 @@ print(anon_mb() - before)
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator settings are glibc's")
 def test_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
-    """``recycle`` keeps every thread in the one arena ``malloc_trim`` empties; ``release`` unmaps."""
-    kept = {mode: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
-                                       text=True, check=True).stdout)
-            for mode in ("recycle per-thread arenas", "recycle", "release")}
+    """``recycle`` keeps every thread in the one arena ``malloc_trim`` empties (unless glibc's own
+    ``MALLOC_ARENA_MAX`` says otherwise); ``release`` unmaps."""
+    runs = {"recycle, MALLOC_ARENA_MAX=8": ("recycle", {"MALLOC_ARENA_MAX": "8"}), "recycle": ("recycle", {}),
+            "release": ("release", {})}
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    kept = {name: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
+                                       text=True, check=True, env={**env, **extra}).stdout)
+            for name, (mode, extra) in runs.items()}
     print(f"MB kept after 28 MB of payloads freed in a worker thread and malloc_trim: {kept}")
-    assert kept["recycle per-thread arenas"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
+    assert kept["recycle, MALLOC_ARENA_MAX=8"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
     assert kept["recycle"] < 4 and kept["release"] < 4, kept
 
 
