@@ -151,8 +151,8 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
 
     growth = grown(start, after_two, "rss")
     median, worst = statistics.median(latencies), max(latencies)
-    print(f"\n{len(codes)} bombs in {elapsed:.1f} s: {sorted(set(codes.values()))}; bridge health "
-          f"{len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; "
+    print(f"\n{len(codes)} bombs (after 20 ordinary messages) in {elapsed:.1f} s: {sorted(set(codes.values()))}; "
+          f"bridge health {len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; "
           f"load {psutil.getloadavg()}\nMB from the start (the ordinary messages, then the bombs):")
     for n in start:
         print(f"  {n:14} RSS {start[n]['rss']:6.1f} {growth[n]:+6.1f} | " + " | ".join(
