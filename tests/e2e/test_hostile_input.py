@@ -43,7 +43,7 @@ HEALTH_WORST_S = 1.0
 #: The issue's target for every service's RSS growth after the bombs (the bridge went 67 -> 283 MB).
 #: RSS counts two kinds of pages (``/proc/PID/status``): RssAnon, the process's own heap, and
 #: RssShmem, the 16 MiB shared-memory pool of each sender on the host, mapped once by the first large
-#: message from it (the offboard services keep zenoh's shared memory for its speed; the bridge maps
+#: messages from it (the offboard services keep zenoh's shared memory for its speed; the bridge maps
 #: none, ``OnboardBusSettings``). Before one malloc arena per process (``set_payload_buffers``) the
 #: offboard services kept +44 to +91 MB; the bridge stayed under +6 MB.
 RSS_GROWTH_MB = 50
@@ -121,6 +121,7 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
 
         prober = asyncio.create_task(probe())
         codes: dict[str, str] = {}
+        n_ordinary = 0
         t0 = time.perf_counter()
         try:
             # ordinary traffic first: the pools it maps of the senders are no growth the bombs cause
@@ -129,6 +130,7 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
             for ch in [*largest, *largest]:
                 replies = await asyncio.gather(*(bus.request_raw(ch.key(bus.robot), ordinary, 30.0) for _ in range(2)),
                                                return_exceptions=True)
+                n_ordinary += len(replies)
                 assert all(isinstance(r, RemoteError) and r.code == ErrorCode.SCHEMA_MISMATCH for r in replies), replies
             await asyncio.sleep(1.0)
             mem.append(_memory_mb(stack))
@@ -151,8 +153,9 @@ async def test_bombs_to_every_rpc_key_get_codes_while_the_bridge_keeps_answering
 
     growth = grown(start, after_two, "rss")
     median, worst = statistics.median(latencies), max(latencies)
-    print(f"\n{len(codes)} bombs (after 20 ordinary messages) in {elapsed:.1f} s: {sorted(set(codes.values()))}; "
-          f"bridge health {len(latencies)} calls, median {median * 1000:.1f} ms, max {worst * 1000:.1f} ms; "
+    print(f"\n{n_ordinary} ordinary messages, then {len(codes)} bombs, in {elapsed:.1f} s: "
+          f"{sorted(set(codes.values()))}; bridge health {len(latencies)} calls, median {median * 1000:.1f} ms, "
+          f"max {worst * 1000:.1f} ms; "
           f"load {psutil.getloadavg()}\nMB from the start (the ordinary messages, then the bombs):")
     for n in start:
         print(f"  {n:14} RSS {start[n]['rss']:6.1f} {growth[n]:+6.1f} | " + " | ".join(
