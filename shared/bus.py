@@ -125,7 +125,7 @@ def set_payload_buffers(policy: str = "recycle") -> None:
     4 MiB round trip is unchanged (``bench bus``, load 7-9: 7.2-8.0 ms against 7.0-8.3 ms).
     ``release``: buffers of 1 MiB and more are mapped apart and unmapped when freed, and freed heap
     above 2 MiB is trimmed, in every arena: memory stays flat without a trim, but every large
-    message faults its pages in (``bench bus``, load 6-7: a 4 MiB round trip 31-57 ms against
+    message faults its pages in (``bench bus``, load 6-7.5: a 4 MiB round trip 31-57 ms against
     7-8 ms recycled, with or without zenoh's shared memory; 240 KB unchanged)."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
     if mallopt is None:
