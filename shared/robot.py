@@ -25,6 +25,10 @@ PANDA_READY_Q.flags.writeable = False
 PANDA_SHOULDER_M = np.array([0.0, 0.0, 0.333])
 PANDA_SHOULDER_M.flags.writeable = False
 PANDA_MAX_REACH_M = 0.855 + 0.107
+#: The fixed base's default handover spot (where the held object's centre goes when the command
+#: names no person, and where the sim person's hand waits), base frame, m; read-only.
+DEFAULT_HANDOVER_POSITION_M = np.array([0.5, 0.0, 0.45])
+DEFAULT_HANDOVER_POSITION_M.flags.writeable = False
 
 #: The motions around a grasp, m: the pre-grasp this far back along the approach axis, the lift this
 #: high above the grasp, the retreat from the handover pose this far (see the bridge's plan source).

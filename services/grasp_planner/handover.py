@@ -35,8 +35,6 @@ from shared.geometry import axis_angle, rotation_between
 from shared.object_state import WORLD_UP, margin_deg
 from shared.wire.bridge import HeldObject, PoseConstraint
 
-#: Default fixed-base handover spot (object centre), world metres: 0.5 m in front of the robot, 0.45 m up.
-DEFAULT_HANDOVER_POSITION = np.array([0.5, 0.0, 0.45])
 #: Default base -> person axis of the fixed base: the person stands in front (+x).
 DEFAULT_PERSON_AXIS = np.array([1.0, 0.0, 0.0])
 #: Shortest object-centre -> human-area-centre offset that still gives a direction to face, metres.

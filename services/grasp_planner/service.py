@@ -13,7 +13,6 @@ from pydantic import Field
 from services.grasp_planner.checks import PlannerInputError, check_pose, check_width
 from services.grasp_planner.gripper import FRANKA_HAND
 from services.grasp_planner.handover import (
-    DEFAULT_HANDOVER_POSITION,
     DEFAULT_PERSON_AXIS,
     HandoverPose,
     handover_pose,
@@ -28,7 +27,7 @@ from services.grasp_planner.selection import Weights
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext
 from shared.errors import ErrorCode
-from shared.robot import PANDA_JOINT_NAMES, PREGRASP_OFFSET_M
+from shared.robot import DEFAULT_HANDOVER_POSITION_M, PANDA_JOINT_NAMES, PREGRASP_OFFSET_M
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings
 from shared.signing import Signer
@@ -54,7 +53,7 @@ class GraspPlannerSettings(EnvSettings):
     scorer: str = "analytic"
     pregrasp_offset_m: float = Field(default=PREGRASP_OFFSET_M, gt=0.0, le=0.3)
     max_ik_checks: int = Field(default=60, ge=1, le=1000)
-    handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION.tolist(),
+    handover_position: list[float] = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION_M.tolist(),
                                            min_length=3, max_length=3)
     person_axis: list[float] = Field(default_factory=lambda: DEFAULT_PERSON_AXIS.tolist(), min_length=3, max_length=3)
     #: The planner's private key, PEM, mode 0600 (``AFT_GRASP_SIGNING_KEY``): it signs every trajectory;

@@ -7,10 +7,11 @@ present, then retreat to the first of :func:`retreat_poses` the arm reaches. A s
 the arm cannot follow within its limits is planned in joint space. With object-state constraints
 (the pipeline's, made for the grasp: a full mug upright), the turn to the person and the
 presentation go in a straight line too, with the orientation slerped between two poses that keep
-them (a joint-space path may tip the mug on the way; the tree checks every leg). When the request says where the
-person stands (fixed base), the plan carries the planner's signed servo permit around the handover
-pose planned toward them (asked for with that pose), so the tree follows the hand while it
-presents; else the hand may be anywhere and the tree presents once, planned to the hand it sees.
+them (a joint-space path may tip the mug on the way; the tree checks every leg). On the fixed
+base the plan carries the planner's signed servo permit around the handover pose it planned (toward
+where the request says the person stands, else at :data:`shared.robot.DEFAULT_HANDOVER_POSITION_M`),
+so the tree follows the hand while it presents; the legged platform presents once, planned to the
+hand it sees.
 Imports only ``shared/`` and the tree's context: the bridge stands on the kernel alone.
 """
 
@@ -69,7 +70,7 @@ class PipelinePlanSource:
 
     async def plan(self, request: PlanRequest) -> HandoverPlan:
         spot = HandoverSpot(position=request.person_position_world, platform=self.platform)
-        follow = request.person_position_world is not None and self.platform == "fixed"
+        follow = self.platform == "fixed"
         result = await self.pipeline.plan(request.frame, request.object_name, request.task, spot,
                                           allow_compromise=request.allow_compromise,
                                           servo_plan_id=request.handover_id if follow else None,

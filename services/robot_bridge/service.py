@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
 
 import numpy as np
-from pydantic import create_model
+from pydantic import Field, create_model
 
 from services.robot_bridge.drivers import make_drivers
 from services.robot_bridge.drivers.base import Drivers
@@ -30,6 +30,7 @@ from services.robot_bridge.watchdog import ServiceWatch
 from shared.bus import RequestContext, ServiceError
 from shared.channels import stream
 from shared.errors import ErrorCode
+from shared.robot import DEFAULT_HANDOVER_POSITION_M
 from shared.service import Service, handles
 from shared.settings import BusSettings, EnvSettings, OnboardBusSettings
 from shared.signing import Signer, Verifier
@@ -79,7 +80,7 @@ class BridgeSettings(EnvSettings, _TreeSettings):
     event_valid_for_s: float = 30.0
     # sim driver
     sim_scene: str | None = None
-    sim_hand_world: list[float] | None = [0.5, 0.45, 0.45]
+    sim_hand_world: list[float] | None = Field(default_factory=lambda: DEFAULT_HANDOVER_POSITION_M.tolist())
     sim_appear_after_s: float = 0.5
     sim_pull_after_s: float = 0.5
     sim_miss_grasps: int = 0

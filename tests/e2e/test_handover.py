@@ -53,6 +53,8 @@ async def test_plan_and_handover_across_five_processes_keep_the_persons_part_fre
         assert outcome["state"] == "succeeded", outcome["reason"]
         kinds = {(e["kind"], e["status"]) for e in outcome["events"]}
         assert ("handover", "succeeded") in kinds and ("motion", "finished") in kinds
+        # no person named: the planner permits following around its default spot, where the sim hand waits
+        assert any(e["kind"] == "motion" and e["node"] == "follow hand" for e in outcome["events"])
 
 
 async def _status(bus, handover_id: str):

@@ -20,7 +20,7 @@ from services.robot_bridge.drivers.base import ArmState, Drivers, GripperState
 from services.robot_bridge.drivers.person import Reach, random_reach
 from services.robot_bridge.interpolation import cubic_hermite
 from services.robot_bridge.kinematics import panda_tcp_pose
-from shared.robot import FRANKA_HAND, PANDA_JOINT_NAMES, PANDA_READY_Q
+from shared.robot import DEFAULT_HANDOVER_POSITION_M, FRANKA_HAND, PANDA_JOINT_NAMES, PANDA_READY_Q
 from shared.scene import SceneError, load_scene, scene_to_frame
 from shared.wire.common import Frame, JointTrajectory
 
@@ -216,7 +216,7 @@ class ScriptedPerson:
         return state.t_s - self._still_since >= self.pull_after_s
 
 
-def make_sim_drivers(scene: str | None = None, hand_world: np.ndarray | None = (0.5, 0.45, 0.45),
+def make_sim_drivers(scene: str | None = None, hand_world: np.ndarray | None = DEFAULT_HANDOVER_POSITION_M,
                      appear_after_s: float = 0.5, pull_after_s: float = 0.5, miss_grasps: int = 0,
                      gripper_speed_m_s: float = 0.1, q0: np.ndarray | None = None,
                      reach_seed: int | None = None) -> Drivers:
