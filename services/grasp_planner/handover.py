@@ -42,6 +42,8 @@ MIN_FACING_M = 1e-3
 #: Where the person is taken to stand for ``point_away`` constraints: this far beyond the handover
 #: position along the person direction, metres (an arm's length).
 PERSON_BEYOND_M = 0.6
+#: A direction closer than this to the vertical has no horizontal part to turn level, rad (0.5 deg).
+LEVEL_MIN_RAD = np.radians(0.5)
 
 
 @dataclass(frozen=True)
@@ -81,9 +83,10 @@ def human_area_centre(object_points: np.ndarray, human_area: np.ndarray | None,
 
 def level_turn(u_world: np.ndarray, d: np.ndarray) -> np.ndarray | None:
     """The rotation (3, 3) about the world's up taking the horizontal part of ``u_world`` (3,) onto
-    that of ``d`` (3,); ``None`` when either is (nearly) vertical."""
+    that of ``d`` (3,), both unit; ``None`` when either is within :data:`LEVEL_MIN_RAD` of vertical
+    (its horizontal part is then noise, and so would the turn be)."""
     u_h, d_h = u_world - (u_world @ WORLD_UP) * WORLD_UP, d - (d @ WORLD_UP) * WORLD_UP
-    if np.linalg.norm(u_h) < 1e-6 or np.linalg.norm(d_h) < 1e-6:
+    if min(np.linalg.norm(u_h), np.linalg.norm(d_h)) < np.sin(LEVEL_MIN_RAD):
         return None
     return axis_angle(WORLD_UP, float(np.arctan2(np.cross(u_h, d_h) @ WORLD_UP, u_h @ d_h)))
 

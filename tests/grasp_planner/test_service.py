@@ -14,6 +14,7 @@ from shared.channels import rpc
 from shared.errors import ErrorCode
 from shared.messages import encode
 from shared.robot import PANDA_READY_Q
+from shared.wire.bridge import PoseConstraint
 from shared.wire.planner import PlanGraspRequest, PlanHandoverRequest, PlanTrajectoryRequest, Waypoint
 from tests.helpers import client_settings, peer_settings, running, spawn, stop_process, wait_healthy
 
@@ -56,6 +57,12 @@ async def test_grasp_handover_trajectory_over_the_router(router_endpoint):
             q_seed=grasp.q_grasp[0]), timeout_s=10.0)
         assert handover.reachable and handover.facing_error_deg < 1.0
         assert np.allclose(handover.person_direction, [1.0, 0.0, 0.0])
+        assert handover.constraint_margin_deg is None  # none asked for
+        # the person's part is the lower half: kept upright, it cannot be turned to face them
+        upright = PoseConstraint(kind="upright", bound_deg=15.0, axis_grip=T[:3, :3].T @ [0.0, 0.0, 1.0])
+        assert await remote_code(bus, PLAN_HANDOVER, PlanHandoverRequest(
+            T_world_grasp=T, object_points=request.points, human_centre=request.points.mean(axis=0) - [0, 0, 0.03],
+            constraints=[upright])) == ErrorCode.OBJECT_STATE
 
         lift = T.copy()
         lift[2, 3] += 0.1
