@@ -39,7 +39,7 @@ from shared.geometry import BASE_FRAME, TOOL_FRAME, named_pose
 from shared.object_state import pose_constraints
 from shared.signing import SignatureError, check_answers
 from shared.wire.bridge import PoseConstraint
-from shared.wire.common import Frame
+from shared.wire.common import Frame, PartPair
 from shared.wire.perception import SegmentReply, SegmentRequest
 from shared.wire.planner import (
     PlanGraspReply,
@@ -52,6 +52,7 @@ from shared.wire.planner import (
     Waypoint,
 )
 from shared.wire.reasoner import (
+    ExemplarSummary,
     LocaliseReply,
     LocaliseRequest,
     MatchReply,
@@ -72,6 +73,10 @@ MIN_CONFIDENCE = 0.2
 #: best similarity has its 2nd percentile at 0.09, so a shape below 0.05 is farther from every
 #: exemplar than nearly any tool of another class.
 MIN_SHAPE_SIMILARITY = 0.05
+#: Align on the part centres the exemplar's most similar view places on the query (else PCA / upright).
+BY_SHAPE_VIEW_CENTRES = True
+#: How many of the most similar exemplars the reasoner may choose from for an object it does not know.
+BY_SHAPE_CANDIDATES = 8
 #: Where the planner's human area comes from: the transferred affordance alone, or with the coarse
 #: regions the reasoner labelled with a held part added (see :func:`planner_human_area`).
 AREA_SOURCES = ("transfer", "transfer+regions")
@@ -322,38 +327,51 @@ class Pipeline:
 
     async def _by_shape(self, segment: SegmentReply, object_name: str, task_text: str, timings: dict[str, float],
                         reasoner_deadline: float) -> tuple[LocaliseReply, MatchReply, TransferReply, dict[str, Any]]:
-        """For an object the reasoner does not know: the library exemplar most similar in shape,
-        how a person holds *that* object for the task (the reasoner knows it), aligned without part
-        centres, its whole held part transferred as the human area (no held regions of our own).
-        A shape that resembles no exemplar is refused (``NO_SIMILAR_EXEMPLAR``)."""
-        retrieved: RetrieveReply = await self._call("retrieval", RETRIEVE,
-                                                    RetrieveRequest(points=segment.points_world), timings)
+        """For an object the reasoner does not know: the library exemplars that resemble it in shape
+        (at least :data:`MIN_SHAPE_SIMILARITY`, the :data:`BY_SHAPE_CANDIDATES` most similar) go to
+        the reasoner's ``match`` with their similarities; it reads the task for the object itself and
+        picks the exemplar whose parts can do what the task needs, saying which of them the person
+        holds for it. Aligned without part centres; those held parts, whole, are the transferred
+        human area (no held regions of our own). A shape that resembles no exemplar is refused
+        (``NO_SIMILAR_EXEMPLAR``); a reasoner that picks none leaves the most similar exemplar, held
+        where its annotation says, at low confidence."""
+        retrieved: RetrieveReply = await self._call(
+            "retrieval", RETRIEVE, RetrieveRequest(points=segment.points_world, top_k=BY_SHAPE_CANDIDATES), timings)
         best = retrieved.ranked[0] if retrieved.ranked else None
         if best is None or best.similarity < MIN_SHAPE_SIMILARITY:
             found = f"best {best.exemplar_id} ({best.object_class}) at {best.similarity:.2f}" if best else "none"
             raise PipelineError("retrieval", ErrorCode.NO_SIMILAR_EXEMPLAR,
                                 f"the reasoner does not know {object_name!r} and no exemplar looks like it "
                                 f"({found}; at least {MIN_SHAPE_SIMILARITY} needed)")
-        as_exemplar: TaskReply = await self._call(
-            "task_reasoning_by_shape", TASK,
-            TaskRequest(object_name=best.object_class, task_text=task_text), timings, reasoner_deadline)
-        held = exemplar_parts(as_exemplar.human_parts, best) if as_exemplar.confidence >= MIN_CONFIDENCE else []
-        how_held = (f"a person holds a {best.object_class} by the {', '.join(held)} to {task_text}" if held else
-                    f"held as a {best.object_class} usually is, by the {', '.join(best.human_parts)} (the reasoner "
-                    f"cannot say how a {best.object_class} is held to {task_text})")
-        held = held or list(best.human_parts)
-        confidence = round(retrieved.confidence * (as_exemplar.confidence if as_exemplar.human_parts else 0.3), 3)
+        candidates = [r for r in retrieved.ranked if r.similarity >= MIN_SHAPE_SIMILARITY]
+        match: MatchReply = await self._call("part_matching", MATCH, MatchRequest(
+            object_name=object_name, task_text=task_text, exemplars=[
+                ExemplarSummary(id=r.exemplar_id, object_class=r.object_class, task=r.task,
+                                part_names=r.part_names, human_parts=r.human_parts, shape_similarity=r.similarity)
+                for r in candidates]), timings, reasoner_deadline)
+        chosen = next((r for r in candidates if r.exemplar_id == match.exemplar_id), None)
+        held = exemplar_parts(match.human_parts_on_exemplar, chosen) if chosen is not None else []
+        if chosen is None or not held:
+            chosen, held = best, list(best.human_parts)
+            how = (f"the reasoner found no exemplar whose parts do what {task_text!r} needs ({match.rationale}); "
+                   f"held as a {best.object_class} usually is, by the {', '.join(held)}")
+            confidence = round(retrieved.confidence * 0.3, 3)
+        else:
+            how = match.rationale
+            confidence = round(retrieved.confidence * match.confidence, 3)
+        centres = dict(chosen.part_centres) if BY_SHAPE_VIEW_CENTRES else {}
         transfer = await self._call("transfer", TRANSFER, TransferRequest(
             points=segment.points_world, normals=segment.normals_world,
-            camera_position=segment.camera_position_world, exemplar_id=best.exemplar_id,
+            camera_position=segment.camera_position_world, exemplar_id=chosen.exemplar_id,
+            part_mapping=[PartPair(query_part=p, exemplar_part=p) for p in centres], query_part_centres=centres,
             up=table_normal(segment), area_parts=held), timings)
         reason = (f"{object_name!r} is unknown to the reasoner; it looks most like {best.exemplar_id} "
-                  f"(similarity {best.similarity:.2f}); {how_held}")
-        match = MatchReply(exemplar_id=best.exemplar_id, part_mapping=[], alignment_parts=[],
+                  f"(similarity {best.similarity:.2f}); {how}")
+        match = MatchReply(exemplar_id=chosen.exemplar_id, part_mapping=[], alignment_parts=[],
                            human_parts_on_exemplar=held, confidence=confidence, rationale=reason[:2000],
-                           provider="shape-retrieval", model=retrieved.signature)
+                           provider=match.provider, model=match.model)
         localise = LocaliseReply(labels=[], provider="none")
-        choice = {"how": "by_shape", "exemplar_class": best.object_class, "similarity": round(best.similarity, 4),
+        choice = {"how": "by_shape", "exemplar_class": chosen.object_class, "similarity": round(chosen.similarity, 4),
                   "confidence": confidence, "held_on_exemplar": held, "reason": reason,
                   "ranked": [{"exemplar": r.exemplar_id, "similarity": round(r.similarity, 4)}
                              for r in retrieved.ranked]}

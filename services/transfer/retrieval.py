@@ -12,6 +12,10 @@ descriptor of one partial view, compared partial with partial:
 
 Each exemplar mesh is ray-cast from :data:`N_VIEWS` viewpoints (offline, at service start); the
 query's distance to an exemplar is its distance to the nearest view; similarity = ``exp(-d)``.
+The nearest view also says which end of the query is which end of the exemplar (the profile read
+the same way round or reversed) and, from its part labels slice by slice, where on the query each
+of the exemplar's parts would lie: :func:`part_centres`, the anchors the transfer aligns on for an
+object the reasoner cannot localise parts of.
 Why these and not the network's pooled descriptors: they need no training and are measured with
 ``aft-handover eval retrieval`` (top-1 class accuracy on held-out shapes and the real scans).
 """
@@ -36,19 +40,35 @@ WEIGHTS = {"extents": 1.0, "d2": 2.0, "profile": 2.0}
 
 @dataclass(frozen=True)
 class ShapeSignature:
-    """``extents`` (3,) log metres, ``d2`` (D2_BINS,) sums to 1, ``profile`` (PROFILE_BINS,) over length."""
+    """``extents`` (3,) log metres, ``d2`` (D2_BINS,) sums to 1, ``profile`` (PROFILE_BINS,) over length;
+    the slicing: ``centre`` (3,), unit ``axis`` (3,), ``start`` and ``length`` (m) along it; for a
+    labelled view, ``parts`` (PROFILE_BINS, P): each part's share of the points of each slice."""
 
     extents: np.ndarray
     d2: np.ndarray
     profile: np.ndarray
+    centre: np.ndarray | None = None
+    axis: np.ndarray | None = None
+    start: float = 0.0
+    length: float = 1.0
+    parts: np.ndarray | None = None
+
+    def slices(self, points: np.ndarray) -> np.ndarray:
+        """(N,) int: the profile slice of each of ``points`` (N, 3) (the signature's own slicing)."""
+        assert self.centre is not None and self.axis is not None
+        along = (np.asarray(points, dtype=np.float64) - self.centre) @ self.axis
+        return np.clip(((along - self.start) / self.length * PROFILE_BINS).astype(int), 0, PROFILE_BINS - 1)
 
 
-def signature(points: np.ndarray, rng: np.random.Generator | None = None) -> ShapeSignature:
-    """The signature of a cloud (N, 3), metres; deterministic for a given ``rng`` (default seed 0)."""
+def signature(points: np.ndarray, rng: np.random.Generator | None = None,
+              labels: np.ndarray | None = None, n_parts: int = 0) -> ShapeSignature:
+    """The signature of a cloud (N, 3), metres; deterministic for a given ``rng`` (default seed 0);
+    with ``labels`` (N,) in ``range(n_parts)``, the parts' shares of each slice too."""
     rng = rng or np.random.default_rng(0)
     p = np.asarray(points, dtype=np.float64)
     if len(p) > MAX_POINTS:
-        p = p[rng.choice(len(p), MAX_POINTS, replace=False)]
+        keep = rng.choice(len(p), MAX_POINTS, replace=False)
+        p, labels = p[keep], None if labels is None else np.asarray(labels)[keep]
     centred = p - p.mean(axis=0)
     _, s, vt = np.linalg.svd(centred, full_matrices=False)
     std = s / np.sqrt(max(len(p), 1))
@@ -66,12 +86,22 @@ def signature(points: np.ndarray, rng: np.random.Generator | None = None) -> Sha
     for b in range(PROFILE_BINS):
         sel = bins == b
         profile[b] = np.sqrt(np.mean(radial[sel] ** 2)) / length if sel.any() else 0.0
-    return ShapeSignature(extents, d2, profile)
+    parts = None
+    if labels is not None and n_parts > 0:
+        parts = np.zeros((PROFILE_BINS, n_parts))
+        np.add.at(parts, (bins, np.asarray(labels, dtype=np.int64)), 1.0)
+        parts /= np.maximum(parts.sum(axis=1, keepdims=True), 1.0)
+    return ShapeSignature(extents, d2, profile, p.mean(axis=0), axis, float(along.min()), length, parts)
+
+
+def profile_distances(a: ShapeSignature, b: ShapeSignature) -> tuple[float, float]:
+    """L1 distances of the two profiles read the same way round and with ``b``'s reversed."""
+    return float(np.abs(a.profile - b.profile).sum()), float(np.abs(a.profile - b.profile[::-1]).sum())
 
 
 def distance(a: ShapeSignature, b: ShapeSignature) -> float:
     """Weighted distance of two signatures (0 = identical); the profile is compared both ways round."""
-    profile = min(np.abs(a.profile - b.profile).sum(), np.abs(a.profile - b.profile[::-1]).sum())
+    profile = min(profile_distances(a, b))
     return float(WEIGHTS["extents"] * np.abs(a.extents - b.extents).mean()
                  + WEIGHTS["d2"] * np.abs(a.d2 - b.d2).sum() + WEIGHTS["profile"] * profile)
 
@@ -81,26 +111,58 @@ def similarity(d: float) -> float:
     return float(np.exp(-d))
 
 
-def view_signatures(vertices: np.ndarray, faces: np.ndarray, n_views: int = N_VIEWS,
-                    seed: int = 0) -> list[ShapeSignature]:
-    """Signatures of ``n_views`` ray-cast partial views of a mesh (V, 3), (F, 3), metres."""
+def view_signatures(vertices: np.ndarray, faces: np.ndarray, n_views: int = N_VIEWS, seed: int = 0,
+                    part_labels: np.ndarray | None = None, n_parts: int = 0) -> list[ShapeSignature]:
+    """Signatures of ``n_views`` ray-cast partial views of a mesh (V, 3), (F, 3), metres; with the
+    mesh's ``part_labels`` (V,) in ``range(n_parts)``, each view's parts by slice."""
     from services.transfer.partial_views import render_partial
     from services.transfer.training import LabelledShape
 
-    shape = LabelledShape("view", "", np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
-                          np.zeros(len(vertices), np.int64), ["all"])
+    labels = np.zeros(len(vertices), np.int64) if part_labels is None else np.asarray(part_labels, np.int64)
+    shape = LabelledShape("view", "", np.asarray(vertices, np.float64), np.asarray(faces, np.int64), labels, ["all"])
     rng = np.random.default_rng(seed)
-    return [signature(render_partial(shape, rng, n_points=MAX_POINTS)[0], rng) for _ in range(n_views)]
+    out = []
+    for _ in range(n_views):
+        points, nearest, _ = render_partial(shape, rng, n_points=MAX_POINTS)
+        out.append(signature(points, rng, labels[nearest] if part_labels is not None else None, n_parts))
+    return out
 
 
 @dataclass(frozen=True)
 class Retrieved:
-    """One ranked library entry: ``similarity`` in (0, 1] of its best view, ``distance`` >= 0."""
+    """One ranked library entry: ``similarity`` in (0, 1] of its best view, ``distance`` >= 0; the
+    best view and whether its profile matched the query's reversed."""
 
     exemplar_id: str
     object_class: str
     similarity: float
     distance: float
+    view: ShapeSignature | None = None
+    reversed: bool = False
+
+
+#: The two readings of the profile must differ by at least this (L1, over the length) for the best
+#: view to say which end is which; a nearly symmetric profile says nothing.
+MIN_END_MARGIN = 0.05
+
+
+def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
+                 part_names: list[str] | tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Where on the query cloud (N, 3) each exemplar part would lie, read off ``entry``'s best view:
+    each point weighted by the part's share of the view's slice it falls in (the view's slices
+    reversed where its profile matched reversed); ``{}`` when the view has no part labels or its
+    profile reads nearly as well either way round (:data:`MIN_END_MARGIN`)."""
+    view = entry.view
+    if view is None or view.parts is None:
+        return {}
+    forward, backward = profile_distances(query, view)
+    if abs(forward - backward) < MIN_END_MARGIN:
+        return {}
+    shares = view.parts[::-1] if entry.reversed else view.parts
+    p = np.asarray(points, dtype=np.float64)
+    w = shares[query.slices(p)]  # (N, P)
+    return {name: (w[:, k] @ p) / w[:, k].sum() for k, name in enumerate(part_names)
+            if k < w.shape[1] and w[:, k].sum() > 0}
 
 
 #: View signatures by mesh content hash.
@@ -114,24 +176,29 @@ class ShapeIndex:
         self.views: dict[str, list[ShapeSignature]] = {}
         self.classes: dict[str, str] = {}
 
-    def add(self, exemplar_id: str, object_class: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def add(self, exemplar_id: str, object_class: str, vertices: np.ndarray, faces: np.ndarray,
+            part_labels: np.ndarray | None = None, n_parts: int = 0) -> None:
         v, f = np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64)
-        key = hashlib.sha1(v.tobytes() + f.tobytes()).hexdigest()
+        labels = None if part_labels is None else np.ascontiguousarray(part_labels, np.int64)
+        key = hashlib.sha1(v.tobytes() + f.tobytes() + (b"" if labels is None else labels.tobytes())).hexdigest()
         if key not in _VIEWS:  # the same mesh in several services of one process is rendered once
-            _VIEWS[key] = view_signatures(v, f)
+            _VIEWS[key] = view_signatures(v, f, part_labels=labels, n_parts=n_parts)
         self.views[exemplar_id] = _VIEWS[key]
         self.classes[exemplar_id] = object_class
 
-    def rank(self, points: np.ndarray, exclude_classes: list[str] | tuple[str, ...] = ()) -> list[Retrieved]:
-        """Entries (not of ``exclude_classes``) best first for a query cloud (N, 3), metres."""
-        query = signature(points)
+    def rank(self, points: np.ndarray, exclude_classes: list[str] | tuple[str, ...] = (),
+             query: ShapeSignature | None = None) -> list[Retrieved]:
+        """Entries (not of ``exclude_classes``) best first for a query cloud (N, 3), metres
+        (``query``: its signature, if already computed)."""
+        query = query or signature(points)
         drop = {c.lower() for c in exclude_classes}
         out = []
         for ex_id, views in self.views.items():
             if self.classes[ex_id].lower() in drop:
                 continue
-            d = min(distance(query, v) for v in views)
-            out.append(Retrieved(ex_id, self.classes[ex_id], similarity(d), d))
+            d, view = min(((distance(query, v), v) for v in views), key=lambda dv: dv[0])
+            forward, backward = profile_distances(query, view)
+            out.append(Retrieved(ex_id, self.classes[ex_id], similarity(d), d, view, backward < forward))
         return sorted(out, key=lambda r: r.distance)
 
 

@@ -84,6 +84,7 @@ class TransferService(Service):
         self.transferer = None
         self.shape_index = None
         self.human_parts: dict[str, list[str]] = {}
+        self.tasks: dict[str, str] = {}
         self.device = "cpu"
 
     @property
@@ -123,8 +124,9 @@ class TransferService(Service):
                 continue
             transferer.add_exemplar(ex.id, ex.object_class, list(ex.part_names), ex.vertices, ex.faces,
                                     ex.part_labels, ex.human_heat, ex.human_area)
-            index.add(ex.id, ex.object_class, ex.vertices, ex.faces)
+            index.add(ex.id, ex.object_class, ex.vertices, ex.faces, ex.part_labels, len(ex.part_names))
             self.human_parts[ex.id] = list(ex.human_parts)
+            self.tasks[ex.id] = ex.task
         self.shape_index = index
         if transferer.exemplars:
             try:
@@ -183,16 +185,21 @@ class TransferService(Service):
 
     @handles("retrieve")
     async def retrieve(self, request: RetrieveRequest, ctx: RequestContext) -> RetrieveReply:
-        from services.transfer.retrieval import confidence
+        from services.transfer.retrieval import confidence, part_centres, signature
 
         assert self.shape_index is not None and self.transferer is not None and self.worker is not None
-        index = self.shape_index
-        ranked = await asyncio.get_running_loop().run_in_executor(
-            self.worker, lambda: index.rank(request.points, request.exclude_classes))
-        exemplars = self.transferer.exemplars
-        return RetrieveReply(
-            ranked=[RetrievedExemplar(exemplar_id=r.exemplar_id, object_class=r.object_class,
-                                      part_names=exemplars[r.exemplar_id].part_names,
-                                      human_parts=self.human_parts[r.exemplar_id], similarity=r.similarity)
-                    for r in ranked[:request.top_k]],
-            confidence=confidence(ranked), signature="extents+d2+width-profile, best of 24 views")
+        index, exemplars = self.shape_index, self.transferer.exemplars
+
+        def rank() -> RetrieveReply:
+            query = signature(request.points)
+            ranked = index.rank(request.points, request.exclude_classes, query)
+            return RetrieveReply(
+                ranked=[RetrievedExemplar(exemplar_id=r.exemplar_id, object_class=r.object_class,
+                                          part_names=exemplars[r.exemplar_id].part_names,
+                                          human_parts=self.human_parts[r.exemplar_id], similarity=r.similarity,
+                                          task=self.tasks[r.exemplar_id], part_centres=part_centres(
+                                              request.points, query, r, exemplars[r.exemplar_id].part_names))
+                        for r in ranked[:request.top_k]],
+                confidence=confidence(ranked), signature="extents+d2+width-profile, best of 24 views")
+
+        return await asyncio.get_running_loop().run_in_executor(self.worker, rank)

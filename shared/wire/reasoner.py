@@ -173,6 +173,9 @@ class ExemplarSummary(WireModel):
     task: str
     part_names: list[PartName] = Field(min_length=1)
     human_parts: list[PartName]
+    #: How much the observed object looks like this exemplar (shape retrieval, in (0, 1]), when the
+    #: object is one the reasoner does not know and the exemplars were retrieved by shape.
+    shape_similarity: float | None = Field(default=None, ge=0.0, le=1.0)
 
     _clean = field_validator("part_names", "human_parts")(_clean_parts)
 

@@ -95,6 +95,11 @@ class RetrievedExemplar(WireModel):
     part_names: list[str]
     human_parts: list[str]
     similarity: float = Field(ge=0.0, le=1.0)
+    #: The task the exemplar's human-grasp area was annotated for.
+    task: str = ""
+    #: Where on the query each of the exemplar's parts would lie (world, m), read off the exemplar's
+    #: most similar ray-cast view slice by slice; empty when that view cannot tell the ends apart.
+    part_centres: dict[str, Vector3] = {}
 
 
 class RetrieveReply(WireModel):

@@ -8,7 +8,7 @@ import pytest
 from database.knowledge import load_knowledge
 from services.llm_reasoner.answers import check_localise, check_match, check_task
 from services.llm_reasoner.providers.offline import localise_parts, match_exemplar, reason_task
-from shared.wire.reasoner import LocaliseRequest, MatchRequest, TaskRequest
+from shared.wire.reasoner import ExemplarSummary, LocaliseRequest, MatchRequest, TaskRequest
 from tests.llm_reasoner.conftest import LIBRARY, PROFILES, profile_regions
 
 
@@ -182,3 +182,50 @@ def test_localise_is_robust_to_shape_variation(table, obj):
         answer = localise_parts(table, LocaliseRequest(object_name=obj, regions=regions, object_length_m=length))
         accuracies.append(np.mean([lab.part == want for lab, want in zip(answer.labels, truth, strict=True)]))
     assert np.mean(accuracies) >= 0.95
+
+
+def _by_shape(*entries: tuple[str, str, list[str], list[str], float]) -> list[ExemplarSummary]:
+    """Exemplars as shape retrieval offers them: (id, class, parts, usually held, shape similarity)."""
+    return [ExemplarSummary(id=i, object_class=c, task="", part_names=p, human_parts=h, shape_similarity=s)
+            for i, c, p, h, s in entries]
+
+
+SPOON = ("spoon-stir", "spoon", ["handle", "bowl"], ["handle"], 0.6)
+HAMMER = ("hammer-hammer", "hammer", ["handle", "head"], ["handle"], 0.4)
+SCREWDRIVER = ("screwdriver-screw", "screwdriver", ["handle", "shaft"], ["handle"], 0.5)
+
+
+def test_an_unknown_object_takes_the_similar_exemplar_whose_parts_can_do_the_task(table):
+    # a meat tenderiser is in no entry; it looks more like the spoon, but only the hammer's head can pound
+    request = MatchRequest(object_name="meat tenderiser", task_text="pound the steak flat",
+                           exemplars=_by_shape(SPOON, HAMMER))
+    answer = match_exemplar(table, request)
+    check_match(answer, request)
+    assert answer.exemplar_id == "hammer-hammer" and answer.human_parts_on_exemplar == ["handle"]
+    assert answer.confidence == pytest.approx(0.4 * 0.6)
+    assert "pound" in answer.rationale and "hammer-hammer" in answer.rationale
+
+
+def test_the_part_held_is_the_one_the_task_leaves_not_the_exemplars_usual_one(table):
+    # an awl, to knock a peg in: like a screwdriver, whose blunt handle end takes the blow, so it is held by the shaft
+    request = MatchRequest(object_name="awl", task_text="knock the tent peg in", exemplars=_by_shape(SCREWDRIVER))
+    answer = match_exemplar(table, request)
+    check_match(answer, request)
+    assert answer.human_parts_on_exemplar == ["shaft"]
+
+
+def test_without_an_exemplar_that_affords_the_task_the_most_similar_is_held_as_usual(table):
+    for task, confidence in (("drive a screw", 0.3), ("frobnicate the widget", 0.25)):
+        request = MatchRequest(object_name="gizmo", task_text=task, exemplars=_by_shape(SPOON, HAMMER))
+        answer = match_exemplar(table, request)
+        check_match(answer, request)
+        assert answer.exemplar_id == "spoon-stir" and answer.human_parts_on_exemplar == ["handle"]
+        assert answer.confidence == pytest.approx(0.6 * confidence)
+
+
+def test_a_left_out_class_is_not_known_through_its_exemplar(table):
+    # with the screwdriver left out of the table, its handle is a handle in general (no blunt end to strike with)
+    request = MatchRequest(object_name="awl", task_text="knock the tent peg in", exemplars=_by_shape(SCREWDRIVER))
+    answer = match_exemplar(table.without(["screwdriver"]), request)
+    assert answer.human_parts_on_exemplar == ["handle"]
+    assert answer.confidence == pytest.approx(0.5 * 0.3)

@@ -76,3 +76,41 @@ def test_a_shape_like_no_exemplar_is_far_from_all(index: ShapeIndex):
     assert index.rank(ball)[0].similarity < MIN_SHAPE_SIMILARITY
     # but the signature is a coarse judge: a 1 m rod still resembles the hammer well above the threshold
     assert index.rank(_box_cloud((1.0, 0.03, 0.03)))[0].object_class == "hammer"
+
+
+def _hammer_like(head_at: float, n: int = 3000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 30 cm rod (label 0) with a head three times as wide (label 1) on its last 10 cm at ``head_at`` x."""
+    cloud = _box_cloud((0.3, 0.03, 0.03), n, seed)
+    head = cloud[:, 0] * np.sign(head_at) > 0.05
+    cloud[head, 1:] *= 3.0
+    return cloud, head.astype(np.int64)
+
+
+def test_the_nearest_view_places_the_exemplars_parts_on_the_query_the_right_way_round():
+    from services.transfer.retrieval import Retrieved, part_centres
+
+    view_points, view_labels = _hammer_like(+1.0)
+    view = signature(view_points, labels=view_labels, n_parts=2)
+    assert view.parts is not None and view.parts.shape == (10, 2) and np.allclose(view.parts.sum(1), 1.0)
+    for head_at in (+1.0, -1.0):  # the query lies either way round, moved and turned
+        R = axis_angle(np.array([0.2, 0.9, -0.3]), 2.0)
+        points = _hammer_like(head_at, seed=4)[0] @ R.T + np.array([0.5, 0.1, 0.8])
+        query = signature(points)
+        forward, backward = (float(np.abs(query.profile - p).sum()) for p in (view.profile, view.profile[::-1]))
+        entry = Retrieved("hammer-like", "hammer", similarity(0.1), 0.1, view, backward < forward)
+        centres = part_centres(points, query, entry, ["handle", "head"])
+        head_centre = np.array([head_at * 0.1, 0.0, 0.0]) @ R.T + np.array([0.5, 0.1, 0.8])
+        assert np.linalg.norm(centres["head"] - head_centre) < 0.03
+        assert np.linalg.norm(centres["handle"] - head_centre) > 0.1
+
+
+def test_a_symmetric_view_does_not_say_which_end_is_which():
+    from services.transfer.retrieval import Retrieved, part_centres
+
+    rod = _box_cloud((0.3, 0.03, 0.03))
+    labels = (rod[:, 0] > 0).astype(np.int64)  # two halves of one rod: no end can be told apart
+    view = signature(rod, labels=labels, n_parts=2)
+    query_points = _box_cloud((0.3, 0.03, 0.03), seed=5)
+    entry = Retrieved("rod", "rod", 0.9, 0.1, view, False)
+    assert part_centres(query_points, signature(query_points), entry, ["a", "b"]) == {}
+    assert part_centres(query_points, signature(query_points), Retrieved("rod", "rod", 0.9, 0.1), ["a"]) == {}

@@ -110,6 +110,11 @@ async def test_retrieve_ranks_by_shape_leaves_classes_out_and_whole_parts_transf
         assert reply.ranked[0].exemplar_id == "hammer-hammer"
         assert reply.ranked[0].human_parts == ["handle"] and reply.ranked[0].part_names == ["handle", "head"]
         assert 0 < reply.confidence <= reply.ranked[0].similarity
+        hammer = reply.ranked[0]  # its nearest view places its head on the view's head, not on its handle
+        assert hammer.task == "hammer" and set(hammer.part_centres) == {"handle", "head"}
+        head_truth = points[~on_handle].mean(axis=0)
+        head, handle = (np.asarray(hammer.part_centres[p]) for p in ("head", "handle"))
+        assert np.linalg.norm(head - head_truth) < 0.5 * np.linalg.norm(handle - head_truth)
         left_out = await bus.call(rpc("transfer", "retrieve"),
                                   RetrieveRequest(points=points, exclude_classes=["hammer"], top_k=1))
         assert len(left_out.ranked) == 1 and left_out.ranked[0].object_class != "hammer"

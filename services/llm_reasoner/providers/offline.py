@@ -17,7 +17,9 @@
   but ``task_function`` and the rationale say what the task needs.
 - localise: chain segmentation of the regions against the parts' shape priors.
 - match: exemplars scored by task similarity, object similarity (tag overlap) and how well the
-  query's held / free parts map onto the exemplar's held / other parts.
+  query's held / free parts map onto the exemplar's held / other parts. For an object it does not
+  know, offered exemplars retrieved by shape (``shape_similarity``): the task is read for the object
+  and each exemplar's own parts are asked to do that work (:func:`match_by_function`).
 """
 
 from __future__ import annotations
@@ -271,11 +273,62 @@ def _score_exemplar(table: KnowledgeTable, obj_key: str | None, function: str, q
     return _Candidate(ex, score, mapping, alignment, detail)
 
 
+def use_on_exemplar(table: KnowledgeTable, reading: TaskReading, ex: ExemplarSummary) -> UseOfParts:
+    """How a person would hold an object shaped like ``ex`` for the task read as ``reading`` (read
+    for the object itself, not for the exemplar's class): the exemplar's parts, as the table knows
+    its class (else as it knows such parts in general), that afford the task's function stay free
+    and a grippable other is held (:func:`derive_use`); where none affords it, or the task was not
+    understood, the exemplar's own held parts at :data:`CONVENTIONAL_CONFIDENCE` /
+    :data:`FALLBACK_CONFIDENCE`."""
+    ex_obj = table.resolve_object(ex.object_class)
+    parts = {n: info for n in ex.part_names
+             if (info := table.part_info(ex_obj.key if ex_obj else None, n)) is not None}
+    derived = derive_use(table, parts, reading.function, ex.object_class) if reading.function else None
+    if derived is not None:
+        return UseOfParts(derived.human, derived.free, derived.how, derived.rationale,
+                          derived.confidence * reading.score)
+    free = [n for n in ex.part_names if n not in ex.human_parts]
+    usual = f"held as the {ex.object_class} usually is, by the {_join(list(ex.human_parts))}"
+    if reading.function is None:
+        return UseOfParts(list(ex.human_parts), free, usual.capitalize() + ".",
+                          f"Fallback: the offline reasoner does not know what the task asks of it, so it is {usual}.",
+                          FALLBACK_CONFIDENCE)
+    return UseOfParts(list(ex.human_parts), free, usual.capitalize() + ".",
+                      f"No part of a {ex.object_class} is known to afford what the task needs "
+                      f"({', '.join(table.functions[reading.function].acts)}), so it is {usual}.",
+                      CONVENTIONAL_CONFIDENCE * reading.score)
+
+
+def match_by_function(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
+    """An object the table does not know, with the exemplars retrieved because they look like it
+    (``shape_similarity``): the task is read for the object (its function, from the task's words
+    alone), each exemplar's parts are asked to do that work (:func:`use_on_exemplar`) and the
+    exemplar whose shape similarity times the confidence of that use is highest wins (ties: the
+    order given). The query's parts are the exemplar's (the object is taken to be shaped like it);
+    ``human_parts_on_exemplar`` are the parts the person holds *for this task*."""
+    reading = table.read_task(request.task_text)
+    scored = [(ex.shape_similarity or 0.0, -i, ex, use_on_exemplar(table, reading, ex))
+              for i, ex in enumerate(request.exemplars)]
+    scored = [s for s in scored if s[3].human and s[3].free]
+    if not scored:
+        return _no_match("No exemplar has a part to hold and a part left free.")
+    similarity, _, ex, use = max(scored, key=lambda s: (s[0] * s[3].confidence, s[1]))
+    held, free = use.human, use.free
+    mapping = [PartPair(query_part=p, exemplar_part=p) for p in [*held, *free]]
+    rationale = (f"{request.object_name!r} is not in the knowledge table; {_needs(table, reading)}. It looks like "
+                 f"{ex.id} (shape similarity {similarity:.2f}): {use.rationale}")
+    return MatchAnswer(exemplar_id=ex.id, part_mapping=mapping, alignment_parts=[mapping[0], mapping[len(held)]],
+                       human_parts_on_exemplar=held, confidence=round(min(1.0, similarity * use.confidence), 3),
+                       rationale=rationale[:2000])
+
+
 def match_exemplar(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
     if not request.exemplars:
         return _no_match("The exemplar library is empty.")
     obj = table.resolve_object(request.object_name)
     obj_key = obj.key if obj else None
+    if obj is None and not request.query_parts and all(e.shape_similarity is not None for e in request.exemplars):
+        return match_by_function(table, request)  # retrieved by shape: the object is taken to be shaped like them
     reading = table.read_task(request.task_text, obj_key)
     function = reading.function or (table.objects[obj_key].uses[0].function
                                     if obj_key and table.objects[obj_key].uses else None)
