@@ -73,10 +73,11 @@ MIN_CONFIDENCE = 0.2
 #: best similarity has its 2nd percentile at 0.09, so a shape below 0.05 is farther from every
 #: exemplar than nearly any tool of another class.
 MIN_SHAPE_SIMILARITY = 0.05
-#: Align on the part centres the exemplar's most similar view places on the query (else PCA / upright).
-BY_SHAPE_VIEW_CENTRES = True
 #: How many of the most similar exemplars the reasoner may choose from for an object it does not know.
 BY_SHAPE_CANDIDATES = 8
+#: How many of them are tried, in the reasoner's order, while the planner finds no grasp that leaves
+#: the transferred human area free.
+BY_SHAPE_TRIES = 3
 #: Where the planner's human area comes from: the transferred affordance alone, or with the coarse
 #: regions the reasoner labelled with a held part added (see :func:`planner_human_area`).
 AREA_SOURCES = ("transfer", "transfer+regions")
@@ -271,9 +272,8 @@ class Pipeline:
             self._call("perception", SEGMENT, segment_request, timings),
             self._call("task_reasoning", TASK, task_request, timings, reasoner_deadline))
         if task.object_class is None:  # an object the reasoner does not know: an exemplar by shape
-            localise, match, transfer, choice = await self._by_shape(segment, object_name, task_text, timings,
-                                                                     reasoner_deadline)
-            held = np.zeros(len(segment.points_world), dtype=bool)
+            localise, match, transfer, choice, (heat, area), grasp = await self._by_shape(
+                segment, object_name, task_text, spot, timings, reasoner_deadline)
         else:
             if not task.human_parts or task.confidence < MIN_CONFIDENCE:
                 raise PipelineError("task_reasoning", ErrorCode.UNKNOWN_OBJECT_OR_TASK,
@@ -300,9 +300,9 @@ class Pipeline:
                     else np.zeros(len(segment.points_world), dtype=bool))
             choice = {"how": "by_name", "similarity": None, "confidence": match.confidence,
                       "reason": match.rationale}
-        heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
-        grasp = await self._call("grasp_planning", PLAN_GRASP,
-                                 grasp_request(segment, heat, area, spot), timings)
+            heat, area = planner_human_area(transfer.human_heat, transfer.human_area, held)
+            grasp = await self._call("grasp_planning", PLAN_GRASP,
+                                     grasp_request(segment, heat, area, spot), timings)
         if len(grasp.width_m) == 0:
             raise PipelineError("grasp_planning", ErrorCode.NO_GRASP, f"no feasible grasp on the {object_name} "
                                 f"(rejected: {grasp.counts.n_rejected}, unreachable: {grasp.counts.n_unreachable})")
@@ -325,16 +325,20 @@ class Pipeline:
         return PlanResult(object_name, task_text, segment, task, localise, match, transfer, grasp, handover, timings,
                           heat, area, choice, constraints, missing)
 
-    async def _by_shape(self, segment: SegmentReply, object_name: str, task_text: str, timings: dict[str, float],
-                        reasoner_deadline: float) -> tuple[LocaliseReply, MatchReply, TransferReply, dict[str, Any]]:
+    async def _by_shape(self, segment: SegmentReply, object_name: str, task_text: str, spot: HandoverSpot,
+                        timings: dict[str, float], reasoner_deadline: float
+                        ) -> tuple[LocaliseReply, MatchReply, TransferReply, dict[str, Any],
+                                   tuple[np.ndarray, np.ndarray], PlanGraspReply]:
         """For an object the reasoner does not know: the library exemplars that resemble it in shape
         (at least :data:`MIN_SHAPE_SIMILARITY`, the :data:`BY_SHAPE_CANDIDATES` most similar) go to
         the reasoner's ``match`` with their similarities; it reads the task for the object itself and
         picks the exemplar whose parts can do what the task needs, saying which of them the person
-        holds for it. Aligned without part centres; those held parts, whole, are the transferred
-        human area (no held regions of our own). A shape that resembles no exemplar is refused
-        (``NO_SIMILAR_EXEMPLAR``); a reasoner that picks none leaves the most similar exemplar, held
-        where its annotation says, at low confidence."""
+        holds for it. Aligned on the part centres the exemplar's nearest view places on the query
+        (else without part centres); those held parts, whole, are the transferred human area (no held
+        regions of our own), and the grasp is planned on it. Where the planner finds no grasp that
+        leaves that area free, the human area leaves the robot nothing to hold, which no handover
+        has: the reasoner's next choice is tried, :data:`BY_SHAPE_TRIES` exemplars at most. A shape
+        that resembles no exemplar is refused (``NO_SIMILAR_EXEMPLAR``)."""
         retrieved: RetrieveReply = await self._call(
             "retrieval", RETRIEVE, RetrieveRequest(points=segment.points_world, top_k=BY_SHAPE_CANDIDATES), timings)
         best = retrieved.ranked[0] if retrieved.ranked else None
@@ -344,6 +348,28 @@ class Pipeline:
                                 f"the reasoner does not know {object_name!r} and no exemplar looks like it "
                                 f"({found}; at least {MIN_SHAPE_SIMILARITY} needed)")
         candidates = [r for r in retrieved.ranked if r.similarity >= MIN_SHAPE_SIMILARITY]
+        no_regions = np.zeros(len(segment.points_world), dtype=bool)
+        refused: list[str] = []
+        while True:
+            match, transfer, choice = await self._exemplar_by_shape(
+                segment, object_name, task_text, retrieved, [r for r in candidates if r.exemplar_id not in refused],
+                timings, reasoner_deadline)
+            heat_area = planner_human_area(transfer.human_heat, transfer.human_area, no_regions)
+            grasp = await self._call("grasp_planning", PLAN_GRASP, grasp_request(segment, *heat_area, spot), timings)
+            if (grasp.task_compliant or len(grasp.width_m) == 0 or len(refused) + 1 >= BY_SHAPE_TRIES
+                    or len(candidates) - len(refused) <= 1):
+                break
+            refused.append(str(match.exemplar_id))
+        choice["no_free_grasp_with"] = refused
+        return LocaliseReply(labels=[], provider="none"), match, transfer, choice, heat_area, grasp
+
+    async def _exemplar_by_shape(self, segment: SegmentReply, object_name: str, task_text: str,
+                                 retrieved: RetrieveReply, candidates: list[RetrievedExemplar],
+                                 timings: dict[str, float], reasoner_deadline: float
+                                 ) -> tuple[MatchReply, TransferReply, dict[str, Any]]:
+        """The reasoner's choice among ``candidates`` (best by shape first) and its transfer; a
+        reasoner that picks none leaves the most similar, held where its annotation says."""
+        best = candidates[0]
         match: MatchReply = await self._call("part_matching", MATCH, MatchRequest(
             object_name=object_name, task_text=task_text, exemplars=[
                 ExemplarSummary(id=r.exemplar_id, object_class=r.object_class, task=r.task,
@@ -359,7 +385,7 @@ class Pipeline:
         else:
             how = match.rationale
             confidence = round(retrieved.confidence * match.confidence, 3)
-        centres = dict(chosen.part_centres) if BY_SHAPE_VIEW_CENTRES else {}
+        centres = dict(chosen.part_centres)
         transfer = await self._call("transfer", TRANSFER, TransferRequest(
             points=segment.points_world, normals=segment.normals_world,
             camera_position=segment.camera_position_world, exemplar_id=chosen.exemplar_id,
@@ -367,15 +393,14 @@ class Pipeline:
             up=table_normal(segment), area_parts=held), timings)
         reason = (f"{object_name!r} is unknown to the reasoner; it looks most like {best.exemplar_id} "
                   f"(similarity {best.similarity:.2f}); {how}")
-        match = MatchReply(exemplar_id=chosen.exemplar_id, part_mapping=[], alignment_parts=[],
+        reply = MatchReply(exemplar_id=chosen.exemplar_id, part_mapping=[], alignment_parts=[],
                            human_parts_on_exemplar=held, confidence=confidence, rationale=reason[:2000],
                            provider=match.provider, model=match.model)
-        localise = LocaliseReply(labels=[], provider="none")
         choice = {"how": "by_shape", "exemplar_class": chosen.object_class, "similarity": round(chosen.similarity, 4),
                   "confidence": confidence, "held_on_exemplar": held, "reason": reason,
                   "ranked": [{"exemplar": r.exemplar_id, "similarity": round(r.similarity, 4)}
                              for r in retrieved.ranked]}
-        return localise, match, transfer, choice
+        return reply, transfer, choice
 
     async def trajectory(self, q_start: np.ndarray, waypoints: list[Waypoint], *, label: str = "",
                          gripper_width_m: float | None = None) -> tuple[PlanTrajectoryReply, str, str]:

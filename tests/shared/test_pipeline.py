@@ -182,3 +182,72 @@ async def test_a_planner_signed_trajectory_answering_another_request_is_refused(
         with pytest.raises(PipelineError) as err:
             await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
         assert err.value.code == "PERMISSION_DENIED" and "answer to request" in err.value.message
+
+
+class _ByShapeBus:
+    """Retrieval offers ``ranked``; the real offline reasoner matches; the transfer marks the whole
+    cloud as held for the exemplars in ``covering`` (half of it otherwise); the planner finds a grasp
+    that leaves the area free exactly when some point is not in it. Records the exemplars transferred."""
+
+    robot = "r1"
+
+    def __init__(self, ranked, covering: set[str]) -> None:
+        from database.knowledge import load_knowledge
+
+        self.table = load_knowledge()[0]
+        self.ranked, self.covering, self.transferred = ranked, covering, []
+
+    async def call(self, channel, request, *, timeout_s=None):
+        from types import SimpleNamespace
+
+        from services.llm_reasoner.providers.offline import match_exemplar
+        from shared.wire.reasoner import MatchReply
+        from shared.wire.transfer import RetrieveReply
+
+        n = len(_ByShapeSegment.points_world)
+        if channel.method == "retrieve":
+            return RetrieveReply(ranked=self.ranked[:request.top_k], confidence=0.5, signature="test")
+        if channel.method == "match":
+            return MatchReply(**match_exemplar(self.table, request).model_dump(), provider="offline")
+        if channel.method == "transfer":
+            self.transferred.append(request.exemplar_id)
+            area = np.ones(n, bool) if request.exemplar_id in self.covering else np.arange(n) < n // 2
+            return SimpleNamespace(human_heat=area.astype(np.float32), human_area=area)
+        assert channel.method == "plan_grasp"
+        return SimpleNamespace(task_compliant=not request.human_area.all(), width_m=np.array([0.03]))
+
+
+class _ByShapeSegment:
+    points_world = np.random.default_rng(0).random((40, 3)).astype(np.float32)
+    normals_world = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (40, 1))
+    camera_position_world = np.array([0.0, 0.0, 1.0])
+    table_plane_world = None
+
+
+def _retrieved(exemplar_id: str, parts: list[str], similarity: float):
+    from shared.wire.transfer import RetrievedExemplar
+
+    return RetrievedExemplar(exemplar_id=exemplar_id, object_class=exemplar_id.split("-")[0], part_names=parts,
+                             human_parts=["handle"], similarity=similarity)
+
+
+async def test_by_shape_tries_the_reasoners_next_exemplar_while_the_area_leaves_no_free_grasp():
+    import time
+
+    from shared.pipeline import BY_SHAPE_TRIES, HandoverSpot
+
+    ranked = [_retrieved("spoon-stir", ["handle", "bowl"], 0.6), _retrieved("hammer-hammer", ["handle", "head"], 0.5),
+              _retrieved("fork-eat", ["handle", "tines"], 0.4), _retrieved("ladle-serve", ["handle", "bowl"], 0.3)]
+    bus = _ByShapeBus(ranked, covering={"hammer-hammer"})
+    pipeline = Pipeline(bus)  # type: ignore[arg-type]
+    # pounding: the hammer's head can do it (0.5 x 0.6 beats the spoon's 0.6 x 0.3), but its area covers it all
+    _, match, _, choice, (_, area), grasp = await pipeline._by_shape(
+        _ByShapeSegment(), "meat tenderiser", "pound the steak flat", HandoverSpot(), {}, time.monotonic() + 10)
+    assert bus.transferred == ["hammer-hammer", "spoon-stir"]
+    assert match.exemplar_id == "spoon-stir" and grasp.task_compliant and not area.all()
+    assert choice["no_free_grasp_with"] == ["hammer-hammer"] and choice["how"] == "by_shape"
+    # every area covering everything: the tries end, the last compromise is kept
+    bus = _ByShapeBus(ranked, covering={r.exemplar_id for r in ranked})
+    *_, grasp = await Pipeline(bus)._by_shape(  # type: ignore[arg-type]
+        _ByShapeSegment(), "meat tenderiser", "pound the steak flat", HandoverSpot(), {}, time.monotonic() + 10)
+    assert len(bus.transferred) == BY_SHAPE_TRIES < len(ranked) and not grasp.task_compliant
