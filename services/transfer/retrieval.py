@@ -12,10 +12,10 @@ descriptor of one partial view, compared partial with partial:
 
 Each exemplar mesh is ray-cast from :data:`N_VIEWS` viewpoints (offline, at service start); the
 query's distance to an exemplar is its distance to the nearest view; similarity = ``exp(-d)``.
-The nearest view also says which end of the query is which end of the exemplar (the profile read
-the same way round or reversed) and, from its part labels slice by slice, where on the query each
-of the exemplar's parts would lie: :func:`part_centres`, the anchors the transfer aligns on for an
-object the reasoner cannot localise parts of.
+The nearest view also says which end of the query is which end of the exemplar (its profiles of
+widths and thicknesses read the same way round or reversed) and, from its part labels slice by
+slice, where on the query each of the exemplar's parts would lie: :func:`part_centres`, the
+anchors the transfer aligns on for an object the reasoner cannot localise parts of.
 Why these and not the network's pooled descriptors: they need no training and are measured with
 ``aft-handover eval retrieval`` (top-1 class accuracy on held-out shapes and the real scans).
 """
@@ -42,7 +42,9 @@ WEIGHTS = {"extents": 1.0, "d2": 2.0, "profile": 2.0}
 class ShapeSignature:
     """``extents`` (3,) log metres, ``d2`` (D2_BINS,) sums to 1, ``profile`` (PROFILE_BINS,) over length;
     the slicing: ``centre`` (3,), unit ``axis`` (3,), ``start`` and ``length`` (m) along it; for a
-    labelled view, ``parts`` (PROFILE_BINS, P): each part's share of the points of each slice."""
+    labelled view, ``parts`` (PROFILE_BINS, P): each part's share of the points of each slice;
+    ``thickness`` (PROFILE_BINS,): each slice's spread along the least principal axis, over the
+    length (a knife's flat blade from its rounder handle, where their widths agree)."""
 
     extents: np.ndarray
     d2: np.ndarray
@@ -52,6 +54,7 @@ class ShapeSignature:
     start: float = 0.0
     length: float = 1.0
     parts: np.ndarray | None = None
+    thickness: np.ndarray | None = None
 
     def slices(self, points: np.ndarray) -> np.ndarray:
         """(N,) int: the profile slice of each of ``points`` (N, 3) (the signature's own slicing)."""
@@ -82,21 +85,33 @@ def signature(points: np.ndarray, rng: np.random.Generator | None = None,
     radial = np.linalg.norm(centred - np.outer(along, axis), axis=1)
     length = max(float(np.ptp(along)), 1e-9)
     bins = np.clip(((along - along.min()) / length * PROFILE_BINS).astype(int), 0, PROFILE_BINS - 1)
-    profile = np.zeros(PROFILE_BINS)
+    across = centred @ vt[2]
+    profile, thickness = np.zeros(PROFILE_BINS), np.zeros(PROFILE_BINS)
     for b in range(PROFILE_BINS):
         sel = bins == b
         profile[b] = np.sqrt(np.mean(radial[sel] ** 2)) / length if sel.any() else 0.0
+        thickness[b] = float(np.std(across[sel])) / length if sel.any() else 0.0
     parts = None
     if labels is not None and n_parts > 0:
         parts = np.zeros((PROFILE_BINS, n_parts))
         np.add.at(parts, (bins, np.asarray(labels, dtype=np.int64)), 1.0)
         parts /= np.maximum(parts.sum(axis=1, keepdims=True), 1.0)
-    return ShapeSignature(extents, d2, profile, p.mean(axis=0), axis, float(along.min()), length, parts)
+    return ShapeSignature(extents, d2, profile, p.mean(axis=0), axis, float(along.min()), length, parts, thickness)
 
 
 def profile_distances(a: ShapeSignature, b: ShapeSignature) -> tuple[float, float]:
     """L1 distances of the two profiles read the same way round and with ``b``'s reversed."""
     return float(np.abs(a.profile - b.profile).sum()), float(np.abs(a.profile - b.profile[::-1]).sum())
+
+
+def end_distances(a: ShapeSignature, b: ShapeSignature) -> tuple[float, float]:
+    """How well ``a`` reads as ``b`` the same way round and reversed: the L1 distances of the width
+    profiles and of the thickness profiles (where both have them), summed."""
+    forward, backward = profile_distances(a, b)
+    if a.thickness is not None and b.thickness is not None:
+        forward += float(np.abs(a.thickness - b.thickness).sum())
+        backward += float(np.abs(a.thickness - b.thickness[::-1]).sum())
+    return forward, backward
 
 
 def distance(a: ShapeSignature, b: ShapeSignature) -> float:
@@ -141,9 +156,12 @@ class Retrieved:
     reversed: bool = False
 
 
-#: The two readings of the profile must differ by at least this (L1, over the length) for the best
-#: view to say which end is which; a nearly symmetric profile says nothing.
-MIN_END_MARGIN = 0.05
+#: The two readings of the profiles must differ by at least this (L1, over the length) for the best
+#: view to say which end is which; a symmetric profile says nothing. Held out (procedural shapes of
+#: seeds 8300-8302, not the library's nor ``eval toh``'s, 4 random views each, against their own
+#: class's exemplar): 164 of 166 views put the exemplar's held part on the query's, 14 of 15 below a
+#: margin of 0.05 (the knife's width profile alone is nearly symmetric; its thickness is not).
+MIN_END_MARGIN = 0.01
 
 
 def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
@@ -155,7 +173,7 @@ def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
     view = entry.view
     if view is None or view.parts is None:
         return {}
-    forward, backward = profile_distances(query, view)
+    forward, backward = end_distances(query, view)
     if abs(forward - backward) < MIN_END_MARGIN:
         return {}
     shares = view.parts[::-1] if entry.reversed else view.parts
@@ -197,7 +215,7 @@ class ShapeIndex:
             if self.classes[ex_id].lower() in drop:
                 continue
             d, view = min(((distance(query, v), v) for v in views), key=lambda dv: dv[0])
-            forward, backward = profile_distances(query, view)
+            forward, backward = end_distances(query, view)
             out.append(Retrieved(ex_id, self.classes[ex_id], similarity(d), d, view, backward < forward))
         return sorted(out, key=lambda r: r.distance)
 

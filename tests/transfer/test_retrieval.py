@@ -47,7 +47,7 @@ def index() -> ShapeIndex:
     """The library's four first entries (mug, hammer, pan, bottle)."""
     idx = ShapeIndex()
     for ex in map(get_exemplar, ("mug-drink", "hammer-hammer", "pan-cook", "bottle-drink")):
-        idx.add(ex.id, ex.object_class, ex.vertices, ex.faces)
+        idx.add(ex.id, ex.object_class, ex.vertices, ex.faces, ex.part_labels, len(ex.part_names))
     return idx
 
 
@@ -114,3 +114,29 @@ def test_a_symmetric_view_does_not_say_which_end_is_which():
     entry = Retrieved("rod", "rod", 0.9, 0.1, view, False)
     assert part_centres(query_points, signature(query_points), entry, ["a", "b"]) == {}
     assert part_centres(query_points, signature(query_points), Retrieved("rod", "rod", 0.9, 0.1), ["a"]) == {}
+
+
+@pytest.mark.parametrize("cls", ["mug", "hammer", "pan", "bottle"])
+def test_the_nearest_view_of_the_own_class_puts_the_held_part_where_the_new_shape_has_it(index: ShapeIndex, cls: str):
+    from services.transfer.evaluation import render_partial
+    from services.transfer.retrieval import part_centres
+    from services.transfer.training import LabelledShape
+
+    m = generate(cls, 8300)  # neither a library seed (1-4) nor one of eval toh's (7100+)
+    shape = LabelledShape("q", cls, m.vertices, m.faces, m.part_labels, list(m.part_names))
+    ex = get_exemplar(f"{cls}-{'cook' if cls == 'pan' else 'hammer' if cls == 'hammer' else 'drink'}")
+    rng = np.random.default_rng(5)
+    told = 0
+    for _ in range(3):
+        points, nearest, _ = render_partial(shape, rng)
+        held = np.isin(m.part_labels[nearest], [list(m.part_names).index(p) for p in ex.human_parts])
+        entry = next(r for r in index.rank(points) if r.exemplar_id == ex.id)
+        centres = part_centres(points, signature(points), entry, list(ex.part_names))
+        if not centres:  # the view could not tell the ends apart: no anchors, not wrong ones
+            continue
+        told += 1
+        other = next(p for p in ex.part_names if p not in ex.human_parts)
+        to_held, to_other = (np.linalg.norm(points - centres[p], axis=1)[held].mean()
+                             for p in (ex.human_parts[0], other))
+        assert to_held < to_other
+    assert told >= 2
