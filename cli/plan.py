@@ -215,6 +215,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if choice.get("how") == "by_shape":
             print(f"exemplar chosen by shape: similarity {choice['similarity']:.2f}, confidence "
                   f"{choice['confidence']:.2f}: {choice['reason']}")
+            if choice.get("no_free_grasp_with"):
+                print(f"given up first (their human area left no free grasp): "
+                      f"{', '.join(choice['no_free_grasp_with'])}")
         h = summary["handover"]
         if h["constraints"]:
             kept = ", ".join(f"{c['kind']} {c['part']} ({c['bound_deg']:g} deg)".replace("  ", " ")
