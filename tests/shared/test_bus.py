@@ -300,13 +300,18 @@ print(anon_mb() - before)
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator settings are glibc's")
-def test_released_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
-    kept = {mode: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
-                                       text=True, check=True).stdout)
-            for mode in ("recycle", "release")}
+def test_payload_buffers_leave_no_memory_in_a_worker_threads_arena():
+    """``recycle`` keeps every thread in the one arena ``malloc_trim`` empties (unless glibc's own
+    ``MALLOC_ARENA_MAX`` says otherwise); ``release`` unmaps."""
+    runs = {"recycle, MALLOC_ARENA_MAX=8": ("recycle", {"MALLOC_ARENA_MAX": "8"}), "recycle": ("recycle", {}),
+            "release": ("release", {})}
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    kept = {name: float(subprocess.run([sys.executable, "-c", _WORKER_ARENA, mode], cwd=REPO, capture_output=True,
+                                       text=True, check=True, env={**env, **extra}).stdout)
+            for name, (mode, extra) in runs.items()}
     print(f"MB kept after 28 MB of payloads freed in a worker thread and malloc_trim: {kept}")
-    assert kept["recycle"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
-    assert kept["release"] < 4, kept
+    assert kept["recycle, MALLOC_ARENA_MAX=8"] > 8, f"the worker's arena kept nothing here, nothing to compare: {kept}"
+    assert kept["recycle"] < 4 and kept["release"] < 4, kept
 
 
 def test_every_process_drops_messages_longer_than_any_channel_allows_and_the_bridge_maps_no_shared_memory():
