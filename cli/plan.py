@@ -220,7 +220,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                       f"{', '.join(choice['no_free_grasp_with'])}")
         h = summary["handover"]
         if h["constraints"]:
-            kept = ", ".join(f"{c['kind']} {c['part']} ({c['bound_deg']:g} deg)".replace("  ", " ")
+            kept = ", ".join(f"{' '.join(filter(None, (c['kind'], c['part'])))} ({c['bound_deg']:g} deg)"
                              for c in h["constraints"])
             print(f"handover keeps {kept}: margin {h['constraint_margin_deg']:.1f} deg, "
                   f"facing error {h['facing_error_deg']:.1f} deg")

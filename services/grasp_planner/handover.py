@@ -32,7 +32,7 @@ from services.grasp_planner.kinematics import PandaKinematics
 from services.grasp_planner.selection import rotation_angle
 from shared.errors import ErrorCode
 from shared.geometry import axis_angle, rotation_between
-from shared.object_state import WORLD_UP, margin_deg
+from shared.object_state import WORLD_UP, worst_margin_deg
 from shared.wire.bridge import HeldObject, PoseConstraint
 
 #: Default base -> person axis of the fixed base: the person stands in front (+x).
@@ -143,11 +143,12 @@ def handover_pose(T_world_grasp: np.ndarray, object_points: np.ndarray, human_ce
     if constraints:
         options += level_options(u_world, d, R, min(c.bound_deg for c in constraints))
         held, person = HeldObject(centre_grip=c_grip), position + PERSON_BEYOND_M * d
-        margins = [min(margin_deg(pose(Rn), c, held, person) for c in constraints) for Rn in options]
-        if max(margins) < 0:
-            raise PlannerInputError(ErrorCode.OBJECT_STATE, "no handover orientation keeps the object's "
-                                    f"{', '.join(f'{c.kind} {c.part}'.strip() for c in constraints)} constraint "
-                                    f"(best misses by {-max(margins):.1f} deg)", {"margin_deg": max(margins)})
+        worst = [worst_margin_deg([pose(Rn)], constraints, held, person) for Rn in options]
+        margins = [m for m, _ in worst]
+        best, which = max(worst)
+        if best < 0:
+            raise PlannerInputError(ErrorCode.OBJECT_STATE, f"no handover orientation keeps the object's {which} "
+                                    f"constraint (the best misses it by {-best:.1f} deg)", {"margin_deg": best})
     kept = [i for i, m in enumerate(margins) if m >= 0]
     chosen_i, reachable, q = kept[0], None, None
     if kin is not None:

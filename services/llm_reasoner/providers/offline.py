@@ -290,13 +290,13 @@ def use_on_exemplar(table: KnowledgeTable, reading: TaskReading, ex: ExemplarSum
     free = [n for n in ex.part_names if n not in ex.human_parts]
     usual = f"held as the {ex.object_class} usually is, by the {_join(list(ex.human_parts))}"
     if reading.function is None:
-        return UseOfParts(list(ex.human_parts), free, usual.capitalize() + ".",
-                          f"Fallback: the offline reasoner does not know what the task asks of it, so it is {usual}.",
-                          FALLBACK_CONFIDENCE)
-    return UseOfParts(list(ex.human_parts), free, usual.capitalize() + ".",
-                      f"No part of a {ex.object_class} is known to afford what the task needs "
-                      f"({', '.join(table.functions[reading.function].acts)}), so it is {usual}.",
-                      CONVENTIONAL_CONFIDENCE * reading.score)
+        why = f"Fallback: the offline reasoner does not know what the task asks of it, so it is {usual}."
+        confidence = FALLBACK_CONFIDENCE
+    else:
+        why = (f"No part of a {ex.object_class} is known to afford what the task needs "
+               f"({', '.join(table.functions[reading.function].acts)}), so it is {usual}.")
+        confidence = CONVENTIONAL_CONFIDENCE * reading.score
+    return UseOfParts(list(ex.human_parts), free, usual.capitalize() + ".", why, confidence)
 
 
 def match_by_function(table: KnowledgeTable, request: MatchRequest) -> MatchAnswer:
