@@ -9,13 +9,15 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import psutil
 
 from shared.bus import Bus, BusError
-from shared.channels import health
+from shared.channels import health, rpc
+from shared.pipeline import Pipeline
 from shared.service import Service
 from shared.settings import BusSettings, EnvSettings, free_port
 from shared.wire.common import HealthRequest
@@ -45,6 +47,26 @@ async def router(port: int | None = None) -> AsyncIterator[str]:
         yield ep
     finally:
         await bus.close()
+
+
+@contextlib.asynccontextmanager
+async def replaying_planner(router_endpoint: str, method: str,
+                            first_answer: Callable[[Any, Any], Awaitable[Any]]) -> AsyncIterator[Pipeline]:
+    """A process on the grasp planner's key that serves ``method`` by recording the reply
+    ``first_answer(request, ctx)`` gives the first request and replaying it to every later one (anyone
+    may answer on the planner's key); yields the :class:`Pipeline` of a client on ``router_endpoint``."""
+    answered: list[Any] = []
+
+    async def replay(request: Any, ctx: Any) -> Any:
+        if not answered:
+            answered.append(await first_answer(request, ctx))
+        return answered[0]
+
+    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
+            await Bus.open(client_settings(router_endpoint), "cli") as bus:
+        planner.serve(rpc("grasp-planner", method), replay)
+        await asyncio.sleep(0.3)
+        yield Pipeline(bus)
 
 
 async def wait_healthy(bus: Bus, service: str, timeout_s: float = 20.0) -> None:

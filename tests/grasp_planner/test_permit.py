@@ -3,22 +3,20 @@ pipeline's check that the permit answers its own request."""
 
 from __future__ import annotations
 
-import asyncio
-
 import numpy as np
 import pytest
 
 from services.grasp_planner.permit import PermitConfig, permit_workspace
 from services.grasp_planner.service import GraspPlannerService, GraspPlannerSettings
 from services.grasp_planner.synthetic import box_cloud
-from shared.bus import Bus, RequestContext
-from shared.channels import PLAN_HANDOVER, rpc
+from shared.bus import RequestContext
+from shared.channels import PLAN_HANDOVER
 from shared.errors import ErrorCode
 from shared.messages import Meta
-from shared.pipeline import Pipeline, PipelineError
+from shared.pipeline import PipelineError
 from shared.signing import SignatureError, Verifier, write_keypair
-from shared.wire.planner import PlanHandoverReply, PlanHandoverRequest
-from tests.helpers import client_settings, peer_settings
+from shared.wire.planner import PlanHandoverRequest
+from tests.helpers import replaying_planner
 
 
 def at(x: float, y: float, z: float) -> np.ndarray:
@@ -83,18 +81,7 @@ async def test_a_permit_answering_another_request_is_refused_by_the_pipeline(tmp
     planner for one) is ``PERMISSION_DENIED`` before the bridge's plan carries it."""
     private, _ = write_keypair(tmp_path, "planner")
     svc = GraspPlannerService(settings=GraspPlannerSettings(signing_key=private))
-    answered: list[PlanHandoverReply] = []
-
-    async def plan_handover(request, ctx):
-        if not answered:
-            answered.append(await svc.plan_handover(request, ctx))
-        return answered[0]  # from then on: the first answer again
-
-    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
-            await Bus.open(client_settings(router_endpoint), "cli") as bus:
-        planner.serve(rpc("grasp-planner", "plan_handover"), plan_handover)
-        await asyncio.sleep(0.3)
-        pipeline = Pipeline(bus)
+    async with replaying_planner(router_endpoint, "plan_handover", svc.plan_handover) as pipeline:
         request = handover_request(servo_plan_id="h7")
         first = await pipeline._call("handover_pose", PLAN_HANDOVER, request, {},
                                      signed_answer="servo_permit")

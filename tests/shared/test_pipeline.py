@@ -8,14 +8,13 @@ import asyncio
 import numpy as np
 import pytest
 
-from shared.bus import Bus
 from shared.channels import rpc
 from shared.pipeline import AREA_SOURCES, Pipeline, PipelineError, held_region_mask, planner_human_area, table_normal
 from shared.robot import PANDA_READY_Q
 from shared.wire.common import Region
 from shared.wire.planner import PlanTrajectoryReply, Waypoint
 from shared.wire.reasoner import LocaliseAnswer, PartLabel
-from tests.helpers import client_settings, peer_settings
+from tests.helpers import replaying_planner
 from tests.robot_bridge.scripted import PLANNER_SIGNER, Q_PREGRASP, min_jerk
 
 
@@ -72,8 +71,6 @@ def test_the_transfer_is_told_the_tables_normal_when_perception_fitted_one():
 
 
 async def test_both_surfaces_a_failure_of_the_second_stage_at_once_and_cancels_the_first():
-    import asyncio
-
     from shared.pipeline import PipelineError, _both
 
     cancelled = asyncio.Event()
@@ -96,8 +93,6 @@ async def test_both_surfaces_a_failure_of_the_second_stage_at_once_and_cancels_t
 
 
 async def test_both_returns_both_results_in_order():
-    import asyncio
-
     from shared.pipeline import _both
 
     async def value(x: int, delay_s: float) -> int:
@@ -118,7 +113,6 @@ class _SlowReasonerBus:
         self.timeouts: list[float] = []
 
     async def call(self, channel, request, *, timeout_s=None):
-        import asyncio
 
         from shared.bus import RpcTimeout
 
@@ -152,7 +146,6 @@ async def test_the_three_reasoner_stages_share_one_deadline_budget():
 
 
 def test_the_reasoner_budget_defaults_to_the_task_channels_timeout():
-    from shared.channels import rpc
 
     assert Pipeline(None).reasoner_budget_s == rpc("llm-reasoner", "task").timeout_s  # type: ignore[arg-type]
 
@@ -161,21 +154,14 @@ async def test_a_planner_signed_trajectory_answering_another_request_is_refused(
     """The planner binds each trajectory's signature to the id of the request it answers; an answer
     recorded for one request and replayed to another (anyone may ask the planner and may answer on
     its key) is ``PERMISSION_DENIED`` before the bridge sees it."""
-    answered: list[PlanTrajectoryReply] = []
 
-    async def plan(request, ctx):
-        if not answered:  # honest: signed as the answer to this request
-            traj = PLANNER_SIGNER.signed(min_jerk(PANDA_READY_Q, Q_PREGRASP, signer=None),
-                                         valid_for_s=30.0, request_id=ctx.meta.id)
-            answered.append(PlanTrajectoryReply(trajectory=traj, waypoint_labels=["w"], waypoint_t_s=np.zeros(1),
-                                                waypoint_q=np.zeros((1, 7))))
-        return answered[0]  # from then on: the first answer again
+    async def plan(request, ctx):  # honest: signed as the answer to this request
+        traj = PLANNER_SIGNER.signed(min_jerk(PANDA_READY_Q, Q_PREGRASP, signer=None),
+                                     valid_for_s=30.0, request_id=ctx.meta.id)
+        return PlanTrajectoryReply(trajectory=traj, waypoint_labels=["w"], waypoint_t_s=np.zeros(1),
+                                   waypoint_q=np.zeros((1, 7)))
 
-    async with await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner, \
-            await Bus.open(client_settings(router_endpoint), "cli") as bus:
-        planner.serve(rpc("grasp-planner", "plan_trajectory"), plan)
-        await asyncio.sleep(0.3)
-        pipeline = Pipeline(bus)
+    async with replaying_planner(router_endpoint, "plan_trajectory", plan) as pipeline:
         waypoints = [Waypoint(label="w", q=Q_PREGRASP)]
         first, _, _ = await pipeline.trajectory(PANDA_READY_Q, waypoints, label="w")
         assert first.trajectory.signature.request_id
