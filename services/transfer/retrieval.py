@@ -23,7 +23,7 @@ Why these and not the network's pooled descriptors: they need no training and ar
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -154,6 +154,8 @@ class Retrieved:
     distance: float
     view: ShapeSignature | None = None
     reversed: bool = False
+    #: The end reading is the library's (:func:`agree_on_ends`), not this view's alone.
+    agreed: bool = False
 
 
 #: The two readings of the profiles must differ by at least this (L1, over the length) for the best
@@ -174,13 +176,60 @@ def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
     if view is None or view.parts is None:
         return {}
     forward, backward = end_distances(query, view)
-    if abs(forward - backward) < MIN_END_MARGIN:
+    if abs(forward - backward) < MIN_END_MARGIN and not entry.agreed:
         return {}
     shares = view.parts[::-1] if entry.reversed else view.parts
     p = np.asarray(points, dtype=np.float64)
     w = shares[query.slices(p)]  # (N, P)
     return {name: (w[:, k] @ p) / w[:, k].sum() for k, name in enumerate(part_names)
             if k < w.shape[1] and w[:, k].sum() > 0}
+
+
+def held_end(points: np.ndarray, query: ShapeSignature, entry: Retrieved, held: list[int]) -> float:
+    """+1 where ``entry``'s end reading puts its ``held`` parts (indices into its view's parts) toward
+    the positive end of the query's axis, -1 toward the other, 0 where it cannot say (no labelled view,
+    or the held parts fill every slice or none)."""
+    view = entry.view
+    if view is None or view.parts is None or not held:
+        return 0.0
+    shares = view.parts[::-1] if entry.reversed else view.parts
+    p = np.asarray(points, dtype=np.float64)
+    w = shares[query.slices(p)][:, held].sum(axis=1)
+    if w.sum() <= 0 or (1.0 - w).sum() <= 0:
+        return 0.0
+    assert query.centre is not None and query.axis is not None
+    along = (p - query.centre) @ query.axis
+    return float(np.sign((w @ along) / w.sum() - ((1.0 - w) @ along) / (1.0 - w).sum()))
+
+
+def agree_on_ends(points: np.ndarray, query: ShapeSignature, ranked: list[Retrieved],
+                  held_parts: dict[str, list[int]]) -> list[Retrieved]:
+    """``ranked`` with one end reading for all: which end of the query (N, 3) a person holds. Where
+    the best entry is clearly the best (:func:`clear_best`: probably the object's own class), its
+    reading; else the entries' readings vote, each weighted by its similarity times its end margin
+    (how much better its view reads one way round than the other). An entry that reads the other
+    way is turned round, and every entry that voted gets part centres (:func:`part_centres`) even
+    where its own margin is too small to say. ``held_parts``: each entry's usual held parts, as
+    indices into its view's parts (an entry without them does not vote and is left as it is).
+
+    Why: one view of an exemplar of *another* class reads the ends of an object nearly at chance.
+    Held out (procedural shapes of seeds 8300-8302, neither the library's nor ``eval toh``'s, 3
+    random views each, against the 8 most similar exemplars; the README's figures): with the object's own class left
+    out, 52 % of the most similar entries' own readings put its held part on the object's (56 % of
+    all 985 readings), 68 % after the vote; with the own class in, the own class's reading is right
+    on 99 % of 124 views alone and on 94 % after (the vote overrules it where another class is
+    nearly as similar)."""
+    sides = [held_end(points, query, r, held_parts.get(r.exemplar_id, [])) for r in ranked]
+    if ranked and sides[0] != 0.0 and clear_best(ranked):
+        vote = sides[0]
+    else:
+        weights = [r.similarity * abs(float(np.subtract(*end_distances(query, r.view)))) if r.view is not None
+                   else 0.0 for r in ranked]
+        vote = float(np.sign(sum(w * s for w, s in zip(weights, sides, strict=True))))
+    if vote == 0.0:
+        return ranked
+    return [replace(r, reversed=r.reversed != (s == -vote), agreed=True) if s != 0.0 else r
+            for r, s in zip(ranked, sides, strict=True)]
 
 
 #: View signatures by mesh content hash.
@@ -220,13 +269,21 @@ class ShapeIndex:
         return sorted(out, key=lambda r: r.distance)
 
 
+def class_margin(ranked: list[Retrieved]) -> float:
+    """In [0.5, 1]: how clearly the best entry's class beats the runner-up of another class (1: that
+    runner-up's distance is at least 1.5 times the best's, or there is none)."""
+    best = ranked[0]
+    other = next((r for r in ranked[1:] if r.object_class != best.object_class), None)
+    return 1.0 if other is None else min(1.0, (other.distance - best.distance) / max(best.distance, 1e-6) + 0.5)
+
+
+def clear_best(ranked: list[Retrieved]) -> bool:
+    """Whether the best entry's class is not in doubt (:func:`class_margin` undiscounted)."""
+    return bool(ranked) and class_margin(ranked) >= 1.0
+
+
 def confidence(ranked: list[Retrieved]) -> float:
     """How sure the retrieval is, in [0, 1]: the best similarity, discounted when the runner-up of
     another class is nearly as similar (an ambiguous shape)."""
-    if not ranked:
-        return 0.0
-    best = ranked[0]
-    other = next((r for r in ranked[1:] if r.object_class != best.object_class), None)
-    margin = 1.0 if other is None else min(1.0, (other.distance - best.distance) / max(best.distance, 1e-6) + 0.5)
-    return best.similarity * margin
+    return ranked[0].similarity * class_margin(ranked) if ranked else 0.0
 

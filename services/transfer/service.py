@@ -185,7 +185,7 @@ class TransferService(Service):
 
     @handles("retrieve")
     async def retrieve(self, request: RetrieveRequest, ctx: RequestContext) -> RetrieveReply:
-        from services.transfer.retrieval import confidence, part_centres, signature
+        from services.transfer.retrieval import agree_on_ends, confidence, part_centres, signature
 
         assert self.shape_index is not None and self.transferer is not None and self.worker is not None
         index, exemplars = self.shape_index, self.transferer.exemplars
@@ -193,13 +193,15 @@ class TransferService(Service):
         def rank() -> RetrieveReply:
             query = signature(request.points)
             ranked = index.rank(request.points, request.exclude_classes, query)
+            held = {i: [exemplars[i].part_names.index(p) for p in parts] for i, parts in self.human_parts.items()}
+            top = agree_on_ends(request.points, query, ranked[:request.top_k], held)
             return RetrieveReply(
                 ranked=[RetrievedExemplar(exemplar_id=r.exemplar_id, object_class=r.object_class,
                                           part_names=exemplars[r.exemplar_id].part_names,
                                           human_parts=self.human_parts[r.exemplar_id], similarity=r.similarity,
                                           task=self.tasks[r.exemplar_id], part_centres=part_centres(
                                               request.points, query, r, exemplars[r.exemplar_id].part_names))
-                        for r in ranked[:request.top_k]],
+                        for r in top],
                 confidence=confidence(ranked), signature="extents+d2+width-profile, best of 24 views")
 
         return await asyncio.get_running_loop().run_in_executor(self.worker, rank)
