@@ -7,7 +7,7 @@ import pytest
 
 from database.exemplars import get_exemplar
 from database.shapes import generate
-from services.transfer.retrieval import ShapeIndex, confidence, distance, signature, similarity
+from services.transfer.retrieval import ShapeIndex, confidence, distance, end_distances, signature, similarity
 from shared.geometry import axis_angle
 
 
@@ -114,6 +114,49 @@ def test_a_symmetric_view_does_not_say_which_end_is_which():
     entry = Retrieved("rod", "rod", 0.9, 0.1, view, False)
     assert part_centres(query_points, signature(query_points), entry, ["a", "b"]) == {}
     assert part_centres(query_points, signature(query_points), Retrieved("rod", "rod", 0.9, 0.1), ["a"]) == {}
+
+
+def _hammer_entries(distances: dict[str, float], wrong: set[str]) -> tuple[np.ndarray, list, dict[str, list[int]]]:
+    """A hammer-like query (head at +x) and one entry per ``distances`` key (class = id) of a
+    labelled hammer-like view, read the right way round except the ``wrong`` ones."""
+    from services.transfer.retrieval import Retrieved
+
+    view_points, view_labels = _hammer_like(+1.0)
+    view = signature(view_points, labels=view_labels, n_parts=2)
+    points = _hammer_like(+1.0, seed=4)[0]
+    query = signature(points)
+    right = bool(np.subtract(*end_distances(query, view)) > 0)  # reversed when the reversed reading is nearer
+    ranked = [Retrieved(k, k, similarity(d), d, view, right != (k in wrong)) for k, d in distances.items()]
+    return points, sorted(ranked, key=lambda r: r.distance), {k: [0] for k in distances}  # label 0: the handle
+
+
+def _handle_at_minus_x(points: np.ndarray, entry) -> bool:
+    from services.transfer.retrieval import part_centres
+
+    centres = part_centres(points, signature(points), entry, ["handle", "head"])
+    return bool(centres["handle"][0] < centres["head"][0])
+
+
+def test_the_retrieved_exemplars_agree_on_which_end_is_held():
+    from services.transfer.retrieval import agree_on_ends, held_end
+
+    # no clear best (all within 1.5x of the best's distance): the similarity-weighted vote turns the odd one round
+    points, ranked, held = _hammer_entries({"a": 0.50, "b": 0.55, "c": 0.60}, wrong={"b"})
+    query = signature(points)
+    assert [_handle_at_minus_x(points, r) for r in ranked] == [True, False, True]
+    agreed = agree_on_ends(points, query, ranked, held)
+    assert [_handle_at_minus_x(points, r) for r in agreed] == [True, True, True]
+    assert len({held_end(points, query, r, [0]) for r in agreed}) == 1 and all(r.agreed for r in agreed)
+    # the vote overrules even the most similar where the others, nearly as similar, read the other way
+    points, ranked, held = _hammer_entries({"a": 0.50, "b": 0.55, "c": 0.60}, wrong={"a"})
+    assert [_handle_at_minus_x(points, r) for r in agree_on_ends(points, signature(points), ranked, held)] == [True] * 3
+    # a clear best (the others at 1.5x its distance or more: probably the object's own class) keeps its reading
+    points, ranked, held = _hammer_entries({"a": 0.10, "b": 0.50, "c": 0.55}, wrong={"b", "c"})
+    assert [_handle_at_minus_x(points, r) for r in agree_on_ends(points, signature(points), ranked, held)] == [True] * 3
+    # an entry without held parts neither votes nor is turned
+    points, ranked, held = _hammer_entries({"a": 0.50, "b": 0.55}, wrong={"b"})
+    agreed = agree_on_ends(points, signature(points), ranked, {"a": [0]})
+    assert [_handle_at_minus_x(points, r) for r in agreed] == [True, False] and not agreed[1].agreed
 
 
 @pytest.mark.parametrize("cls", ["mug", "hammer", "pan", "bottle"])
