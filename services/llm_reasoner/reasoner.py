@@ -87,6 +87,28 @@ class Reasoner:
             if provider is not None:
                 await provider.aclose()
 
+    async def warm_up(self) -> None:
+        """Load what the first request needs (the knowledge table, the exemplar library, the constraint
+        rules) and, where the offline provider answers, read one exemplar's own task and match it through
+        that provider, neither cached nor audited: the first plan after ``up`` costs what a warm one does."""
+        table = self._table()
+        if table is None:
+            return
+        from services.llm_reasoner import constraints  # noqa: F401  (the first task reply needs it)
+        try:
+            library = await self.library()
+        except ProviderError:
+            return
+        offline = next((p for p in (self.primary, self.fallback) if p is not None and p.name == "offline"), None)
+        if offline is None:
+            return
+        e = library[0]
+        deadline = Deadline.after(self.settings.timeout_s)
+        await offline.task(TaskRequest(object_name=e.object_class, task_text=e.task,
+                                       known_part_names=list(e.part_names)), deadline)
+        await offline.match(MatchRequest(object_name=e.object_class, task_text=e.task,
+                                         query_parts=list(e.part_names), exemplars=library), deadline)
+
     # ---- the three calls ----------------------------------------------------------------------------
 
     async def task(self, request: TaskRequest, remaining_s: float | None = None) -> TaskReply:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 from services.llm_reasoner.reasoner import Reasoner
 from services.llm_reasoner.settings import ReasonerSettings
 from shared.bus import RequestContext
@@ -15,6 +17,8 @@ from shared.wire.reasoner import (
     TaskRequest,
 )
 
+log = logging.getLogger(__name__)
+
 
 class ReasonerService(Service):
     """LLM reasoner: task reasoning, part localisation, exemplar retrieval and part matching."""
@@ -26,6 +30,10 @@ class ReasonerService(Service):
     async def setup(self) -> None:
         assert isinstance(self.settings, ReasonerSettings)
         self.reasoner = Reasoner.from_settings(self.settings)
+        try:
+            await self.reasoner.warm_up()
+        except Exception:  # a warm-up must never keep the service from serving
+            log.warning("warm-up failed; the first request will be slower", exc_info=True)
 
     async def teardown(self) -> None:
         if self.reasoner is not None:

@@ -45,3 +45,28 @@ async def test_no_library_is_a_coded_error(reasoner, monkeypatch):
     with pytest.raises(ProviderError) as err:
         await reasoner.match(MatchRequest(object_name="spoon", task_text="stir"))
     assert err.value.code == ErrorCode.FAILED_PRECONDITION
+
+
+async def test_warm_up_reads_the_library_and_leaves_no_answer_behind(tmp_path, monkeypatch):
+    """The service's setup warms the reasoner: the library is read then (not on the first request),
+    and its practice answers are neither cached nor audited."""
+    calls = []
+    real = database.exemplars.load_library
+    monkeypatch.setattr(database.exemplars, "load_library", lambda root=None: calls.append(root) or real(root))
+    audit = tmp_path / "audit.jsonl"
+    r = Reasoner.from_settings(ReasonerSettings(audit_log=str(audit), library_ttl_s=60))
+    try:
+        await r.warm_up()
+        assert len(calls) == 1 and len(r.cache) == 0 and not audit.exists()
+        reply = await r.match(MatchRequest(object_name="screwdriver", task_text="hammer a nail"))
+        assert reply.exemplar_id == "hammer-hammer" and not reply.cached
+        assert len(calls) == 1 and len(r.cache) == 1
+    finally:
+        await r.aclose()
+
+
+async def test_warm_up_without_a_library_still_serves(reasoner, monkeypatch):
+    monkeypatch.setitem(sys.modules, "database.exemplars", None)  # import fails
+    await reasoner.warm_up()
+    with pytest.raises(ProviderError):
+        await reasoner.match(MatchRequest(object_name="spoon", task_text="stir"))
