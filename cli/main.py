@@ -30,6 +30,7 @@ COMMAND_MODULES: list[str] = [
     "cli.transfer",
     "cli.eval_toh",
     "cli.eval_real",
+    "cli.eval_ends",
     "cli.db",
     "cli.scenes",
     "cli.perception",
