@@ -22,7 +22,11 @@ def cmd_eval_ends(args: argparse.Namespace) -> int:
         return 2
     settings = EndsSettings(top_k=args.top_k, seeds=tuple(args.seeds), views=args.views,
                             classes=tuple(args.classes) if args.classes else None)
-    report = evaluate_ends(settings)
+    try:
+        report = evaluate_ends(settings)
+    except ValueError as exc:
+        print(f"eval ends: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(report) if args.json else markdown(report))
     return 0
 

@@ -75,18 +75,22 @@ class _Tally:
 def evaluate_ends(settings: EndsSettings = EndsSettings(), library: list | None = None) -> dict:
     """The counts: ``{"settings", "views": rendered views with a held end, "results": {mode: {which:
     {stage: {"right", "total", "percent"}}}}}`` (``percent`` ``None`` where ``total`` is 0).
-    ``library``: the exemplars to rank against (default: :func:`database.exemplars.load_library`)."""
+    ``library``: the exemplars to rank against (default: :func:`database.exemplars.load_library`).
+    :class:`ValueError` for a class of ``settings.classes`` the library has no exemplar of."""
     from database.exemplars import load_library
     from services.transfer.partial_views import render_partial
     from services.transfer.retrieval import ShapeIndex, agree_on_ends, held_end, signature
     from services.transfer.training import generated_shape
 
     library = load_library() if library is None else library
+    wanted = None if settings.classes is None else {c.lower() for c in settings.classes}
+    unknown = sorted((wanted or set()) - {ex.object_class.lower() for ex in library})
+    if unknown:
+        raise ValueError(f"no library exemplar of {', '.join(unknown)}")
     index = ShapeIndex()
     for ex in library:
         index.add(ex.id, ex.object_class, ex.vertices, ex.faces, ex.part_labels, len(ex.part_names))
     held = {ex.id: [list(ex.part_names).index(h) for h in ex.human_parts] for ex in library}
-    wanted = None if settings.classes is None else {c.lower() for c in settings.classes}
     rng = np.random.default_rng(settings.rng_seed)
     tally, n_views = _Tally(), 0
     for ex in library:

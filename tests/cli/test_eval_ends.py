@@ -5,8 +5,19 @@ from __future__ import annotations
 
 import pytest
 
-from cli.evaluation.ends import MODES, STAGES, WHICH, EndsSettings, evaluate_ends, markdown, not_held_out
-from database.exemplars import load_library
+from cli.eval_ends import RESERVED_SEEDS_HELP
+from cli.evaluation.ends import (
+    EVAL_TOH_SEEDS,
+    MODES,
+    STAGES,
+    WHICH,
+    EndsSettings,
+    evaluate_ends,
+    markdown,
+    not_held_out,
+)
+from cli.evaluation.toh.pairs import SHAPE_SEED
+from database.exemplars import DEFAULT_ENTRIES, load_library
 
 TWO = ("hammer", "spoon")
 
@@ -53,3 +64,12 @@ def test_one_exemplar_keeps_its_own_reading(two_exemplars) -> None:
 
 def test_library_and_eval_toh_seeds_are_not_held_out() -> None:
     assert not_held_out([1, 5, 7100, 7101, 8300, 8301]) == [1, 5, 7100, 7101]
+    library = sorted({entry[4] for entry in DEFAULT_ENTRIES})
+    assert library == list(range(library[0], library[-1] + 1))  # the help says them as one range
+    said = f"neither the library's ({library[0]}-{library[-1]}) nor eval toh's ({SHAPE_SEED}-{SHAPE_SEED + 99})"
+    assert EVAL_TOH_SEEDS == 100 and said == RESERVED_SEEDS_HELP
+
+
+def test_a_class_the_library_lacks_is_refused(two_exemplars) -> None:
+    with pytest.raises(ValueError, match="teapot"):
+        evaluate_ends(EndsSettings(classes=("teapot",)), two_exemplars)
