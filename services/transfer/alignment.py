@@ -15,10 +15,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from services.transfer.nearest_grid import NearestGrid
 from shared.geometry import axis_angle, rotation_between
 
 #: Roll angles tried about the alignment axis.
@@ -40,10 +42,22 @@ PRUNE_RATIO = 1.5
 KEEP_AT_LEAST = 6
 #: Only the best coarse turn is refined when its chamfer is below this fraction of the runner-up's.
 CLEAR_RATIO = 0.7
+#: Points per KD-tree leaf of the exemplar's tree: 32 answers the search's queries (12-15 k points,
+#: most a few millimetres off the surface) about a fifth faster than scipy's default 16, same answers.
+KD_LEAF_SIZE = 32
 #: Where a candidate first sits along its axis (see ``_start_translations``): the middles of the
 #: extents on each other (the axis search), or the lowest points (the upright search: on the table).
 MID_EXTENT = 0.5
 FOOT = 0.0
+
+
+class Nearest(Protocol):
+    """A nearest-neighbour index of the exemplar's points: :class:`scipy.spatial.cKDTree` (exact) or
+    :class:`~services.transfer.nearest_grid.NearestGrid` (a lookup, within a cell)."""
+
+    def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(distance (N,), index (N,))`` for ``x`` (N, 3)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -106,7 +120,8 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
           query_centres: dict[str, np.ndarray] | None = None,
           exemplar_centres: dict[str, np.ndarray] | None = None, n_roll: int = N_ROLL,
           up: np.ndarray | None = None,
-          choose: Callable[[list[AlignmentResult]], AlignmentResult] | None = None) -> AlignmentResult:
+          choose: Callable[[list[AlignmentResult]], AlignmentResult] | None = None,
+          grid: NearestGrid | None = None) -> AlignmentResult:
     """The similarity taking ``query`` (N, 3) into the frame of ``exemplar`` (V, 3).
 
     ``pairs`` are (query part, exemplar part) matches; the two whose centres are known and farthest
@@ -114,7 +129,9 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     both signs tried (``method="principal_axis"``), and with ``up`` (3,) in the query's frame the
     upright search too (``method="upright"``) where it fits better, or where ``choose`` (given the
     candidates found without part centres) says so (:func:`services.transfer.pose_choice.choose`). Scale =
-    ratio of the extents along the axis (upright: along the widest horizontal direction).
+    ratio of the extents along the axis (upright: along the widest horizontal direction). ``grid``, a
+    :class:`NearestGrid` of ``exemplar``, answers the coarse turns' nearest neighbours (cheaper than the
+    KD-tree; the same rotations on the test clouds and the demo transfers).
     """
     q = np.asarray(query, dtype=np.float64)
     x = np.asarray(exemplar, dtype=np.float64)
@@ -132,7 +149,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         signs = [1.0, -1.0]
         method = "principal_axis"
     axis_e = axis_e / np.linalg.norm(axis_e)
-    tree = cKDTree(x)
+    tree = cKDTree(x, leafsize=KD_LEAF_SIZE)
     proj_e = x @ axis_e
 
     rng = np.random.default_rng(0)
@@ -144,19 +161,21 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         proj_q = q @ aq
         scale = float(proj_e.max() - proj_e.min()) / max(float(proj_q.max() - proj_q.min()), 1e-9)
         poses.append((axis_e, rotation_between(aq, axis_e), scale))
-    score, roll, R, scale, t = _search_turns(poses, sample, x, tree, n_roll, MID_EXTENT)
+    score, roll, R, scale, t = _search_turns(poses, sample, x, tree, n_roll, MID_EXTENT, grid)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     result = AlignmentResult(Similarity(R, t, scale), method, float(np.degrees(roll)) % 360.0, score, used)
     if used or (up is None and choose is None):
         return result
-    candidates = [result] if up is None else [result, align_upright(sample, x, tree, np.asarray(up, float), n_roll)]
+    candidates = [result]
+    if up is not None:
+        candidates.append(align_upright(sample, x, tree, np.asarray(up, float), n_roll, grid))
     if choose is not None:
         return choose(candidates)
     return min(candidates, key=lambda c: c.chamfer)
 
 
 def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarray,
-                  n_yaw: int = N_ROLL) -> AlignmentResult:
+                  n_yaw: int = N_ROLL, grid: NearestGrid | None = None) -> AlignmentResult:
     """The best similarity that stands the query ``sample`` (S, 3), whose world ``up`` is (3,), on
     the exemplar ``x`` (V, 3) with one of the exemplar's principal directions (either sign) as up.
 
@@ -174,7 +193,7 @@ def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarr
             scale = float(np.ptp(across @ principal_axis(across))) / max(extent_q, 1e-9)
             poses.append((up_e, rotation_between(up, up_e), scale))
 
-    score, yaw, R, scale, t = _search_turns(poses, sample, x, tree, n_yaw, FOOT)
+    score, yaw, R, scale, t = _search_turns(poses, sample, x, tree, n_yaw, FOOT, grid)
     R, t, scale, score = _refine(sample, x, tree, R, t, scale, score)
     return AlignmentResult(Similarity(R, t, scale), "upright", float(np.degrees(yaw)) % 360.0, score, [])
 
@@ -193,10 +212,11 @@ def _start_translations(y: np.ndarray, axes: np.ndarray, x: np.ndarray, anchor: 
     return t + (shift - np.einsum("ck,ck->c", t, axes))[:, None] * axes
 
 
-def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree,
+def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, nearest: Nearest, last: Nearest,
                       steps: int = ICP_STEPS) -> tuple[np.ndarray, np.ndarray]:
     """Translation-only ICP of every candidate at once: ``y`` (C, S, 3) turned, scaled samples from
-    translations ``t`` (C, 3); one nearest-neighbour query per step for all candidates. After
+    translations ``t`` (C, 3); one nearest-neighbour query per step for all candidates, of
+    ``nearest`` for the steps and of ``last`` for the chamfers after the last one. After
     :data:`PRUNE_AFTER` steps, candidates whose chamfer is more than :data:`PRUNE_RATIO` times the
     best's stop early (at least :data:`KEEP_AT_LEAST` go on). Returns ``(chamfer (C,), t (C, 3))``,
     the chamfer (mean distance to the exemplar) of each at its last translation."""
@@ -206,7 +226,7 @@ def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree
     t = np.array(t, dtype=np.float64)
     for step in range(steps + 1):
         moved = y[live] + t[live, None, :]
-        d, idx = tree.query(moved.reshape(-1, 3))
+        d, idx = (last if step == steps else nearest).query(moved.reshape(-1, 3))
         chamfer[live] = d.reshape(len(live), n_s).mean(axis=1)
         if step == steps:
             break
@@ -219,32 +239,35 @@ def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, tree: cKDTree
 
 
 def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.ndarray, x: np.ndarray,
-                  tree: cKDTree, n: int, anchor: float) -> tuple[float, float, np.ndarray, float, np.ndarray]:
+                  tree: cKDTree, n: int, anchor: float,
+                  grid: NearestGrid | None = None) -> tuple[float, float, np.ndarray, float, np.ndarray]:
     """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
     ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: each turned, scaled
     ``sample`` (C, S, 3) starts from :func:`_start_translations` at ``anchor`` along its axis and gets
     its chamfer from translation-only ICP (:func:`_fit_translations`). The two best are refined by
     :data:`FINE_TURNS` turns over half a step either side (only the best when its chamfer is below
-    :data:`CLEAR_RATIO` times the runner-up's); returns the best ``(chamfer, angle, R, scale, t)``."""
+    :data:`CLEAR_RATIO` times the runner-up's); returns the best ``(chamfer, angle, R, scale, t)``.
+    With ``grid`` (of ``x``) the coarse turns' ICP steps take its nearest neighbours; the chamfers
+    that rank the turns and all of the fine turns take the tree's (exact) ones."""
     step = 2 * np.pi / n
 
-    def score(k: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def score(k: np.ndarray, a: np.ndarray, nearest: Nearest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         axes = np.stack([poses[i][0] for i in k])
         R = np.stack([axis_angle(poses[i][0], angle) @ poses[i][1] for i, angle in zip(k, a, strict=True)])
         scales = np.array([poses[i][2] for i in k])
         y = scales[:, None, None] * np.einsum("sj,cij->csi", sample, R)
-        chamfer, t = _fit_translations(y, _start_translations(y, axes, x, anchor), x, tree)
+        chamfer, t = _fit_translations(y, _start_translations(y, axes, x, anchor), x, nearest, tree)
         return chamfer, t, R
 
     k = np.repeat(np.arange(len(poses)), n)
     a = np.tile(np.arange(n) * step, len(poses))
-    coarse = score(k, a)[0]
+    coarse = score(k, a, tree if grid is None else grid)[0]
     top = np.argsort(coarse, kind="stable")[:2]
     if len(top) == 2 and coarse[top[0]] < CLEAR_RATIO * coarse[top[1]]:
         top = top[:1]
     offsets = np.linspace(-step / 2, step / 2, FINE_TURNS)
     k_fine, a_fine = np.repeat(k[top], len(offsets)), (a[top][:, None] + offsets).reshape(-1)
-    chamfer, t, R = score(k_fine, a_fine)
+    chamfer, t, R = score(k_fine, a_fine, tree)
     best = int(np.argmin(chamfer))
     return float(chamfer[best]), float(a_fine[best]), R[best], poses[k_fine[best]][2], t[best]
 

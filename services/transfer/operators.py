@@ -358,11 +358,17 @@ def _save(path: Path, ops: Operators) -> None:
                            f"{f.name}__indptr": csr.indptr, f"{f.name}__shape": np.array(csr.shape)})
         elif value is not None:
             arrays[f.name] = value
+    save_npz_atomic(path, arrays)
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez`` to ``path`` through a temporary file and a rename: concurrent replicas never
+    read a half-written file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
     os.close(fd)
     np.savez(tmp, **arrays)
-    os.replace(tmp, path)  # atomic: concurrent replicas never read a half-written file
+    os.replace(tmp, path)
 
 
 def _load(path: Path) -> Operators:

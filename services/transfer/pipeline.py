@@ -22,6 +22,7 @@ from services.transfer import pose_choice
 from services.transfer.alignment import AlignmentResult, Similarity, align, part_centres
 from services.transfer.diffusion_net import DiffusionNet, ShapeTensors, input_features, load_weights
 from services.transfer.fmaps import nearest_neighbours
+from services.transfer.nearest_grid import NearestGrid, nearest_grid
 from services.transfer.operators import (
     MIN_POINTS,
     DegenerateGeometry,
@@ -52,7 +53,8 @@ class Exemplar:
 
     ``vertices`` (V, 3), ``faces`` (F, 3), ``part_labels`` (V,) int, ``heat`` (V,) float32 in [0, 1],
     ``area`` (V,) bool. ``centre``/``scale`` normalise to unit area; ``ops`` and ``descriptors``
-    (V, C, unit length) belong to the normalised mesh.
+    (V, C, unit length) belong to the normalised mesh; ``grid`` answers the alignment search's
+    nearest vertices (own frame).
     """
 
     id: str
@@ -69,6 +71,7 @@ class Exemplar:
     ops: Operators | None = None
     descriptors: torch.Tensor | None = None
     tree: cKDTree | None = field(default=None, repr=False)
+    grid: NearestGrid | None = field(default=None, repr=False)
 
     def normalise(self, points: np.ndarray) -> np.ndarray:
         return (np.asarray(points, dtype=np.float64) - self.centre) * self.scale
@@ -121,7 +124,8 @@ class Transferer:
 
     def add_exemplar(self, id: str, object_class: str, part_names: list[str], vertices: np.ndarray,
                      faces: np.ndarray, part_labels: np.ndarray, heat: np.ndarray, area: np.ndarray) -> Exemplar:
-        """Normalise, compute operators and descriptors, and keep the exemplar under ``id``."""
+        """Normalise, compute operators, descriptors and the nearest-vertex grid, and keep the exemplar
+        under ``id``."""
         v = np.asarray(vertices, dtype=np.float64)
         centre, scale = unit_area_normalisation(v, faces)
         ex = Exemplar(id=id, object_class=object_class, part_names=list(part_names), vertices=v,
@@ -129,6 +133,7 @@ class Transferer:
                       heat=np.asarray(heat, dtype=np.float32), area=np.asarray(area, dtype=bool),
                       centre=centre, scale=scale, centres=part_centres(v, np.asarray(part_labels), list(part_names)))
         ex.tree = cKDTree(ex.normalise(v))
+        ex.grid = nearest_grid(v, self.cache_dir)
         if self.model is not None:
             nv = ex.normalise(v)
             ex.ops = compute_operators(nv, ex.faces, k_eig=self.k_eig, cache_dir=self.cache_dir)
@@ -161,7 +166,7 @@ class Transferer:
             return pose_choice.choose(points, exemplar.vertices, areas, candidates)
 
         return align(points, exemplar.vertices, pairs=pairs, query_centres=query_centres,
-                     exemplar_centres=exemplar.centres, up=up, choose=choose)
+                     exemplar_centres=exemplar.centres, up=up, choose=choose, grid=exemplar.grid)
 
     def transfer(self, points: np.ndarray, exemplar_id: str, *, pairs: list[tuple[str, str]] = (),  # type: ignore[assignment]
                  query_centres: dict[str, np.ndarray] | None = None, normals: np.ndarray | None = None,
