@@ -18,9 +18,8 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from services.transfer.nearest_grid import NearestGrid
+from services.transfer.nearest import ExactNearest, NearestGrid
 from shared.geometry import axis_angle, rotation_between
 
 #: Roll angles tried about the alignment axis.
@@ -42,9 +41,6 @@ PRUNE_RATIO = 1.5
 KEEP_AT_LEAST = 6
 #: Only the best coarse turn is refined when its chamfer is below this fraction of the runner-up's.
 CLEAR_RATIO = 0.7
-#: Points per KD-tree leaf of the exemplar's tree: 32 answers the search's queries (12-15 k points,
-#: most a few millimetres off the surface) about a fifth faster than scipy's default 16, same answers.
-KD_LEAF_SIZE = 32
 #: Where a candidate first sits along its axis (see ``_start_translations``): the middles of the
 #: extents on each other (the axis search), or the lowest points (the upright search: on the table).
 MID_EXTENT = 0.5
@@ -52,8 +48,8 @@ FOOT = 0.0
 
 
 class Nearest(Protocol):
-    """A nearest-neighbour index of the exemplar's points: :class:`scipy.spatial.cKDTree` (exact) or
-    :class:`~services.transfer.nearest_grid.NearestGrid` (a lookup, within a cell)."""
+    """A nearest-neighbour index of the exemplar's points: exact (:class:`ExactNearest`,
+    :class:`scipy.spatial.cKDTree`) or within a cell (:class:`NearestGrid`)."""
 
     def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(distance (N,), index (N,))`` for ``x`` (N, 3)."""
@@ -149,7 +145,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
         signs = [1.0, -1.0]
         method = "principal_axis"
     axis_e = axis_e / np.linalg.norm(axis_e)
-    tree = cKDTree(x, leafsize=KD_LEAF_SIZE)
+    tree = ExactNearest(x)
     proj_e = x @ axis_e
 
     rng = np.random.default_rng(0)
@@ -174,7 +170,7 @@ def align(query: np.ndarray, exemplar: np.ndarray, *, pairs: list[tuple[str, str
     return min(candidates, key=lambda c: c.chamfer)
 
 
-def align_upright(sample: np.ndarray, x: np.ndarray, tree: cKDTree, up: np.ndarray,
+def align_upright(sample: np.ndarray, x: np.ndarray, tree: Nearest, up: np.ndarray,
                   n_yaw: int = N_ROLL, grid: NearestGrid | None = None) -> AlignmentResult:
     """The best similarity that stands the query ``sample`` (S, 3), whose world ``up`` is (3,), on
     the exemplar ``x`` (V, 3) with one of the exemplar's principal directions (either sign) as up.
@@ -239,7 +235,7 @@ def _fit_translations(y: np.ndarray, t: np.ndarray, x: np.ndarray, nearest: Near
 
 
 def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.ndarray, x: np.ndarray,
-                  tree: cKDTree, n: int, anchor: float,
+                  tree: Nearest, n: int, anchor: float,
                   grid: NearestGrid | None = None) -> tuple[float, float, np.ndarray, float, np.ndarray]:
     """Turn each pose ``(axis (3,), R0 (3, 3), scale)`` by ``n`` angles about its axis (rotation
     ``axis_angle(axis, a) @ R0``) and score all turns of all poses together: each turned, scaled
@@ -272,7 +268,7 @@ def _search_turns(poses: list[tuple[np.ndarray, np.ndarray, float]], sample: np.
     return float(chamfer[best]), float(a_fine[best]), R[best], poses[k_fine[best]][2], t[best]
 
 
-def _refine(q: np.ndarray, x: np.ndarray, tree: cKDTree, R: np.ndarray, t: np.ndarray, scale: float,
+def _refine(q: np.ndarray, x: np.ndarray, tree: Nearest, R: np.ndarray, t: np.ndarray, scale: float,
             score: float, steps: int = 80, keep: float = 0.8, max_turn_deg: float = 30.0,
             max_rescale: float = 0.15) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Trimmed similarity ICP (Umeyama) from ``(scale, R, t)`` on the query sample ``q``; kept only

@@ -22,7 +22,7 @@ from services.transfer import pose_choice
 from services.transfer.alignment import AlignmentResult, Similarity, align, part_centres
 from services.transfer.diffusion_net import DiffusionNet, ShapeTensors, input_features, load_weights
 from services.transfer.fmaps import nearest_neighbours
-from services.transfer.nearest_grid import NearestGrid, nearest_grid
+from services.transfer.nearest import NearestGrid, nearest_grid
 from services.transfer.operators import (
     MIN_POINTS,
     DegenerateGeometry,

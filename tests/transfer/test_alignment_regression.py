@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from services.transfer.alignment import align, align_upright, part_centres
-from services.transfer.nearest_grid import NearestGrid
+from services.transfer.nearest import NearestGrid
 from tests.transfer.test_alignment import hammer, mug, rotation_error_deg, upright_view
 
 BEFORE = json.loads((Path(__file__).parent / "data" / "alignment_before_vectorised.json").read_text())

@@ -1,4 +1,5 @@
-"""The nearest-vertex grid answers as a KD-tree does, within a cell; its disk cache round-trips."""
+"""Open3D's KD-tree answers as scipy's; the nearest-vertex grid as a KD-tree within a cell, and its disk
+cache round-trips."""
 
 from __future__ import annotations
 
@@ -6,8 +7,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from services.transfer.nearest_grid import NearestGrid, nearest_grid
+from services.transfer.nearest import ExactNearest, NearestGrid, nearest_grid
 from tests.transfer.test_alignment import mug
+
+
+def test_the_exact_index_gives_scipys_answers_on_a_mug() -> None:
+    points, _, _ = mug(np.random.default_rng(0))
+    rng = np.random.default_rng(3)
+    queries = np.vstack([points[rng.choice(len(points), 3000)] + rng.normal(scale=0.01, size=(3000, 3)),
+                         rng.uniform(-1.0, 1.0, size=(200, 3))])
+    d, idx = ExactNearest(points).query(queries)
+    d_true, idx_true = cKDTree(points).query(queries)
+    np.testing.assert_array_equal(idx, idx_true)
+    np.testing.assert_allclose(d, d_true, rtol=1e-12, atol=1e-15)
+    assert idx.dtype == np.int64
 
 
 def test_isolated_points_are_found_exactly() -> None:
@@ -38,7 +51,7 @@ def test_the_grid_agrees_with_a_kd_tree_within_a_cell_on_a_mug() -> None:
 
 
 def test_the_cache_returns_the_grid_it_stored_and_rebuilds_an_unreadable_one(tmp_path, caplog) -> None:
-    points, _, _ = mug(np.random.default_rng(0))
+    points = mug(np.random.default_rng(0))[0][::10]
     built = nearest_grid(points, tmp_path)
     (stored,) = tmp_path.glob("grid-*.npz")
     loaded = nearest_grid(points, tmp_path)

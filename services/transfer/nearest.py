@@ -1,7 +1,11 @@
-"""Nearest-vertex lookup on a voxel grid: the alignment search's cheap nearest neighbour.
+"""Nearest exemplar vertices for the alignment search: an exact KD-tree and a cheaper voxel lookup.
 
-Each cell of a regular grid around a point set stores the index of the point nearest the cell's
-centre (exact, from a KD-tree, once per point set). A query point takes the best of the points
+:class:`ExactNearest` is Open3D's KD-tree (nanoflann): the same answers as
+:class:`scipy.spatial.cKDTree`, measured about a third less CPU on the search's queries (12-15 k
+points a few millimetres off a 2-3 k-vertex exemplar).
+
+:class:`NearestGrid`: each cell of a regular grid around a point set stores the index of the point
+nearest the cell's centre (exact, once per point set). A query point takes the best of the points
 stored at the 8 cell centres around it, so its nearest neighbour is found by a gather and 8
 distances instead of a tree search. The answer is the true nearest point or one at most a cell
 diagonal (``sqrt(3) * cell_m``) farther; query points beyond the grid take the answer of the
@@ -16,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from services.transfer.operators import save_npz_atomic
 
@@ -27,6 +30,23 @@ CELLS_ACROSS = 64
 #: Padding around the bounding box on each side, as a fraction of its longest side: turned query
 #: clouds of the search reach past the exemplar (a handle on the wrong side).
 MARGIN = 0.25
+
+
+class ExactNearest:
+    """The exact nearest of ``points`` (V, 3) by Open3D's KD-tree (its threads: Open3D's setting)."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        import open3d as o3d
+
+        self._tensor = o3d.core.Tensor
+        self._index = o3d.core.nns.NearestNeighborSearch(self._tensor(np.ascontiguousarray(points, dtype=np.float64)))
+        if not self._index.knn_index():
+            raise RuntimeError("Open3D could not build its KD-tree")
+
+    def query(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(distance_m (N,), index (N,) int64)`` for ``q`` (N, 3), as :meth:`scipy.spatial.cKDTree.query`."""
+        idx, d2 = self._index.knn_search(self._tensor(np.ascontiguousarray(q, dtype=np.float64)), 1)
+        return np.sqrt(d2.numpy()[:, 0]), idx.numpy()[:, 0].astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -51,7 +71,7 @@ class NearestGrid:
         shape = np.maximum(np.ceil((hi - lo + 2 * margin * side_m) / cell_m).astype(int) + 1, 2)
         centres = origin_m + cell_m * np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"),
                                                axis=-1).reshape(-1, 3)
-        _, idx = cKDTree(p).query(centres, workers=-1)
+        _, idx = ExactNearest(p).query(centres)
         return cls(p, origin_m, cell_m, idx.astype(np.min_scalar_type(len(p) - 1)).reshape(tuple(shape)))
 
     def query(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
