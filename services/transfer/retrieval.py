@@ -214,11 +214,11 @@ def agree_on_ends(points: np.ndarray, query: ShapeSignature, ranked: list[Retrie
 
     Why: one view of an exemplar of *another* class reads the ends of an object nearly at chance.
     Held out (procedural shapes of seeds 8300-8302, neither the library's nor ``eval toh``'s, 3
-    random views each, against the 8 most similar exemplars; the README's figures): with the object's own class left
-    out, 52 % of the most similar entries' own readings put its held part on the object's (56 % of
-    all 985 readings), 68 % after the vote; with the own class in, the own class's reading is right
-    on 99 % of 124 views alone and on 94 % after (the vote overrules it where another class is
-    nearly as similar)."""
+    random views each, against the 8 most similar exemplars; ``aft-handover eval ends``): with the
+    object's own class left out, 52 % of the most similar entries' own readings put its held part
+    on the object's (56 % of all 985 readings), 68 % after the vote (68 % of all); with the own class
+    in, the own class's reading is right on 99 % of 124 views alone and on 94 % after (the vote
+    overrules it where another class is nearly as similar)."""
     sides = [held_end(points, query, r, held_parts.get(r.exemplar_id, [])) for r in ranked]
     if ranked and sides[0] != 0.0 and clear_best(ranked):
         vote = sides[0]

@@ -66,6 +66,15 @@ async def bridge(router: str, **kw: object) -> AsyncIterator[tuple[RobotBridgeSe
         yield svc, cli, events
 
 
+@contextlib.asynccontextmanager
+async def planner_bus(router: str) -> AsyncIterator[Bus]:
+    """A fresh session named grasp-planner (the name gives it no authority), once the bridge answers
+    it: a query sent before the router's routes reach a new session finds no responder."""
+    async with await Bus.open(peer_settings(router), "grasp-planner") as bus:
+        await wait_healthy(bus, "robot-bridge")
+        yield bus
+
+
 async def wait_event(events: Subscription, timeout_s: float = 20.0, **match: str) -> BridgeEvent:
     deadline = time.monotonic() + timeout_s
     while (left := deadline - time.monotonic()) > 0:
@@ -140,7 +149,7 @@ async def test_an_aborted_handover_is_reported_and_a_held_object_blocks_the_next
 
 async def test_motion_not_signed_by_the_planner_is_ignored_and_reported(router_endpoint: str) -> None:
     async with bridge(router_endpoint) as (_, cli, events), \
-            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as impostor:
+            planner_bus(router_endpoint) as impostor:
         q0 = (await status(cli)).q
         answer = PLANNER_SIGNER.signed(min_jerk(q0, Q_PERSON, 0.5, signer=None), valid_for_s=30, request_id="r1")
         good = min_jerk(q0, Q_PERSON, 0.5)
@@ -188,7 +197,7 @@ async def test_motion_not_signed_by_the_planner_is_ignored_and_reported(router_e
 async def test_paths_outside_the_limits_between_samples_are_refused_and_nothing_moves(
         router_endpoint: str, name: str) -> None:
     async with bridge(router_endpoint) as (_, cli, events), \
-            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner:
+            planner_bus(router_endpoint) as planner:
         before = await status(cli)
         with pytest.raises(RemoteError) as refused:
             await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=between_samples()[name]))
@@ -202,7 +211,7 @@ async def test_paths_outside_the_limits_between_samples_are_refused_and_nothing_
 
 async def test_stale_commands_from_the_planner_stop_motion(router_endpoint: str) -> None:
     async with bridge(router_endpoint, command_timeout_s=0.5) as (_, cli, events), \
-            await Bus.open(peer_settings(router_endpoint), "grasp-planner") as planner:
+            planner_bus(router_endpoint) as planner:
         q0 = (await status(cli)).q
         traj = min_jerk(q0, Q_PERSON, 1.0, plan_id="p1")
         reply = await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
@@ -242,6 +251,7 @@ async def test_an_offboard_outage_stops_motion_and_the_bridge_resumes_when_it_re
         planner.declare_alive("grasp-planner")
         beating: asyncio.Task[None] | None = None
         try:
+            await wait_healthy(planner, "robot-bridge")
             await asyncio.sleep(0.3)
             traj = min_jerk((await status(cli)).q, Q_PERSON, 3.0, plan_id="p1")
             await planner.call(rpc("robot-bridge", "execute"), ExecuteRequest(trajectory=traj))
