@@ -79,7 +79,7 @@ def evaluate_ends(settings: EndsSettings = EndsSettings(), library: list | None 
     :class:`ValueError` for a class of ``settings.classes`` the library has no exemplar of."""
     from database.exemplars import load_library
     from services.transfer.partial_views import render_partial
-    from services.transfer.retrieval import ShapeIndex, agree_on_ends, held_end, signature
+    from services.transfer.retrieval import ShapeIndex, agree_on_ends, held_end, held_part_indices, signature
     from services.transfer.training import generated_shape
 
     library = load_library() if library is None else library
@@ -90,7 +90,7 @@ def evaluate_ends(settings: EndsSettings = EndsSettings(), library: list | None 
     index = ShapeIndex()
     for ex in library:
         index.add(ex.id, ex.object_class, ex.vertices, ex.faces, ex.part_labels, len(ex.part_names))
-    held = {ex.id: [list(ex.part_names).index(h) for h in ex.human_parts] for ex in library}
+    held = {ex.id: held_part_indices(ex.part_names, ex.human_parts) for ex in library}
     rng = np.random.default_rng(settings.rng_seed)
     tally, n_views = _Tally(), 0
     for ex in library:

@@ -166,6 +166,20 @@ class Retrieved:
 MIN_END_MARGIN = 0.01
 
 
+def _point_shares(points: np.ndarray, query: ShapeSignature, entry: Retrieved) -> np.ndarray:
+    """(N, P): each exemplar part's share of the slice of ``entry``'s labelled best view that each of
+    the query's ``points`` (N, 3) falls in (the view's slices reversed where it reads reversed)."""
+    assert entry.view is not None and entry.view.parts is not None
+    shares = entry.view.parts[::-1] if entry.reversed else entry.view.parts
+    return shares[query.slices(points)]
+
+
+def held_part_indices(part_names: list[str] | tuple[str, ...], human_parts: list[str] | tuple[str, ...]) -> list[int]:
+    """The indices into ``part_names`` of an exemplar's ``human_parts`` (its usual held parts), as
+    :func:`held_end` and :func:`agree_on_ends` take them."""
+    return [list(part_names).index(p) for p in human_parts]
+
+
 def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
                  part_names: list[str] | tuple[str, ...]) -> dict[str, np.ndarray]:
     """Where on the query cloud (N, 3) each exemplar part would lie, read off ``entry``'s best view:
@@ -178,9 +192,8 @@ def part_centres(points: np.ndarray, query: ShapeSignature, entry: Retrieved,
     forward, backward = end_distances(query, view)
     if abs(forward - backward) < MIN_END_MARGIN and not entry.agreed:
         return {}
-    shares = view.parts[::-1] if entry.reversed else view.parts
     p = np.asarray(points, dtype=np.float64)
-    w = shares[query.slices(p)]  # (N, P)
+    w = _point_shares(p, query, entry)
     return {name: (w[:, k] @ p) / w[:, k].sum() for k, name in enumerate(part_names)
             if k < w.shape[1] and w[:, k].sum() > 0}
 
@@ -189,12 +202,10 @@ def held_end(points: np.ndarray, query: ShapeSignature, entry: Retrieved, held: 
     """+1 where ``entry``'s end reading puts its ``held`` parts (indices into its view's parts) toward
     the positive end of the query's axis, -1 toward the other, 0 where it cannot say (no labelled view,
     or the held parts fill every slice or none)."""
-    view = entry.view
-    if view is None or view.parts is None or not held:
+    if entry.view is None or entry.view.parts is None or not held:
         return 0.0
-    shares = view.parts[::-1] if entry.reversed else view.parts
     p = np.asarray(points, dtype=np.float64)
-    w = shares[query.slices(p)][:, held].sum(axis=1)
+    w = _point_shares(p, query, entry)[:, held].sum(axis=1)
     if w.sum() <= 0 or (1.0 - w).sum() <= 0:
         return 0.0
     assert query.centre is not None and query.axis is not None

@@ -84,6 +84,8 @@ class TransferService(Service):
         self.transferer = None
         self.shape_index = None
         self.human_parts: dict[str, list[str]] = {}
+        #: each exemplar's human parts as indices into its part names (:func:`.retrieval.agree_on_ends`)
+        self.held_parts: dict[str, list[int]] = {}
         self.tasks: dict[str, str] = {}
         self.device = "cpu"
 
@@ -104,7 +106,7 @@ class TransferService(Service):
 
         from database.exemplars import load_library, without_classes
         from services.transfer.pipeline import Transferer
-        from services.transfer.retrieval import ShapeIndex
+        from services.transfer.retrieval import ShapeIndex, held_part_indices
         from shared.threads import thread_budget
 
         torch.set_num_threads(thread_budget(threads=self.cfg.threads))
@@ -126,6 +128,7 @@ class TransferService(Service):
                                     ex.part_labels, ex.human_heat, ex.human_area)
             index.add(ex.id, ex.object_class, ex.vertices, ex.faces, ex.part_labels, len(ex.part_names))
             self.human_parts[ex.id] = list(ex.human_parts)
+            self.held_parts[ex.id] = held_part_indices(ex.part_names, ex.human_parts)
             self.tasks[ex.id] = ex.task
         self.shape_index = index
         if transferer.exemplars:
@@ -193,8 +196,7 @@ class TransferService(Service):
         def rank() -> RetrieveReply:
             query = signature(request.points)
             ranked = index.rank(request.points, request.exclude_classes, query)
-            held = {i: [exemplars[i].part_names.index(p) for p in parts] for i, parts in self.human_parts.items()}
-            top = agree_on_ends(request.points, query, ranked[:request.top_k], held)
+            top = agree_on_ends(request.points, query, ranked[:request.top_k], self.held_parts)
             return RetrieveReply(
                 ranked=[RetrievedExemplar(exemplar_id=r.exemplar_id, object_class=r.object_class,
                                           part_names=exemplars[r.exemplar_id].part_names,
