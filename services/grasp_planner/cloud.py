@@ -68,17 +68,32 @@ def piece_from_largest(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: 
     return e[keep], p[keep], values[keep]
 
 
-def piece_around_zero(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
-    """Keep, per candidate ``e``, its points ``p`` of the run of ``values`` (no gap wider than ``gap_m``)
-    that holds the value nearest 0. Returns (e, p, values) sorted by candidate then value."""
+def sort_by_candidate(e: np.ndarray, p: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(e, p, values) sorted by candidate ``e``, then by value (equal values in their given order)."""
     order = np.lexsort((values, e))
-    e, p, values = e[order], p[order], values[order]
-    run = np.cumsum(np.r_[True, (values[1:] - values[:-1] > gap_m) | (e[1:] != e[:-1])])
-    nearest = np.lexsort((np.abs(values), e))
-    first = np.r_[True, e[nearest][1:] != e[nearest][:-1]]
-    run_of = np.zeros(e.max() + 1 if len(e) else 0, dtype=np.int64)
-    run_of[e[nearest][first]] = run[nearest][first]
-    keep = run == run_of[e]
+    return e[order], p[order], values[order]
+
+
+def piece_around_zero(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float, *,
+                      presorted: bool = False) -> tuple[np.ndarray, ...]:
+    """Keep, per candidate ``e``, its points ``p`` of the run of ``values`` (no gap wider than ``gap_m``)
+    that holds the value nearest 0 (of two as near, the first in value order). Returns (e, p, values)
+    sorted by candidate then value; ``presorted``: they are already (:func:`sort_by_candidate`, or a
+    subset of its output in its order)."""
+    if not presorted:
+        e, p, values = sort_by_candidate(e, p, values)
+    if len(e) == 0:
+        return e, p, values
+    first = np.r_[True, e[1:] != e[:-1]]
+    starts = np.flatnonzero(first)
+    segment = np.cumsum(first) - 1
+    run = np.cumsum(first | np.r_[True, values[1:] - values[:-1] > gap_m])
+    size = np.abs(values)
+    nearest = np.flatnonzero(size == np.fmin.reduceat(size, starts)[segment])
+    leads = nearest[np.r_[True, segment[nearest][1:] != segment[nearest][:-1]]]
+    run_of = run[starts]  # a segment of NaN only keeps its first run, as a sort puts NaN last
+    run_of[segment[leads]] = run[leads]
+    keep = run == run_of[segment]
     return e[keep], p[keep], values[keep]
 
 

@@ -45,7 +45,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.grasp_planner.cloud import piece_around_zero, segment_reduce
+from services.grasp_planner.cloud import piece_around_zero, segment_reduce, sort_by_candidate
 from services.grasp_planner.frames import FrameCandidates, SamplerConfig
 from services.grasp_planner.gripper import ParallelJawHand
 
@@ -133,8 +133,9 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
     x_l, y_l = (rot[:, :, k] @ points.T - np.sum(rot[:, :, k] * points[origin], axis=1)[:, None]
                 for k in range(2))  # (E, N) each, BLAS
     slab = (np.abs(x_l) < hand.finger_breadth_m / 2) & (np.abs(y_l) <= hand.max_width_m)
-    e, p = np.nonzero(slab)
-    e, p, _ = piece_around_zero(e, p, y_l[e, p], config.gap_m)
+    e_slab, p_slab = np.nonzero(slab)
+    pairs = sort_by_candidate(e_slab, p_slab, y_l[e_slab, p_slab])  # each depth keeps a subset in this order
+    e, p, _ = piece_around_zero(*pairs, config.gap_m, presorted=True)
     top = segment_reduce(np.maximum, height[p], e, n_cand, -np.inf)
 
     # from the deepest reach up: every depth that fits and grips, fingertips a step above the last kept
@@ -146,7 +147,7 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
         tip = top - depth
         if table_offset_m is not None:
             tip = np.maximum(tip, table_offset_m + config.tip_clearance_m)
-        at = _at_tip_height(points, normals, height, rot, y_dir, origin, x_l, y_l, slab, top, tip, up,
+        at = _at_tip_height(points, normals, height, rot, y_dir, origin, x_l, pairs, top, tip, up,
                             camera_position, hand, config)
         new = np.nonzero(at["ok"] & (tip >= last_tip + config.top_down_min_step_m))[0]
         kept.append((new, {k: v[new] for k, v in at.items()}))
@@ -162,16 +163,18 @@ def top_down_candidates(points: np.ndarray, normals: np.ndarray, approach: np.nd
 
 
 def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, rot: np.ndarray, y_dir: np.ndarray,
-                   origin: np.ndarray, x_l: np.ndarray, y_l: np.ndarray, slab: np.ndarray, top: np.ndarray,
+                   origin: np.ndarray, x_l: np.ndarray, pairs: tuple[np.ndarray, ...], top: np.ndarray,
                    tip: np.ndarray, up: np.ndarray, camera_position: np.ndarray, hand: ParallelJawHand,
                    config: SamplerConfig) -> dict[str, np.ndarray]:
     """Width and grip of E top-down candidates with the fingertips at heights ``tip`` (E,): only the
-    slab's points above the fingertips are between the pads. Returns per candidate ``width_ok``,
-    ``ok`` and, where ok, ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``,
-    ``grip`` (the piece's rise above the fingertips)."""
+    slab's points above the fingertips are between the pads; ``pairs`` the slab's (candidate, point,
+    y) sorted by :func:`sort_by_candidate`. Returns per candidate ``width_ok``, ``ok`` and, where ok,
+    ``centre`` (TCP), ``width``, ``normal`` (mean of the piece's top), ``contact``, ``grip`` (the
+    piece's rise above the fingertips)."""
     n_cand = len(tip)
-    e, p = np.nonzero(slab & (height[None, :] >= tip[:, None]))
-    e, p, y = piece_around_zero(e, p, y_l[e, p], config.gap_m)
+    e, p, y = pairs
+    above = height[p] >= tip[e]
+    e, p, y = piece_around_zero(e[above], p[above], y[above], config.gap_m, presorted=True)
     lo_seen = segment_reduce(np.minimum, y, e, n_cand, np.inf)
     hi_seen = segment_reduce(np.maximum, y, e, n_cand, -np.inf)
     top = np.where(np.isfinite(lo_seen), segment_reduce(np.maximum, height[p], e, n_cand, -np.inf), top)
