@@ -57,7 +57,7 @@ from services.grasp_planner.gripper import (
     ParallelJawHand,
     box_corners,
     box_grid,
-    points_in_boxes,
+    inside_box,
 )
 from services.grasp_planner.rim import rim_candidates
 from services.grasp_planner.topdown import top_down_candidates
@@ -100,11 +100,11 @@ def _frames(p_a: np.ndarray, p_c: np.ndarray, n_c: np.ndarray) -> tuple[np.ndarr
     return rot, p_a + depth[:, None] * z, depth
 
 
-def _to_local(points: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """(N, 3) world points into each of E frames: (E, N, 3)."""
-    n, e = len(points), len(rot)
-    rotated = (points @ rot.transpose(1, 0, 2).reshape(3, 3 * e)).reshape(n, e, 3).transpose(1, 0, 2)
-    return rotated - np.einsum("ek,ekj->ej", centre, rot)[:, None, :]
+def _to_local_axes(points: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(N, 3) world points into each of E frames: their x, y and z, (N, E) contiguous each."""
+    rotated = points @ rot.transpose(1, 0, 2).reshape(3, 3 * len(rot))  # (N, 3E): point n, frame e, axis k at 3e + k
+    offset = np.einsum("ek,ekj->ej", centre, rot)
+    return tuple(rotated[:, k::3] - offset[:, k] for k in range(3))
 
 
 def _table_lift(rot: np.ndarray, centre: np.ndarray, table_normal: np.ndarray, table_offset_m: float,
@@ -202,10 +202,12 @@ def _check_hand(rot: np.ndarray, centre: np.ndarray, width_m: np.ndarray, clouds
     behind an observed surface."""
     boxes = hand.boxes(width_m)  # (E, 3, 2, 3): +y finger, -y finger, palm
     hit = np.zeros(len(rot), dtype=bool)
+    lo_hi = boxes.transpose(1, 2, 3, 0)  # (3 boxes, lo/hi, 3 axes, E)
     for cloud in clouds:
         if len(cloud):
-            local = _to_local(cloud, centre, rot)
-            hit |= np.any(np.stack([points_in_boxes(local, boxes[:, b]) for b in range(3)]), axis=(0, 2))
+            local = _to_local_axes(cloud, centre, rot)
+            for lo, hi in lo_hi:
+                hit |= inside_box(local, lo, hi).any(axis=0)
     rot_t = rot.transpose(0, 2, 1)
     below = np.zeros(len(rot), dtype=bool)
     if scene.table_normal is not None:

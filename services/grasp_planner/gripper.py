@@ -12,7 +12,7 @@ import numpy as np
 
 from shared.robot import FRANKA_HAND, ParallelJawHand
 
-__all__ = ["FRANKA_HAND", "ParallelJawHand", "box_corners", "box_grid", "points_in_boxes"]
+__all__ = ["FRANKA_HAND", "ParallelJawHand", "box_corners", "box_grid", "inside_box", "points_in_boxes"]
 
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:
@@ -30,8 +30,19 @@ def box_grid(boxes: np.ndarray, n: int = 3) -> np.ndarray:
     return lo[..., None, :] + grid * (hi - lo)[..., None, :]
 
 
+def inside_box(coords: tuple[np.ndarray, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per-axis coordinates ``coords`` (3 arrays of one shape S) within the corners ``lo``, ``hi`` ((3, ...)
+    broadcastable to S, one axis each) -> S bool. Axis by axis: no (..., 3) temporaries to reduce."""
+    inside = coords[0] >= lo[0]
+    inside &= coords[0] <= hi[0]
+    for k in (1, 2):
+        inside &= coords[k] >= lo[k]
+        inside &= coords[k] <= hi[k]
+    return inside
+
+
 def points_in_boxes(points_local: np.ndarray, boxes: np.ndarray, pad_m: float = 0.0) -> np.ndarray:
     """(E, N, 3) points in each candidate's frame, (E, 2, 3) boxes -> (E, N) inside (dilated by ``pad_m``)."""
     lo = boxes[:, None, 0, :] - pad_m
     hi = boxes[:, None, 1, :] + pad_m
-    return np.all((points_local >= lo) & (points_local <= hi), axis=-1)
+    return inside_box(tuple(points_local[..., k] for k in range(3)), lo.transpose(2, 0, 1), hi.transpose(2, 0, 1))
