@@ -54,10 +54,20 @@ def segment_reduce(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: 
     return out
 
 
+def _lexsort_by_candidate(values: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``np.lexsort((values, e))`` for candidate ids ``e`` (M,) >= 0: a stable sort of the values, then
+    a stable sort of their candidates, as 16-bit keys (radix sort) where the ids fit."""
+    order = np.argsort(values, kind="stable")
+    by = e[order]
+    if len(by) and by.max() < 2**16:
+        by = by.astype(np.uint16)
+    return order[np.argsort(by, kind="stable")]
+
+
 def piece_from_largest(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
     """Keep, per candidate ``e``, its points ``p`` from the largest of ``values`` down to the first gap
     wider than ``gap_m``. Returns (e, p, values) sorted by candidate, then by decreasing value."""
-    order = np.lexsort((-values, e))
+    order = _lexsort_by_candidate(-values, e)
     e, p, values = e[order], p[order], values[order]
     if len(e) == 0:
         return e, p, values
@@ -70,7 +80,7 @@ def piece_from_largest(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: 
 
 def sort_by_candidate(e: np.ndarray, p: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, ...]:
     """(e, p, values) sorted by candidate ``e``, then by value (equal values in their given order)."""
-    order = np.lexsort((values, e))
+    order = _lexsort_by_candidate(values, e)
     return e[order], p[order], values[order]
 
 
