@@ -132,8 +132,9 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     z0, z1, b = hand.finger_base_z_m, hand.tip_z_m, config.beyond_m
     offset = np.einsum("ek,ekj->ej", centre, rot)  # the centre in each frame
     x, y, z = (rot[:, :, k] @ points.T - offset[:, k:k + 1] for k in range(3))  # (E, N) each, BLAS
-    e_all, p_all = np.nonzero(np.abs(x) < hand.finger_breadth_m / 2)
-    y_all, z_all = y[e_all, p_all], z[e_all, p_all]
+    pairs = np.flatnonzero(np.abs(x) < hand.finger_breadth_m / 2)  # flat (candidate, point) indices
+    e_all, p_all = np.divmod(pairs, len(points))
+    y_all, z_all = y.ravel().take(pairs), z.ravel().take(pairs)
     slab = ((z_all >= z0 - b) & (z_all <= z1 + b) & (y_all <= y_c[e_all] + hand.width_margin_m)
             & (y_all >= y_c[e_all] - hand.max_width_m - config.far_band_m - b))
     e_all, p_all, y_all, z_all = e_all[slab], p_all[slab], y_all[slab], z_all[slab]
@@ -143,8 +144,9 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     e, p, yr = piece_from_largest(e_all[region], p_all[region], y_all[region], config.gap_m)
     hi = segment_reduce(np.maximum, yr, e, n_cand, -np.inf)
     lo_seen = segment_reduce(np.minimum, yr, e, n_cand, np.inf)
-    n_y = np.einsum("ij,ij->i", normals[p], rot[e, :, 1])
-    n_z = np.einsum("ij,ij->i", normals[p], rot[e, :, 2])
+    normals_p = normals[p]
+    n_y = np.einsum("ij,ij->i", normals_p, rot[e, :, 1])
+    n_z = np.einsum("ij,ij->i", normals_p, rot[e, :, 2])
 
     def count(mask: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         return np.bincount(e[mask], weights=None if weights is None else weights[mask], minlength=n_cand)

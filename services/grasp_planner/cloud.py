@@ -55,13 +55,18 @@ def segment_reduce(ufunc: np.ufunc, values: np.ndarray, segment: np.ndarray, n: 
 
 
 def _lexsort_by_candidate(values: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """``np.lexsort((values, e))`` for candidate ids ``e`` (M,) >= 0: a stable sort of the values, then
-    a stable sort of their candidates, as 16-bit keys (radix sort) where the ids fit."""
-    order = np.argsort(values, kind="stable")
-    by = e[order]
-    if len(by) and by.max() < 2**16:
-        by = by.astype(np.uint16)
-    return order[np.argsort(by, kind="stable")]
+    """``np.lexsort((values, e))`` for float ``values`` (M,) of candidates ``e`` (M,) >= 0, faster: an
+    unstable sort of the values, then a stable sort of their candidates (16-bit keys: radix sort,
+    where the ids fit). The same permutation where no candidate has two equal values (its order is
+    then unique) and none is NaN; otherwise the stable sorts."""
+    keys = e.astype(np.uint16) if len(e) and e.min() >= 0 and e.max() < 2**16 else e
+    order = np.argsort(values)
+    order = order[np.argsort(keys[order], kind="stable")]
+    ranked, by = values[order], keys[order]
+    if np.any((ranked[1:] == ranked[:-1]) & (by[1:] == by[:-1])) or np.isnan(values).any():
+        order = np.argsort(values, kind="stable")
+        order = order[np.argsort(keys[order], kind="stable")]
+    return order
 
 
 def piece_from_largest(e: np.ndarray, p: np.ndarray, values: np.ndarray, gap_m: float) -> tuple[np.ndarray, ...]:
