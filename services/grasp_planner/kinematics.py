@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import logging
+import math
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,22 +81,24 @@ class PandaKinematics:
     def _solve(self, target: object, q0: np.ndarray, max_iters: int, pos_tol_m: float,
                rot_tol_rad: float, damping: float) -> IkResult:
         pin = self._pin
-        q = np.clip(q0, self.lower, self.upper)
+        lower, upper = self.lower, self.upper
+        q = np.minimum(np.maximum(q0, lower), upper)
+        damped = damping * np.eye(6)
         ep = er = np.inf
-        for it in range(1, max_iters + 1):
+        for it in range(1, max_iters + 1):  # about 50 us an iteration: numpy's per-call costs kept low
             pin.framesForwardKinematics(self.model, self.data, q)
             current_to_target = self.data.oMf[self.frame_id].actInv(target)
             err = pin.log6(current_to_target).vector
-            ep, er = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+            ep, er = _norm(err[:3]), _norm(err[3:])
             if ep < pos_tol_m and er < rot_tol_rad:
                 return IkResult(q, True, ep, er, it)
             jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
             jac = pin.Jlog6(current_to_target.inverse()) @ jac
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
-            step = np.linalg.norm(dq)
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + damped, err)
+            step = _norm(dq)
             if step > 0.5:  # bounded steps keep DLS stable far from the target
                 dq *= 0.5 / step
-            q = np.clip(pin.integrate(self.model, q, dq), self.lower, self.upper)
+            q = np.minimum(np.maximum(pin.integrate(self.model, q, dq), lower), upper)
         return IkResult(q, False, ep, er, max_iters)
 
     def ik(self, T_target: np.ndarray, q_seed: np.ndarray | None = None, *, restarts: int = 3,
@@ -125,6 +128,11 @@ class PandaKinematics:
                 best = res
         assert best is not None
         return best
+
+
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a 1-D float vector (the same sqrt of its dot), without its per-call checks."""
+    return math.sqrt(v.dot(v))
 
 
 _local = threading.local()
