@@ -7,9 +7,9 @@ which costs more than the arithmetic on it. :func:`keep_working_memory` serves a
 ``mmap_threshold_bytes`` from the heap and keeps up to ``trim_threshold_bytes`` of freed heap for the
 next array: the planner's resident memory stays at its working set (tens of MB).
 
-Measured on the 2-core development machine (the captured mug request, separate processes
-alternated, service threads): the first plan after setup 1.25x a warm one -> about 1.0x, and warm
-plans about 7 % faster.
+Measured on the 2-core development machine (the service's setup, then its handler on the captured
+mug request; 12 processes each, alternated, load 1.2-1.3): the first plan 140 -> 121 ms (median),
+first over warm 1.3 -> 1.1; warm plans unchanged within the noise.
 """
 
 from __future__ import annotations
