@@ -131,7 +131,9 @@ def _check_closing_region(points: np.ndarray, normals: np.ndarray, grazing: np.n
     n_cand = len(y_c)
     z0, z1, b = hand.finger_base_z_m, hand.tip_z_m, config.beyond_m
     offset = np.einsum("ek,ekj->ej", centre, rot)  # the centre in each frame
-    x, y, z = (rot[:, :, k] @ points.T - offset[:, k:k + 1] for k in range(3))  # (E, N) each, BLAS
+    x, y, z = (rot[:, :, k] @ points.T for k in range(3))  # (E, N) each, BLAS
+    for k, coord in enumerate((x, y, z)):
+        coord -= offset[:, k:k + 1]
     pairs = np.flatnonzero(np.abs(x) < hand.finger_breadth_m / 2)  # flat (candidate, point) indices
     e_all, p_all = np.divmod(pairs, len(points))
     y_all, z_all = y.ravel().take(pairs), z.ravel().take(pairs)

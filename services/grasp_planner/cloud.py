@@ -20,15 +20,19 @@ def voxel_downsample(points: np.ndarray, voxel_m: float,
     keys = np.floor(pts / voxel_m).astype(np.int64)
     _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inverse, pts)
+    out = _sum_per_voxel(inverse, pts, len(counts))
     out /= counts[:, None]
     if normals is None:
         return out, None
-    nrm = np.zeros((len(counts), 3))
-    np.add.at(nrm, inverse, np.asarray(normals, dtype=float))
+    nrm = _sum_per_voxel(inverse, np.asarray(normals, dtype=float), len(counts))
     length = np.linalg.norm(nrm, axis=1, keepdims=True)
     return out, nrm / np.maximum(length, 1e-12)
+
+
+def _sum_per_voxel(inverse: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) sums of ``values`` (N, 3) by voxel ``inverse`` (N,), each in the order of the points (as
+    ``np.add.at`` adds them), a column at a time."""
+    return np.stack([np.bincount(inverse, values[:, k], n) for k in range(3)], axis=1)
 
 
 def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.ndarray:
@@ -152,7 +156,7 @@ class ZBuffer:
             for dj in (-1, 0, 1):
                 col = np.clip(ij[:, 0] + di, 0, shape[0] - 1)
                 row = np.clip(ij[:, 1] + dj, 0, shape[1] - 1)
-                np.minimum.at(depth, (row, col), rel[:, 2])
+                np.minimum.at(depth.ravel(), row * shape[0] + col, rel[:, 2])  # flat: ufunc.at's fast path
         return cls(camera, axes, lo, pixel, depth)
 
     def occluded(self, points: np.ndarray, tol_m: float) -> np.ndarray:

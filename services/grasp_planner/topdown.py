@@ -82,7 +82,7 @@ def outline_in_friction_cones(e: np.ndarray, x: np.ndarray, y: np.ndarray, n: in
     ok = np.ones(n, dtype=bool)
     for sign in (1.0, -1.0):
         extreme = np.full((n, n_bins), -np.inf)
-        np.maximum.at(extreme, (e, k), sign * y)
+        np.maximum.at(extreme.ravel(), e * n_bins + k, sign * y)  # flat: ufunc.at's fast path
         seen = np.isfinite(extreme)
         m = np.where(seen, extreme, 0.0)
         count = seen.sum(axis=1)
@@ -197,7 +197,8 @@ def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, 
 
     base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
     on_top = height[p] >= top[e] - config.contact_band_m
-    mean_n = np.stack([np.bincount(e[on_top], normals[p[on_top], k], n_cand) for k in range(3)], axis=1)
+    e_top, n_top = e[on_top], normals[p[on_top]]
+    mean_n = np.stack([np.bincount(e_top, n_top[:, k], n_cand) for k in range(3)], axis=1)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
     centre = base + (tip + hand.tip_z_m)[:, None] * up + np.where(width_ok, (lo + hi) / 2, 0.0)[:, None] * y_dir
     return {"width_ok": width_ok, "ok": width_ok & grip_ok, "centre": centre, "width": width, "normal": mean_n,
