@@ -41,10 +41,15 @@ def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.nd
     k = min(k, n)
     chosen = np.empty(k, dtype=np.int64)
     dist = np.full(n, np.inf)
+    columns = [np.ascontiguousarray(points[:, j]) for j in range(points.shape[1])]
     idx = start
     for i in range(k):
         chosen[i] = idx
-        dist = np.minimum(dist, np.sum((points - points[idx]) ** 2, axis=1))
+        # the squared distance summed over the axes in order, as np.sum(..., axis=1) sums them
+        d2 = (columns[0] - columns[0][idx]) ** 2
+        for c in columns[1:]:
+            d2 += (c - c[idx]) ** 2
+        np.minimum(dist, d2, out=dist)
         idx = int(np.argmax(dist))
     return chosen
 
