@@ -149,3 +149,19 @@ def test_real_realsense_mug_frame(shared_data):
     # it stands on the table: its lowest points are near the fitted plane, its top ~10 cm above it
     heights = reply.points_world.astype(np.float64) @ reply.table_plane_world[:3] + reply.table_plane_world[3]
     assert np.percentile(heights, 2) < 0.015 and 0.05 < np.percentile(heights, 99) < 0.14
+
+
+@pytest.mark.parametrize("levels", [None, 3, 40])
+def test_colour_votes_count_what_argpartition_picks(levels):
+    """``votes_among_nearest`` on rows with and without ties at the k-th place (``levels``: distances
+    drawn from that many values, as flat synthetic colours give) counts the first columns among the k
+    nearest exactly as argpartition's choice does."""
+    from services.perception.segmenters.depth import COLOUR_VOTES, votes_among_nearest
+
+    rng = np.random.default_rng(levels or 0)
+    for _ in range(40):
+        n, s = int(rng.integers(1, 300)), int(rng.integers(COLOUR_VOTES + 1, 200))
+        d = (rng.random((n, s)) if levels is None else rng.integers(0, levels, (n, s))).astype(np.float32)
+        n_first = int(rng.integers(0, s + 1))
+        expected = (np.argpartition(d, COLOUR_VOTES, axis=1)[:, :COLOUR_VOTES] < n_first).sum(axis=1)
+        np.testing.assert_array_equal(votes_among_nearest(d, COLOUR_VOTES, n_first), expected)

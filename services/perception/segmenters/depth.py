@@ -50,6 +50,21 @@ def colour_features(rgb: np.ndarray) -> np.ndarray:
     return np.concatenate([c[..., :2] / total, 0.25 * total / 3], axis=-1)
 
 
+def votes_among_nearest(distance2: np.ndarray, k: int, n_first: int) -> np.ndarray:
+    """(N,) how many of the ``k`` smallest entries of each row of ``distance2`` (N, S), S > k, lie in
+    its first ``n_first`` columns, as ``(np.argpartition(distance2, k, axis=1)[:, :k] < n_first).sum(axis=1)``
+    counts them. Where the k-th and (k+1)-th smallest differ, the k smallest are those at most the
+    k-th (:func:`numpy.partition`, a sixth of argpartition's time on these rows); the rows with a
+    tie there take argpartition's own choice."""
+    part = np.partition(distance2, [k - 1, k], axis=1)
+    kth = part[:, k - 1]
+    votes = (distance2[:, :n_first] <= kth[:, None]).sum(axis=1)
+    tied = np.flatnonzero(kth == part[:, k])
+    if len(tied):
+        votes[tied] = (np.argpartition(distance2[tied], k, axis=1)[:, :k] < n_first).sum(axis=1)
+    return votes
+
+
 def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, reach_m: float, *,
                         seed: int = 0) -> np.ndarray:
     """The object's mask (H, W) bool: its ``rows`` plus the pixels of its silhouette that depth
@@ -66,7 +81,7 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     """
     h, w = view.shape
     mask = np.zeros(view.shape, dtype=bool)
-    mask.flat[view.pixel_index[rows]] = True
+    mask.reshape(-1)[view.pixel_index[rows]] = True
     ys, xs = np.divmod(view.pixel_index[rows], w)
     pad = 2 * MAX_GROW_PX
     box = np.s_[max(0, ys.min() - pad):min(h, ys.max() + pad + 1), max(0, xs.min() - pad):min(w, xs.max() + pad + 1)]
@@ -95,11 +110,15 @@ def grow_base_by_colour(view: FrameView, rows: np.ndarray, band: np.ndarray, rea
     table_samples = table_features[rng.choice(len(table_features), min(COLOUR_SAMPLES, len(table_features)),
                                               replace=False)]
     samples = np.concatenate([object_samples, table_samples])
-    test = features[reachable]
+    # one vote per distinct colour: pixels of the same RGB have the same features, hence the same vote
+    rgb = view.rgb[box][reachable].astype(np.int32)
+    _, first, colour_of = np.unique((rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2], return_index=True,
+                                    return_inverse=True)
+    test = features[reachable][first]
     distance2 = (samples**2).sum(axis=1) - 2.0 * test @ samples.T  # + |test|^2: the same order
-    nearest = np.argpartition(distance2, COLOUR_VOTES, axis=1)[:, :COLOUR_VOTES]
     objectish = np.zeros(window_rows.shape, dtype=bool)
-    objectish[reachable] = 2 * (nearest < len(object_samples)).sum(axis=1) > COLOUR_VOTES
+    votes = votes_among_nearest(distance2, COLOUR_VOTES, len(object_samples))
+    objectish[reachable] = (2 * votes > COLOUR_VOTES)[colour_of.reshape(-1)]
     pieces, _ = ndimage.label(window_mask | objectish, structure=np.ones((3, 3), dtype=bool))
     mask[box] = np.isin(pieces, np.unique(pieces[window_mask]))  # the pieces touching the object
     return mask

@@ -121,7 +121,7 @@ def segmentation_from_masks(view: FrameView, masks: np.ndarray, scores: np.ndarr
     best = int(order[0])
     candidates[best].chosen = True
     mask = np.zeros(view.shape, dtype=bool)
-    mask.flat[view.pixel_index[kept_rows[best]]] = True
+    mask.reshape(-1)[view.pixel_index[kept_rows[best]]] = True
     best_score = candidates[best].score
     ambiguous = len(candidates) > 1 and candidates[int(order[1])].score > 0.9 * best_score
     return Segmentation(mask=mask, plane_camera=None if plane is None else plane.plane, candidates=candidates,

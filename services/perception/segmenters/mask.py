@@ -37,7 +37,7 @@ class MaskSegmenter:
         outside = np.setdiff1d(np.arange(len(view.pixel_index)), rows, assume_unique=True)
         plane = table_plane(view, self.settings.plane_distance_m, outside)
         mask = np.zeros(view.shape, dtype=bool)
-        mask.flat[view.pixel_index[rows]] = True
+        mask.reshape(-1)[view.pixel_index[rows]] = True
         candidate = summarise(view, rows, plane, 0)
         candidate.chosen = True
         return Segmentation(mask=mask, plane_camera=None if plane is None else plane.plane,
