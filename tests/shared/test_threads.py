@@ -11,7 +11,7 @@ from shared.threads import THREAD_VARIABLES, limit_threads, thread_budget, usabl
 
 @pytest.fixture(autouse=True)
 def clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
-    for name in (*THREAD_VARIABLES, "OMP_WAIT_POLICY", "AFT_THREADS", "AFT_REPLICAS"):
+    for name in (*THREAD_VARIABLES, "OMP_WAIT_POLICY", "OPENBLAS_THREAD_TIMEOUT", "AFT_THREADS", "AFT_REPLICAS"):
         monkeypatch.delenv(name, raising=False)
 
 
@@ -36,4 +36,4 @@ def test_limits_are_written_for_the_native_pools_and_the_users_own_are_kept(monk
     assert limit_threads(replicas=2) == 1
     assert os.environ["OMP_NUM_THREADS"] == "1" and os.environ["OPENBLAS_NUM_THREADS"] == "1"
     assert os.environ["MKL_NUM_THREADS"] == "7"
-    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE" and os.environ["OPENBLAS_THREAD_TIMEOUT"] == "4"
