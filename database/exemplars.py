@@ -228,6 +228,17 @@ def read_manifest(root: Path | str | None = None) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def library_stamp(root: Path | str | None = None) -> tuple[int, int, int] | None:
+    """``(inode, mtime_ns, size)`` of the library's manifest, ``None`` where there is none: it changes
+    whenever an entry is added or replaced (the manifest is written after the entry, then renamed
+    into place), so a reader can keep what it read until the stamp moves. One ``stat``, no reading."""
+    try:
+        st = (_root(root) / "manifest.json").stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
 def load_library(root: Path | str | None = None) -> list[Exemplar]:
     """Every entry of the library at ``root`` (default: the bundled ``database/exemplars``, or
     ``AFT_EXEMPLAR_DIR``), checked against the manifest's content hashes."""

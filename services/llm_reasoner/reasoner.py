@@ -72,7 +72,7 @@ class Reasoner:
         self.fallback = fallback
         self.cache = cache if cache is not None else AnswerCache(None, 0)
         self.audit = audit
-        self._library: tuple[float, list[ExemplarSummary]] | None = None
+        self._library: tuple[tuple[int, int, int] | None, list[ExemplarSummary]] | None = None
 
     @classmethod
     def from_settings(cls, settings: ReasonerSettings) -> Reasoner:
@@ -163,19 +163,20 @@ class Reasoner:
         return parts
 
     async def library(self) -> list[ExemplarSummary]:
-        """The database's exemplar library, re-read after ``library_ttl_s``."""
-        now = time.monotonic()
-        if self._library is not None and now - self._library[0] < self.settings.library_ttl_s:
-            return self._library[1]
+        """The database's exemplar library, read again only when its manifest changed (an exemplar
+        added: ``database.exemplars.library_stamp``, one ``stat`` a call; reading it is ~30 ms)."""
         try:
-            from database.exemplars import load_library
+            from database.exemplars import library_stamp, load_library
         except ImportError as exc:
             raise ProviderError(ErrorCode.FAILED_PRECONDITION,
                                 f"no exemplars in the request and no library to read ({exc})") from None
+        stamp = library_stamp()  # before reading: a change during the read is read next time
+        if self._library is not None and self._library[0] == stamp:
+            return self._library[1]
         summaries = exemplar_summaries(await asyncio.to_thread(load_library))
         if not summaries:
             raise ProviderError(ErrorCode.FAILED_PRECONDITION, "the exemplar library is empty")
-        self._library = (now, summaries)
+        self._library = (stamp, summaries)
         return summaries
 
     # ---- one call -----------------------------------------------------------------------------------

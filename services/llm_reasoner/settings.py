@@ -59,8 +59,6 @@ class ReasonerSettings(EnvSettings):
     #: Object classes the offline reasoner must not know (leave-one-class-out evaluation):
     #: ``AFT_LLM_EXCLUDE_CLASSES=spatula,ladle``.
     exclude_classes: list[str] = Field(default_factory=list)
-    #: Seconds the exemplar library read from ``database.exemplars`` is reused.
-    library_ttl_s: float = Field(default=10.0, ge=0)
 
     def resolved_api_key(self) -> str | None:
         if self.api_key:

@@ -16,12 +16,12 @@ from shared.wire.reasoner import MatchRequest
 
 @pytest.fixture
 async def reasoner():
-    r = Reasoner.from_settings(ReasonerSettings(audit_log="off", library_ttl_s=60))
+    r = Reasoner.from_settings(ReasonerSettings(audit_log="off"))
     yield r
     await r.aclose()
 
 
-async def test_match_reads_the_bundled_library_once_per_ttl(reasoner, monkeypatch):
+async def test_match_reads_the_bundled_library_once_until_it_changes(reasoner, monkeypatch):
     calls = []
     real = database.exemplars.load_library
 
@@ -40,6 +40,25 @@ async def test_match_reads_the_bundled_library_once_per_ttl(reasoner, monkeypatc
     assert len(calls) == 1
 
 
+async def test_an_exemplar_added_is_read_on_the_next_request(reasoner, tmp_path, monkeypatch):
+    """The library is read again when its manifest changes (a user adds an exemplar), not on a timer."""
+    import shutil
+
+    root = tmp_path / "exemplars"
+    shutil.copytree(database.exemplars.DEFAULT_ROOT, root)
+    monkeypatch.setenv("AFT_EXEMPLAR_DIR", str(root))
+    calls = []
+    real = database.exemplars.load_library
+    monkeypatch.setattr(database.exemplars, "load_library", lambda r=None: calls.append(r) or real(r))
+    before = await reasoner.library()
+    assert await reasoner.library() is before and len(calls) == 1
+    mug = database.exemplars.get_exemplar("mug-drink", root)
+    database.exemplars.add_exemplar("cup-drink", "mug", "drink", mug.vertices, mug.faces, mug.part_labels,
+                                    list(mug.part_names), mug.human_parts, root=root)
+    after = await reasoner.library()
+    assert len(calls) == 2 and {e.id for e in after} == {e.id for e in before} | {"cup-drink"}
+
+
 async def test_no_library_is_a_coded_error(reasoner, monkeypatch):
     monkeypatch.setitem(sys.modules, "database.exemplars", None)  # import fails
     with pytest.raises(ProviderError) as err:
@@ -54,7 +73,7 @@ async def test_warm_up_reads_the_library_and_leaves_no_answer_behind(tmp_path, m
     real = database.exemplars.load_library
     monkeypatch.setattr(database.exemplars, "load_library", lambda root=None: calls.append(root) or real(root))
     audit = tmp_path / "audit.jsonl"
-    r = Reasoner.from_settings(ReasonerSettings(audit_log=str(audit), library_ttl_s=60))
+    r = Reasoner.from_settings(ReasonerSettings(audit_log=str(audit)))
     try:
         await r.warm_up()
         assert len(calls) == 1 and len(r.cache) == 0 and not audit.exists()
