@@ -20,19 +20,19 @@ def voxel_downsample(points: np.ndarray, voxel_m: float,
     keys = np.floor(pts / voxel_m).astype(np.int64)
     _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
-    out = _sum_per_voxel(inverse, pts, len(counts))
+    out = segment_sums(inverse, pts, len(counts))
     out /= counts[:, None]
     if normals is None:
         return out, None
-    nrm = _sum_per_voxel(inverse, np.asarray(normals, dtype=float), len(counts))
+    nrm = segment_sums(inverse, np.asarray(normals, dtype=float), len(counts))
     length = np.linalg.norm(nrm, axis=1, keepdims=True)
     return out, nrm / np.maximum(length, 1e-12)
 
 
-def _sum_per_voxel(inverse: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """(n, 3) sums of ``values`` (N, 3) by voxel ``inverse`` (N,), each in the order of the points (as
-    ``np.add.at`` adds them), a column at a time."""
-    return np.stack([np.bincount(inverse, values[:, k], n) for k in range(3)], axis=1)
+def segment_sums(segment: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, C) sums of the rows of ``values`` (N, C) by their ``segment`` ids (N,) in [0, n), each in the
+    order of the rows (as ``np.add.at`` adds them), a column at a time."""
+    return np.stack([np.bincount(segment, values[:, k], n) for k in range(values.shape[1])], axis=1)
 
 
 def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.ndarray:

@@ -45,7 +45,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.grasp_planner.cloud import piece_around_zero, segment_reduce, sort_by_candidate
+from services.grasp_planner.cloud import piece_around_zero, segment_reduce, segment_sums, sort_by_candidate
 from services.grasp_planner.frames import FrameCandidates, SamplerConfig
 from services.grasp_planner.gripper import ParallelJawHand
 
@@ -66,7 +66,7 @@ def local_axis_angles(plane_xy: np.ndarray, centres: np.ndarray, radius_m: float
     p_idx = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
     d = plane_xy[p_idx] - centres[c_idx]
     n = np.maximum(np.bincount(c_idx, minlength=len(centres)), 1)
-    mean = np.stack([np.bincount(c_idx, d[:, k], len(centres)) for k in range(2)], axis=1) / n[:, None]
+    mean = segment_sums(c_idx, d, len(centres)) / n[:, None]
     d = d - mean[c_idx]
     sxx, syy, sxy = (np.bincount(c_idx, w, len(centres)) for w in (d[:, 0] ** 2, d[:, 1] ** 2, d[:, 0] * d[:, 1]))
     return 0.5 * np.arctan2(2 * sxy, sxx - syy)
@@ -197,8 +197,7 @@ def _at_tip_height(points: np.ndarray, normals: np.ndarray, height: np.ndarray, 
 
     base = points[origin] - height[origin][:, None] * up  # the approach point's foot on the plane through 0
     on_top = height[p] >= top[e] - config.contact_band_m
-    e_top, n_top = e[on_top], normals[p[on_top]]
-    mean_n = np.stack([np.bincount(e_top, n_top[:, k], n_cand) for k in range(3)], axis=1)
+    mean_n = segment_sums(e[on_top], normals[p[on_top]], n_cand)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
     centre = base + (tip + hand.tip_z_m)[:, None] * up + np.where(width_ok, (lo + hi) / 2, 0.0)[:, None] * y_dir
     return {"width_ok": width_ok, "ok": width_ok & grip_ok, "centre": centre, "width": width, "normal": mean_n,
