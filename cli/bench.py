@@ -216,6 +216,8 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
         await stack.wait_healthy()
         up_s = time.perf_counter() - t_up
         async with await open_client(stack.endpoint) as bus:
+            # a long-lived caller (the ROS 2 bridge, a task loop) has warmed its pool before its first plan
+            client_warm_s = await bus.warm_shared_memory()
             over_bus = Pipeline(bus)
             first_bus = await _plan(over_bus, frame, object_name, task)
             services = await _in_process_services(private)
@@ -239,6 +241,7 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
     warm = bus_stats["total"]["p50"]
     return {"scene": scene.name, "object": object_name, "task": task, "repeats": repeats,
             "up_s": round(up_s, 2),
+            "client_shared_memory_warm_ms": None if client_warm_s is None else round(client_warm_s * 1000, 1),
             "first_plan_ms": {"bus": round(first_bus["stages"]["total"], 1),
                               "in_process": round(first_local["stages"]["total"], 1)},
             "first_over_warm": round(first_bus["stages"]["total"] / warm, 3),
@@ -338,7 +341,7 @@ def cmd_bench_stream(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser("bench", help="benchmarks (figures side by side, one run); no WHAT = everything")
     bench.add_argument("--json", action="store_true")
-    bench.add_argument("--repeats", type=int, default=5)
+    bench.add_argument("--repeats", type=int, default=10)
     bench.add_argument("--scene", default=None, help="bundled scene name (default: the first)")
     bench.add_argument("--task", default=None)
     bench.set_defaults(func=cmd_bench_all)

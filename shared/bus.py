@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import ctypes
 import functools
+import json
 import logging
 import os
 import threading
@@ -33,7 +34,15 @@ from typing import Any, Protocol, TypeVar
 
 import zenoh
 
-from shared.channels import Rep, Req, RpcChannel, StreamChannel, liveliness_key, max_message_bytes
+from shared.channels import (
+    Rep,
+    Req,
+    RpcChannel,
+    StreamChannel,
+    liveliness_key,
+    max_message_bytes,
+    shm_warm_key,
+)
 from shared.errors import CodedError, DefaultCodedError, ErrorCode
 from shared.messages import (
     CodecError,
@@ -158,6 +167,25 @@ def _release_freed_heap() -> None:
     trim = _malloc_trim()
     if trim is not None:
         trim(0)
+
+
+#: :meth:`Bus.warm_shared_memory`: this many messages of this size must arrive in shared memory.
+#: zenoh builds a sender's pool on its first large message (~1.5 ms per MiB of pool: 25-40 ms for the
+#: default 16 MiB) and pays again on the second (~15 ms), whoever receives them; a receiver maps a
+#: sender's pool once (~6 ms). Measured on bare zenoh sessions, 1.2 MB replies (``/tmp/s9/bare4.py``).
+_WARM_MESSAGES = 3
+_WARM_PAYLOAD_BYTES = 1 << 20
+#: Sends at most this often while the helper's subscription travels to this session.
+_WARM_RESEND_S = 0.02
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tls/localhost:7447#iface=lo``,
+    ``tcp/[::1]:7447``) names this host's loopback: the only peer a process knows shares its memory."""
+    locator = endpoint.split("#", 1)[0].split("?", 1)[0]
+    _, _, address = locator.partition("/")
+    host = address.rsplit(":", 1)[0].strip("[]").lower()
+    return host == "localhost" or host == "::1" or host.startswith("127.")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -700,6 +728,58 @@ class Bus(Caller):
                                                          zenoh.handlers.Callback(on_sample))
         self._subscriptions.append(sub)
         return sub
+
+    # ---- shared memory --------------------------------------------------------------------------------
+
+    def _loopback_endpoint(self) -> str | None:
+        """The first loopback endpoint this session dials, when zenoh's shared memory is on."""
+        conf = self.settings.to_zenoh()
+        if json.loads(conf.get_json("transport/shared_memory/enabled") or "true") is not True:
+            return None
+        endpoints = json.loads(conf.get_json("connect/endpoints") or "[]")
+        if isinstance(endpoints, dict):  # per-mode endpoints
+            endpoints = endpoints.get(self.settings.effective_mode(), [])
+        return next((e for e in endpoints if isinstance(e, str) and is_loopback(e)), None)
+
+    async def warm_shared_memory(self, timeout_s: float = 2.0) -> float | None:
+        """Pay zenoh's one-time shared-memory costs of this sender now instead of on the first large
+        request it answers: a helper session of this process dials the same loopback endpoint (the
+        local router) and takes :data:`_WARM_MESSAGES` messages of 1 MiB from this session there.
+
+        Returns the seconds it took once they arrived in shared memory, or ``None`` (nothing done:
+        shared memory off, no loopback endpoint, or not in ``timeout_s``: a policy that refuses the
+        key, a router without shared memory). Bounded: at most ``timeout_s / _WARM_RESEND_S`` sends."""
+        endpoint = self._loopback_endpoint()
+        if endpoint is None:
+            return None
+        t0 = time.monotonic()
+        key = shm_warm_key(self.robot, self.settings.instance)
+        arrived = threading.Event()
+        in_shm = [0]
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            in_shm[0] += sample.payload.as_shm() is not None
+            if in_shm[0] >= _WARM_MESSAGES:
+                arrived.set()
+
+        helper_settings = self.settings.model_copy(update={"mode": "client", "connect": [endpoint], "listen": [],
+                                                           "connect_timeout_s": timeout_s})
+        helper = await asyncio.to_thread(zenoh.open, helper_settings.to_zenoh())
+        try:
+            subscriber = helper.declare_subscriber(key, zenoh.handlers.Callback(on_sample))
+            payload = bytes(_WARM_PAYLOAD_BYTES)
+            while not arrived.is_set() and time.monotonic() - t0 < timeout_s:
+                self.session.put(key, payload)  # dropped until the subscription has reached this session
+                await asyncio.to_thread(arrived.wait, _WARM_RESEND_S)
+            subscriber.undeclare()
+        finally:
+            await asyncio.to_thread(helper.close)
+        elapsed_s = time.monotonic() - t0
+        if not arrived.is_set():
+            log.info("%s: shared memory not warmed through %s in %.1f s", self.src, endpoint, elapsed_s)
+            return None
+        log.debug("%s: shared memory warmed through %s in %.0f ms", self.src, endpoint, elapsed_s * 1000)
+        return elapsed_s
 
     # ---- liveliness ---------------------------------------------------------------------------------
 

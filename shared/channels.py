@@ -2,7 +2,9 @@
 
 Keys follow ``aft/<robot>/<service>/rpc/<method>`` (queryable + get) and
 ``aft/<robot>/<service>/stream/<topic>`` (pub/sub). Liveliness tokens live under the hermetic
-``@aft/<robot>/alive/<service>/<instance>``. ``aft-handover channels`` prints this table.
+``@aft/<robot>/alive/<service>/<instance>``; a process warms its shared-memory pool through a
+helper session of its own on ``@aft/<robot>/shm-warm/<instance>`` (``shared.bus.Bus.warm_shared_memory``).
+``aft-handover channels`` prints this table.
 """
 
 from __future__ import annotations
@@ -99,6 +101,11 @@ class StreamChannel(Generic[Msg]):
 
 def liveliness_key(robot: str, service: str = "*", instance: str = "*") -> str:
     return f"@aft/{robot}/alive/{service}/{instance}"
+
+
+def shm_warm_key(robot: str, instance: str) -> str:
+    """Where one process sends its shared-memory warm-up to a helper session of its own."""
+    return f"@aft/{robot}/shm-warm/{instance}"
 
 
 def health(service: str) -> RpcChannel[HealthRequest, HealthReply]:

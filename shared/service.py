@@ -125,11 +125,13 @@ class Service:
         try:
             bus.serve(health(self.name), self._health)
             await self.setup()
+            warm_s = await bus.warm_shared_memory()  # or its first large reply pays for the pool
             for method, fn in self.handlers().items():
                 bus.serve(rpc(self.name, method), fn)
             bus.declare_alive(self.name)
             self.status = "ok"
-            log.info("%s/%s serving on robot %s", self.name, self.bus_settings.instance, bus.robot)
+            log.info("%s/%s serving on robot %s%s", self.name, self.bus_settings.instance, bus.robot,
+                     "" if warm_s is None else f" (shared memory warmed in {warm_s * 1000:.0f} ms)")
             await self.stop_event.wait()
         finally:
             self.status = "stopping"

@@ -12,7 +12,7 @@ import pytest
 import zenoh
 
 from cli.certs import LEAVES
-from shared.channels import CHANNELS, SERVICES, RpcChannel
+from shared.channels import CHANNELS, SERVICES, RpcChannel, shm_warm_key
 from tests.deploy.split import DEPLOY, ROLE_OF_SERVICE
 from tests.helpers import REPO
 
@@ -116,6 +116,9 @@ def test_policy_lets_every_registered_channel_work_and_nothing_else():
     for key in ("aft/r1/robot-bridge/stream/anything", "other/key", "aft/r1/unknown/rpc/x"):
         assert not any(policy.who(m, key) for m in ("put", "query", "declare_queryable", "reply")), key
     assert policy.who("declare_subscriber", "aft/**") == set()  # whole-tree subscribers are refused
+    warm = shm_warm_key("r1", "i1")  # every process warms its own shared memory, and that is all there
+    assert policy.who("put", warm) == policy.who("declare_subscriber", warm) == {"onboard", "offboard", "planner"}
+    assert not any(policy.who(m, warm) for m in ("query", "declare_queryable", "reply", "liveliness_token"))
 
 
 def test_no_config_carries_the_reasoner_provider_key():

@@ -19,8 +19,17 @@ import numpy as np
 import pytest
 import zenoh
 
-from shared.bus import BadReply, Bus, BusError, NoResponder, RemoteError, RpcTimeout, _keep_thread_state
-from shared.channels import BENCH_ECHO, CHANNELS, RpcChannel, max_message_bytes
+from shared.bus import (
+    BadReply,
+    Bus,
+    BusError,
+    NoResponder,
+    RemoteError,
+    RpcTimeout,
+    _keep_thread_state,
+    is_loopback,
+)
+from shared.channels import BENCH_ECHO, CHANNELS, RpcChannel, max_message_bytes, shm_warm_key
 from shared.errors import ErrorCode
 from shared.messages import array_to_wire, encode
 from shared.settings import BusSettings, OnboardBusSettings, free_port
@@ -321,6 +330,42 @@ def test_every_process_drops_messages_longer_than_any_channel_allows_and_the_bri
     onboard = OnboardBusSettings().to_zenoh()
     assert json.loads(onboard.get_json("transport/shared_memory/enabled")) is False
     assert OnboardBusSettings().payload_buffers == "release" and BusSettings().payload_buffers == "recycle"
+
+
+@pytest.mark.parametrize(("endpoint_text", "loopback"), [
+    ("tcp/127.0.0.1:7447", True), ("tls/localhost:7447#iface=lo", True), ("tcp/[::1]:7447", True),
+    ("tcp/127.1.2.3:1", True), ("tcp/10.0.0.2:7447", False), ("tls/gpu-server:7447", False),
+    ("udp/[fe80::1]:7447", False), ("tcp/0.0.0.0:7447", False)])
+def test_only_a_loopback_endpoint_is_a_peer_that_shares_this_hosts_memory(endpoint_text, loopback):
+    assert is_loopback(endpoint_text) is loopback
+
+
+async def test_shared_memory_is_warmed_through_the_local_router_and_only_there():
+    """After the warm-up (its own messages counted only when they arrive in shared memory), this
+    process's next large message reaches another client of the router in shared memory
+    (``ZBytes.as_shm``); a bus with shared memory off, or with no loopback endpoint to dial, does nothing."""
+    async with router() as ep:
+        async with await Bus.open(BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"]), "svc") as bus:
+            key = shm_warm_key(bus.robot, bus.settings.instance)
+            warm_s = await bus.warm_shared_memory(timeout_s=5.0)
+            assert warm_s is not None and 0 < warm_s < 5.0
+            seen: list[bool] = []
+            watcher = zenoh.open(BusSettings(mode="client", connect=[ep]).to_zenoh())
+            try:
+                watcher.declare_subscriber(key, lambda sample: seen.append(sample.payload.as_shm() is not None))
+                for _ in range(100):  # until the subscription has travelled here: at most 2 s
+                    bus.session.put(key, bytes(1 << 20))
+                    await asyncio.sleep(0.02)
+                    if seen:
+                        break
+            finally:
+                watcher.close()
+            assert seen and seen[0], seen
+        off = BusSettings(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"], shared_memory=False)
+        async with await Bus.open(off, "svc") as bus:
+            assert await bus.warm_shared_memory() is None
+    async with await Bus.open(BusSettings(mode="peer", connect=[], listen=[endpoint(free_port())]), "svc") as bus:
+        assert await bus.warm_shared_memory() is None
 
 
 async def test_a_message_over_the_transport_limit_is_dropped_and_the_link_survives(monkeypatch):
