@@ -764,7 +764,11 @@ class Bus(Caller):
 
         helper_settings = self.settings.model_copy(update={"mode": "client", "connect": [endpoint], "listen": [],
                                                            "connect_timeout_s": timeout_s})
-        helper = await asyncio.to_thread(zenoh.open, helper_settings.to_zenoh())
+        try:
+            helper = await asyncio.to_thread(zenoh.open, helper_settings.to_zenoh())
+        except Exception as exc:  # zenoh's own error types: the link or its credentials refused
+            log.info("%s: shared memory not warmed, no helper session on %s: %s", self.src, endpoint, exc)
+            return None
         try:
             subscriber = helper.declare_subscriber(key, zenoh.handlers.Callback(on_sample))
             payload = bytes(_WARM_PAYLOAD_BYTES)

@@ -121,6 +121,14 @@ async def test_every_service_answers_health_through_the_tls_router_from_both_sid
     assert replies["grasp-planner"].instance == "planner-grasp-planner"
 
 
+def test_the_offboard_services_warm_their_shared_memory_through_the_policy_and_the_bridge_maps_none(split):
+    """The router is on loopback here, so every service but the bridge (no shared memory onboard) warms
+    its pool through it before it declares itself alive; the policy lets the warm-up key through."""
+    warmed = {s for s in SERVICES if "(shared memory warmed in" in split.log(s)}
+    assert warmed == set(SERVICES) - {"robot-bridge"}
+    assert not any("shared memory not warmed" in split.log(s) for s in SERVICES)
+
+
 async def test_reasoner_answers_onboard_without_its_provider_key(split):
     async with await open_client(split.configs, "onboard", split.endpoint, "robot-bridge") as bus:
         task = await bus.call(rpc("llm-reasoner", "task"), TaskRequest(object_name="mug", task_text="drink"))
