@@ -151,6 +151,10 @@ class TaskReading:
     working_part: str | None = None
 
 
+#: How many task texts a table's :meth:`KnowledgeTable.resolve_task` remembers.
+RESOLVED_TASKS_KEPT = 1024
+
+
 class KnowledgeTable(_Model):
     version: int
     about: str = ""
@@ -249,9 +253,19 @@ class KnowledgeTable(_Model):
         return TaskReading(reading.function, reading.score, reading.cue, working)
 
     def resolve_task(self, text: str) -> Resolved | None:
-        """The function ``text`` asks for (``"stir the soup" -> stir``), or ``None``."""
-        reading = self.read_task(text)
-        return Resolved(reading.function, reading.score) if reading.function else None
+        """The function ``text`` asks for (``"stir the soup" -> stir``), or ``None``. Remembered per
+        text (up to :data:`RESOLVED_TASKS_KEPT`): a match reads every exemplar's task, ~0.8 ms each."""
+        memo = self._resolved_tasks
+        if text not in memo:
+            if len(memo) >= RESOLVED_TASKS_KEPT:
+                memo.clear()
+            reading = self.read_task(text)
+            memo[text] = Resolved(reading.function, reading.score) if reading.function else None
+        return memo[text]
+
+    @cached_property
+    def _resolved_tasks(self) -> dict[str, Resolved | None]:
+        return {}
 
     @cached_property
     def _function_words(self) -> list[FunctionWords]:

@@ -57,6 +57,19 @@ def test_resolve_task(table, text, want):
     assert (got.key if got else None) == want
 
 
+def test_a_remembered_task_reading_is_the_reading_and_the_memory_is_bounded(table, monkeypatch):
+    table._resolved_tasks.clear()  # what the other tests left
+    monkeypatch.setattr("database.knowledge.RESOLVED_TASKS_KEPT", 3)
+    texts = ["stir the soup", "open the jar", "to hammer a nail", "brush my teeth", "stir the soup"]
+    for text in texts:
+        reading = table.read_task(text)
+        want = (reading.function, reading.score) if reading.function else None
+        got = table.resolve_task(text)
+        assert (got and (got.key, got.score)) == want, text
+        assert table.resolve_task(text) is got  # remembered, not read again
+        assert len(table._resolved_tasks) <= 3
+
+
 def test_no_thing_acted_on_of_the_lexicon_is_a_word_of_the_benchmarks_tasks(table):
     """``eval toh`` measures the reading, not the table: no patient phrase of a function may occur in a
     task sentence of the benchmark ("jar" under prying once did the work of the phrase "open a jar")."""
