@@ -124,9 +124,8 @@ class Service:
         lag = loop.create_task(self._watch_loop_lag())
         try:
             bus.serve(health(self.name), self._health)
-            # the transport first, so that setup's own warm-up is the last work before the first request
-            warm_s = await bus.warm_shared_memory()  # or its first large reply pays for the pool
             await self.setup()
+            warm_s = await bus.warm_shared_memory()  # or its first large reply pays for the pool
             for method, fn in self.handlers().items():
                 bus.serve(rpc(self.name, method), fn)
             bus.declare_alive(self.name)
