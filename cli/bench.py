@@ -246,6 +246,7 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
                               "in_process": round(first_local["stages"]["total"], 1)},
             "first_over_warm": round(first_bus["stages"]["total"] / warm, 3),
             "first_plan_stages_ms": {k: round(v, 1) for k, v in first_bus["stages"].items()},
+            "first_plan_transfer_parts_ms": {k: round(v, 1) for k, v in first_bus["transfer_parts"].items()},
             "over_bus_ms": bus_stats, "in_process_ms": local_stats,
             "transfer_parts_ms": {"bus": _per_stage([r["transfer_parts"] for r in runs["bus"]]),
                                   "in_process": _per_stage([r["transfer_parts"] for r in runs["in_process"]])},
