@@ -193,9 +193,27 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int) -> dict:
+async def _first_plan_on_a_fresh_stack(frame, object_name: str, task: str) -> float:
+    """``up`` again, the first plan over the bus as :func:`bench_pipeline` makes it, ``down``: its ms."""
+    from cli.stack import LocalStack, open_client
+    from shared.pipeline import Pipeline
+
+    stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
+    stack.start()
+    try:
+        await stack.wait_healthy()
+        async with await open_client(stack.endpoint) as bus:
+            await bus.warm_shared_memory()
+            return (await _plan(Pipeline(bus), frame, object_name, task))["stages"]["total"]
+    finally:
+        stack.stop()
+
+
+async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int, first_plans: int = 1) -> dict:
     """The pipeline on a local stack right after ``up`` (the first plan), then warm plans over the bus
-    and in-process alternating plan by plan (ABBA order), same scene, same run; the ratio per pair."""
+    and in-process alternating plan by plan (ABBA order), same scene, same run; the ratio per pair.
+    ``first_plans`` > 1 starts the stack that many times in all for the first plan (one sample
+    against a median of ``repeats`` moved x0.94-1.53 between runs of the same code); its median counts."""
     from cli.plan import frame_of
     from cli.stack import LocalStack, open_client
     from shared.bus import Bus
@@ -235,6 +253,10 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
             await svc.teardown()
         await private.close()
         stack.stop()
+    first_plans_ms = [first_bus["stages"]["total"]]
+    for _ in range(first_plans - 1):
+        first_plans_ms.append(await _first_plan_on_a_fresh_stack(frame, object_name, task))
+    first_ms = float(np.median(first_plans_ms))
     ratios = [b["stages"]["total"] / p["stages"]["total"] for b, p in zip(runs["bus"], runs["in_process"], strict=True)]
     bus_stats = _per_stage([r["stages"] for r in runs["bus"]])
     local_stats = _per_stage([r["stages"] for r in runs["in_process"]])
@@ -242,9 +264,9 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int)
     return {"scene": scene.name, "object": object_name, "task": task, "repeats": repeats,
             "up_s": round(up_s, 2),
             "client_shared_memory_warm_ms": None if client_warm_s is None else round(client_warm_s * 1000, 1),
-            "first_plan_ms": {"bus": round(first_bus["stages"]["total"], 1),
-                              "in_process": round(first_local["stages"]["total"], 1)},
-            "first_over_warm": round(first_bus["stages"]["total"] / warm, 3),
+            "first_plan_ms": {"bus": round(first_ms, 1), "in_process": round(first_local["stages"]["total"], 1)},
+            "first_plans_bus_ms": [round(t, 1) for t in first_plans_ms],
+            "first_over_warm": round(first_ms / warm, 3),
             "first_plan_stages_ms": {k: round(v, 1) for k, v in first_bus["stages"].items()},
             "first_plan_transfer_parts_ms": {k: round(v, 1) for k, v in first_bus["transfer_parts"].items()},
             "over_bus_ms": bus_stats, "in_process_ms": local_stats,
@@ -288,7 +310,7 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
     limit_threads()  # the in-process services get the thread pools the service processes get (before torch)
 
     scene, object_name, task = bundled_scene(args.scene)
-    pipeline = asyncio.run(bench_pipeline(scene, object_name, args.task or task, args.repeats))
+    pipeline = asyncio.run(bench_pipeline(scene, object_name, args.task or task, args.repeats, args.first_plans))
     report = {"summary": summary(pipeline), "pipeline": pipeline, "stages": bench_stages(args.repeats),
               "bus": bench_bus([1024, 240 * 1024], 200), "load_average_end": _load()}
     if args.json:
@@ -297,8 +319,10 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
     p = report["pipeline"]
     print(f"pipeline on {p['scene']} ({p['object']} / {p['task']}), {p['repeats']} warm runs each path, "
           f"alternating; load average {p['load_average']['start']} -> {p['load_average']['end']}")
-    print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus (x{p['first_over_warm']:.2f} "
-          f"the warm median), {p['first_plan_ms']['in_process']:.1f} ms in-process; up took {p['up_s']} s")
+    print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus (median of "
+          f"{len(p['first_plans_bus_ms'])} ups: {p['first_plans_bus_ms']}; "
+          f"x{p['first_over_warm']:.2f} the warm median), "
+          f"{p['first_plan_ms']['in_process']:.1f} ms in-process; up took {p['up_s']} s")
     print(f"{'stage':<20} {'over the bus p50 [min-max]':>28} {'in-process p50 [min-max]':>28}")
     for stage, b in p["over_bus_ms"].items():
         local = p["in_process_ms"].get(stage)
@@ -343,6 +367,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser("bench", help="benchmarks (figures side by side, one run); no WHAT = everything")
     bench.add_argument("--json", action="store_true")
     bench.add_argument("--repeats", type=int, default=10)
+    bench.add_argument("--first-plans", type=int, default=3,
+                       help="start the stack this many times for the first plan after up; its median counts")
     bench.add_argument("--scene", default=None, help="bundled scene name (default: the first)")
     bench.add_argument("--task", default=None)
     bench.set_defaults(func=cmd_bench_all)
