@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -193,18 +196,21 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-async def _first_plan_on_a_fresh_stack(frame, object_name: str, task: str) -> float:
-    """``up`` again, the first plan over the bus as :func:`bench_pipeline` makes it, ``down``: its ms."""
+@contextlib.asynccontextmanager
+async def _stack_just_up() -> AsyncIterator[tuple[Any, Any, float, float | None]]:
+    """A local stack right after ``up`` and a client on it that has warmed its shared memory, as a
+    long-lived caller (the ROS 2 bridge, a task loop) has before its first plan: ``(stack, client bus,
+    seconds up took, seconds the client's warm-up took or None)``; ``down`` on exit."""
     from cli.stack import LocalStack, open_client
-    from shared.pipeline import Pipeline
 
     stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
+    t_up = time.perf_counter()
     stack.start()
     try:
         await stack.wait_healthy()
+        up_s = time.perf_counter() - t_up
         async with await open_client(stack.endpoint) as bus:
-            await bus.warm_shared_memory()
-            return (await _plan(Pipeline(bus), frame, object_name, task))["stages"]["total"]
+            yield stack, bus, up_s, await bus.warm_shared_memory()
     finally:
         stack.stop()
 
@@ -215,7 +221,6 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
     ``first_plans`` > 1 starts the stack that many times in all for the first plan (one sample
     against a median of ``repeats`` moved x0.94-1.53 between runs of the same code); its median counts."""
     from cli.plan import frame_of
-    from cli.stack import LocalStack, open_client
     from shared.bus import Bus
     from shared.channels import health
     from shared.pipeline import Pipeline
@@ -225,17 +230,10 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
 
     frame = frame_of(scene)
     load_start = _load()
-    stack = LocalStack(endpoint=f"tcp/127.0.0.1:{free_port()}")
     services: dict[str, object] = {}
     private = await Bus.open(BusSettings(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"]), "bench-inproc")
-    t_up = time.perf_counter()
-    stack.start()
     try:
-        await stack.wait_healthy()
-        up_s = time.perf_counter() - t_up
-        async with await open_client(stack.endpoint) as bus:
-            # a long-lived caller (the ROS 2 bridge, a task loop) has warmed its pool before its first plan
-            client_warm_s = await bus.warm_shared_memory()
+        async with _stack_just_up() as (stack, bus, up_s, client_warm_s):
             over_bus = Pipeline(bus)
             first_bus = await _plan(over_bus, frame, object_name, task)
             services = await _in_process_services(private)
@@ -252,10 +250,10 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
         for svc in services.values():
             await svc.teardown()
         await private.close()
-        stack.stop()
     first_plans_ms = [first_bus["stages"]["total"]]
     for _ in range(first_plans - 1):
-        first_plans_ms.append(await _first_plan_on_a_fresh_stack(frame, object_name, task))
+        async with _stack_just_up() as (_, bus, _, _):
+            first_plans_ms.append((await _plan(Pipeline(bus), frame, object_name, task))["stages"]["total"])
     first_ms = float(np.median(first_plans_ms))
     ratios = [b["stages"]["total"] / p["stages"]["total"] for b, p in zip(runs["bus"], runs["in_process"], strict=True)]
     bus_stats = _per_stage([r["stages"] for r in runs["bus"]])

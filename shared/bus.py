@@ -172,7 +172,7 @@ def _release_freed_heap() -> None:
 #: :meth:`Bus.warm_shared_memory`: this many messages of this size must arrive in shared memory.
 #: zenoh builds a sender's pool on its first large message (~1.5 ms per MiB of pool: 25-40 ms for the
 #: default 16 MiB) and pays again on the second (~15 ms), whoever receives them; a receiver maps a
-#: sender's pool once (~6 ms). Measured on bare zenoh sessions, 1.2 MB replies (``/tmp/s9/bare4.py``).
+#: sender's pool once (~6 ms). Measured on bare zenoh-python sessions, two processes, 1.2 MB replies.
 _WARM_MESSAGES = 3
 _WARM_PAYLOAD_BYTES = 1 << 20
 #: Sends at most this often while the helper's subscription travels to this session.
