@@ -319,15 +319,25 @@ def valid_depth_mask(depth: np.ndarray) -> np.ndarray:
 def depth_to_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Back-project the valid pixels of ``depth`` (H, W) metres (inside ``mask`` if given) to
     (N, 3) float64 camera-frame points, in row-major pixel order. Pixel (u, v) is at the pixel
-    centre convention of OpenCV: x = (u - cx) z / fx."""
+    centre convention of OpenCV: x = (u - cx - s (v - cy) / fy) z / fx, y = (v - cy) z / fy.
+
+    Each row's and each column's ray is computed once and the points are written in place: the
+    (N, 3) result, two pixel-index arrays and two (N,) temporaries; a stack of separately computed
+    columns made twice the memory (and its page faults) on a 640x480 frame."""
     valid = valid_depth_mask(depth)
     if mask is not None:
         valid &= mask
     v, u = np.nonzero(valid)
-    z = depth[v, u].astype(np.float64)
-    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1)
+    fx, s, cx, fy, cy = (float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 1]), float(K[1, 2]))
+    ray_y = (np.arange(depth.shape[0]) - cy) / fy  # (H,) y / z of each row
+    ray_x = (np.arange(depth.shape[1]) - cx) / fx  # (W,) x / z of each column, without skew
+    points = np.empty((len(v), 3))
+    z = points[:, 2]
+    z[:] = depth[v, u]
+    np.multiply(ray_y[v], z, out=points[:, 1])
+    x_over_z = ray_x[u] if s == 0.0 else ray_x[u] - (s / fx) * ray_y[v]
+    np.multiply(x_over_z, z, out=points[:, 0])
+    return points
 
 
 def project_points(points_camera: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -115,6 +115,19 @@ def test_back_projection_known_answer():
     np.testing.assert_allclose(project_points(pts, K), [[32, 24], [42, 24]])
 
 
+def test_back_projection_with_skew_inverts_the_projection():
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.3, 3.0, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.3] = 0.0  # no return
+    skewed = K.copy()
+    skewed[0, 1] = 4.0
+    v, u = np.nonzero(depth)
+    pts = depth_to_points(depth, skewed)
+    assert pts.dtype == np.float64 and pts.shape == (len(v), 3)
+    np.testing.assert_allclose(project_points(pts, skewed), np.stack([u, v], axis=1), atol=1e-9)
+    np.testing.assert_allclose(pts[:, 2], depth[v, u], rtol=1e-7)
+
+
 def test_points_world_uses_the_camera_pose():
     a = _arrays()
     T = np.eye(4)
