@@ -158,6 +158,21 @@ def cmd_bench_bus(args: argparse.Namespace) -> int:
 PIPELINE_SERVICES = ("perception", "llm-reasoner", "transfer", "grasp-planner")
 
 
+def median_interval(samples: list[float], confidence: float = 0.95) -> tuple[float, float] | None:
+    """A distribution-free ``confidence`` interval of the median of ``samples``: the order statistics
+    ``(x_(k), x_(n+1-k))`` (1-based) for the smallest k with ``P(B <= k) >= alpha / 2``, B ~
+    Binomial(n, 1/2), so that each tail ``P(B <= k - 1)`` is under ``alpha / 2``; ``None`` when there
+    are too few samples (under 6 at 95 %)."""
+    from scipy.stats import binom
+
+    n = len(samples)
+    k = int(binom.ppf((1 - confidence) / 2, n, 0.5))
+    if k < 1:
+        return None
+    x = sorted(samples)
+    return x[k - 1], x[n - k]
+
+
 def _stats(samples: list[float]) -> dict[str, float]:
     a = np.asarray(samples)
     return {"p50": round(float(np.median(a)), 1), "p90": round(float(np.percentile(a, 90)), 1),
@@ -256,6 +271,7 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
             first_plans_ms.append((await _plan(Pipeline(bus), frame, object_name, task))["stages"]["total"])
     first_ms = float(np.median(first_plans_ms))
     ratios = [b["stages"]["total"] / p["stages"]["total"] for b, p in zip(runs["bus"], runs["in_process"], strict=True)]
+    ci = median_interval(ratios)
     bus_stats = _per_stage([r["stages"] for r in runs["bus"]])
     local_stats = _per_stage([r["stages"] for r in runs["in_process"]])
     warm = bus_stats["total"]["p50"]
@@ -272,8 +288,8 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
                                   "in_process": _per_stage([r["transfer_parts"] for r in runs["in_process"]])},
             "bus_over_in_process": {"per_pair": [round(r, 3) for r in ratios],
                                     "p50": round(float(np.median(ratios)), 3),
+                                    "p50_ci95": None if ci is None else [round(c, 3) for c in ci],
                                     "min": round(min(ratios), 3), "max": round(max(ratios), 3)},
-            "bus_overhead_ratio_p50": round(float(np.median(ratios)), 3),
             "service_rss_mb": memory,
             "threads": {"usable_cores": usable_cores(), "per_service": thread_budget()},
             "load_average": {"start": load_start, "end": _load()}}
@@ -296,6 +312,7 @@ def summary(pipeline: dict) -> dict:
     return {"warm_ms_p50": pipeline["over_bus_ms"]["total"]["p50"],
             "first_over_warm": pipeline["first_over_warm"],
             "bus_over_in_process_p50": pipeline["bus_over_in_process"]["p50"],
+            "bus_over_in_process_p50_ci95": pipeline["bus_over_in_process"]["p50_ci95"],
             "transfer_stage_ms_p50": pipeline["over_bus_ms"]["transfer"]["p50"],
             "transfer_parts_ms_p50": {k: v["p50"] for k, v in parts.items()},
             "load_average": pipeline["load_average"]}
@@ -329,7 +346,8 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
     print("transfer service parts (over the bus), p50 ms: "
           + ", ".join(f"{k} {v['p50']}" for k, v in p["transfer_parts_ms"]["bus"].items()))
     r = p["bus_over_in_process"]
-    print(f"bus over in-process, per pair: p50 x{r['p50']:.3f} [x{r['min']:.3f}-x{r['max']:.3f}]")
+    ci = "" if r["p50_ci95"] is None else f", 95 % interval of the p50 x{r['p50_ci95'][0]:.3f}-x{r['p50_ci95'][1]:.3f}"
+    print(f"bus over in-process, per pair: p50 x{r['p50']:.3f}{ci} [x{r['min']:.3f}-x{r['max']:.3f}]")
     print("service memory (RSS MB): " + ", ".join(f"{k} {v}" for k, v in p["service_rss_mb"].items()))
     print(f"threads: {p['threads']['per_service']} per service on {p['threads']['usable_cores']} usable cores")
     for name, figures in report["stages"].items():
@@ -364,7 +382,8 @@ def cmd_bench_stream(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser("bench", help="benchmarks (figures side by side, one run); no WHAT = everything")
     bench.add_argument("--json", action="store_true")
-    bench.add_argument("--repeats", type=int, default=10)
+    bench.add_argument("--repeats", type=int, default=20,
+                       help="warm plans per path, alternated (default 20: the p50 of 10 pair ratios moved +-0.04)")
     bench.add_argument("--first-plans", type=int, default=3,
                        help="start the stack this many times for the first plan after up; its median counts")
     bench.add_argument("--scene", default=None, help="bundled scene name (default: the first)")

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
+from cli.bench import median_interval
 from tests.cli.test_stack import run_cli
 
 
@@ -28,3 +31,13 @@ def test_bench_stream_sends_frames_on_both_paths_and_compares_their_latency():
         assert row["cpu_percent"]["publisher_s"] > 0
     assert report["latency_ratio_p50"] > 0
     assert len(report["load_average"]["before"]) == 3
+
+
+def test_the_median_interval_is_the_binomial_order_statistics_and_covers_the_median():
+    assert median_interval([float(x) for x in range(1, 11)]) == (2.0, 9.0)  # P(B <= 1) = 11 / 1024
+    assert median_interval([float(x) for x in range(20, 0, -1)]) == (6.0, 15.0)  # order does not matter
+    assert median_interval([1.0, 2.0, 3.0, 4.0, 5.0]) is None  # P(B = 0) = 1 / 32 > 0.025: no interval
+    rng = np.random.default_rng(7)
+    draws = rng.lognormal(0.0, 0.2, (2000, 20))  # true median 1
+    covered = [lo <= 1.0 <= hi for lo, hi in map(median_interval, draws.tolist())]
+    assert 0.94 <= np.mean(covered) <= 0.98  # 1 - 2 P(B <= 5) = 95.9 % for n = 20
