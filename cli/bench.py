@@ -190,7 +190,8 @@ async def _plan(pipeline, frame, object_name: str, task: str) -> dict[str, dict[
 
 
 async def _in_process_services(private) -> dict[str, object]:
-    """The pipeline's services as objects of this process, set up as their processes set them up."""
+    """The pipeline's services as objects of this process, set up and warmed up as their processes
+    set them up."""
     import importlib
 
     from shared.settings import BusSettings
@@ -204,6 +205,7 @@ async def _in_process_services(private) -> dict[str, object]:
         svc.bus = private
         services[name] = svc
         await svc.setup()
+        await svc.warm_up()
     return services
 
 

@@ -72,6 +72,14 @@ class Service:
     async def setup(self) -> None:
         """Load models and caches before the handlers are declared."""
 
+    async def warm_up(self) -> None:
+        """Run one synthetic request through what :meth:`setup` built, after the bus has warmed its
+        shared memory and before the handlers are declared. Later than setup because of memory: every
+        thread allocates from one malloc arena (``shared.bus.set_payload_buffers``), and the bus's
+        warm-up and the first request's buffers took the heap a warm-up in setup had freed (perception's
+        first real frame grew it by 17 MB). In a stack's first plan after ``up``, perception faulted
+        1,150-1,900 fresh pages warmed here against 2,800-3,300 warmed in setup (three ups each)."""
+
     async def teardown(self) -> None:
         """Release what :meth:`setup` took."""
 
@@ -126,6 +134,7 @@ class Service:
             bus.serve(health(self.name), self._health)
             await self.setup()
             warm_s = await bus.warm_shared_memory()  # or its first large reply pays for the pool
+            await self.warm_up()
             for method, fn in self.handlers().items():
                 bus.serve(rpc(self.name, method), fn)
             bus.declare_alive(self.name)

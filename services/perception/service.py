@@ -66,11 +66,9 @@ class PerceptionService(Service):
         self._hands: HandFollower | None = None
 
     async def setup(self) -> None:
-        """Build the default segmenter (a misconfigured one stops the service here), segment one
-        synthetic frame with it (so the first request finds open3d loaded and every step's code
-        run once) and follow the frame stream (with a hand detector, if one is set, on its frames)."""
-        segmenter = await self._segmenter(self.settings.segmenter)
-        await asyncio.to_thread(_warm_up, segmenter, self.settings)
+        """Build the default segmenter (a misconfigured one stops the service here) and follow the
+        frame stream (with a hand detector, if one is set, on its frames)."""
+        await self._segmenter(self.settings.segmenter)
         assert self.bus is not None
         if self.settings.hand_detector:
             detector = await asyncio.to_thread(create_hand_detector, self.settings.hand_detector,
@@ -78,6 +76,11 @@ class PerceptionService(Service):
             self._hands = HandFollower(detector, lambda msg: self.bus.publish(HAND, msg))
         frames = self.bus.subscribe(stream(self.name, "frames"))
         self._frames_task = asyncio.create_task(self._follow(frames))
+
+    async def warm_up(self) -> None:
+        """Segment one synthetic frame with the default segmenter, so that the first request finds
+        open3d loaded, every step's code run once and its memory in the heap."""
+        await asyncio.to_thread(_warm_up, await self._segmenter(self.settings.segmenter), self.settings)
 
     async def teardown(self) -> None:
         if self._hands is not None:

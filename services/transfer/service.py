@@ -56,7 +56,7 @@ class TransferSettings(EnvSettings):
     untrained_seed: int | None = None
 
 
-def warm_up(transferer, method: str, n_points: int = 600) -> None:
+def transfer_a_sample(transferer, method: str, n_points: int = 600) -> None:
     """One transfer of ``n_points`` of the first exemplar's own vertices, turned and moved, its result
     discarded (more than ``DENSE_EIG_MAX_V`` points, so the sparse eigensolver is the one that runs)."""
     from shared.geometry import axis_angle
@@ -98,10 +98,20 @@ class TransferService(Service):
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="transfer-worker")
         await asyncio.get_running_loop().run_in_executor(self.worker, self._load)
 
+    async def warm_up(self) -> None:
+        """On the worker thread: one transfer of a sample of an exemplar's surface, so that the first
+        request finds every code path (ARPACK, the robust Laplacian, torch's first forward)
+        initialised and its memory in the heap."""
+        if self.transferer is None or not self.transferer.exemplars:
+            return
+        try:
+            await asyncio.get_running_loop().run_in_executor(self.worker, transfer_a_sample, self.transferer,
+                                                             self.cfg.method)
+        except Exception:  # a warm-up must never keep the service from serving
+            log.warning("warm-up failed; the first request will be slower", exc_info=True)
+
     def _load(self) -> None:
-        """On the worker thread: torch threads, the network, every exemplar's descriptors, and one
-        transfer of a sample of an exemplar's surface, so the first request finds every code path
-        (ARPACK, the robust Laplacian, torch's first forward) initialised."""
+        """On the worker thread: torch threads, the network and every exemplar's descriptors."""
         import torch
 
         from database.exemplars import load_library, without_classes
@@ -131,11 +141,6 @@ class TransferService(Service):
             self.held_parts[ex.id] = held_part_indices(ex.part_names, ex.human_parts)
             self.tasks[ex.id] = ex.task
         self.shape_index = index
-        if transferer.exemplars:
-            try:
-                warm_up(transferer, self.cfg.method)
-            except Exception:  # a warm-up must never keep the service from serving
-                log.warning("warm-up failed; the first request will be slower", exc_info=True)
         self.transferer = transferer
         log.info("transfer ready: %d exemplars, model %s on %s, %d torch threads", len(transferer.exemplars),
                  transferer.model_name, self.device, torch.get_num_threads())

@@ -116,8 +116,8 @@ async def test_a_reply_the_codec_refuses_is_a_bad_reply_and_coded_errors_keep_th
 
 @contextlib.asynccontextmanager
 async def _services() -> AsyncIterator[dict[str, Any]]:
-    """The four pipeline services in this process, set up as their processes are (the transfer with the
-    hammer exemplar alone)."""
+    """The four pipeline services in this process, set up as their processes are but not warmed up
+    (the transfer with the hammer exemplar alone)."""
     from services.grasp_planner.service import GraspPlannerService
     from services.llm_reasoner.service import ReasonerService
     from services.llm_reasoner.settings import ReasonerSettings

@@ -50,3 +50,39 @@ def test_settings_from_env_and_overrides(tmp_path):
     conf = json.loads(s.to_zenoh().get_json("connect/endpoints"))
     assert conf == ["tcp/127.0.0.1:7"]
     assert json.loads(s.to_zenoh().get_json("scouting/multicast/enabled")) is False
+
+
+async def test_a_service_warms_up_after_its_shared_memory_and_before_it_serves(router_endpoint, caplog):
+    """``warm_up`` runs once setup has built the service and the bus has warmed its shared memory,
+    while the service is still starting: nothing answers its requests yet and it is not alive."""
+    import logging
+
+    from services.llm_reasoner.service import ReasonerService
+    from services.llm_reasoner.settings import ReasonerSettings
+    from shared.bus import NoResponder
+    from shared.channels import TASK
+    from shared.wire.reasoner import TaskRequest
+
+    seen: dict[str, object] = {}
+
+    class Recording(ReasonerService):
+        async def warm_up(self) -> None:
+            seen["status"] = self.status
+            seen["set_up"] = self.reasoner is not None
+            seen["shared_memory_warmed"] = any("shared memory warmed" in r.getMessage() for r in caplog.records)
+            async with await Bus.open(client_settings(router_endpoint), "t") as bus:
+                try:
+                    await bus.call(TASK, TaskRequest(object_name="mug", task_text="drink"), timeout_s=2.0)
+                except NoResponder:
+                    seen["answered"] = False
+                else:
+                    seen["answered"] = True
+                seen["alive"] = ("llm-reasoner", "w1") in await bus.alive()
+            await super().warm_up()
+
+    caplog.set_level(logging.DEBUG, logger="shared.bus")
+    async with running(Recording, peer_settings(router_endpoint, instance="w1"),
+                       ReasonerSettings(provider="offline", audit_log="off")) as svc:
+        assert svc.status == "ok"
+    assert seen == {"status": "starting", "set_up": True, "shared_memory_warmed": True, "answered": False,
+                    "alive": False}
