@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 import uuid
 from pathlib import Path
@@ -24,6 +25,7 @@ from services.grasp_planner.permit import PermitConfig, permit_workspace
 from services.grasp_planner.planning import GraspPlan, GraspQuery, PlannerConfig, plan_grasps
 from services.grasp_planner.scorers import SCORERS, GraspScorer, ScorerUnavailable, make_scorer
 from services.grasp_planner.selection import Weights
+from services.grasp_planner.synthetic import box_on_table_query
 from services.grasp_planner.trajectory import TrajectoryPlan, WaypointSpec, plan_trajectory
 from shared.bus import RequestContext
 from shared.errors import ErrorCode
@@ -42,6 +44,8 @@ from shared.wire.planner import (
     PlanTrajectoryReply,
     PlanTrajectoryRequest,
 )
+
+log = logging.getLogger(__name__)
 
 
 class GraspPlannerSettings(EnvSettings):
@@ -65,11 +69,14 @@ class GraspPlannerSettings(EnvSettings):
     servo_max_valid_s: float = Field(default=PermitConfig.max_valid_for_s, gt=0.0, le=600.0)
 
 
-def _warm_up() -> None:
-    """Import pinocchio and toppra and build this worker thread's Panda model before the first request."""
+def _warm_up(scorer: GraspScorer) -> None:
+    """Import pinocchio and toppra, build this worker thread's Panda model and plan grasps once on a
+    synthetic 6 x 4 x 10 cm box (the stage bench's), so that the first request finds every step's code
+    run and its memory in the heap (the first plan after ``up`` faulted 5,100-6,300 fresh pages here)."""
     import toppra  # noqa: F401
 
     panda()
+    plan_grasps(box_on_table_query(), scorer=scorer, config=PlannerConfig(top_k=10))
 
 
 def _handover(req: PlanHandoverRequest, settings: GraspPlannerSettings) -> HandoverPose:
@@ -125,7 +132,13 @@ class GraspPlannerService(Service):
         except (KeyError, ScorerUnavailable) as exc:
             raise RuntimeError(f"grasp scorer {name!r} cannot be used: {exc} "
                                f"(available: {', '.join(SCORERS.names())})") from exc
-        await asyncio.to_thread(_warm_up)
+
+    async def warm_up(self) -> None:
+        assert self.scorer is not None
+        try:
+            await asyncio.to_thread(_warm_up, self.scorer)
+        except Exception:  # a warm-up must never keep the service from serving
+            log.warning("warm-up failed; the first request will be slower", exc_info=True)
 
     def health_details(self) -> dict[str, str]:
         return {"scorer": self.scorer.name if self.scorer else "none",

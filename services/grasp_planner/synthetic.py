@@ -1,6 +1,6 @@
 """Single-view partial clouds of primitive objects standing on a table, with known geometry.
 
-Used by the benchmark and the tests: points are sampled uniformly by area on the object's surface
+Used by the benchmark, the service's warm-up and the tests: points are sampled uniformly by area on the object's surface
 (the face on the table excluded; all of a rod lying on it), and only those facing the camera are
 kept (exact self-occlusion for convex shapes); normals are the true outward normals, which face
 the camera.
@@ -9,8 +9,12 @@ the camera.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from services.grasp_planner.planning import GraspQuery
 
 #: A camera 0.75 m from the origin side of the workspace at about 45 degrees elevation.
 DEFAULT_CAMERA = np.array([0.0, -0.45, 0.55])
@@ -66,6 +70,18 @@ def box_cloud(size_m: tuple[float, float, float], centre_xy: tuple[float, float]
     offset = np.array([centre_xy[0], centre_xy[1], table_z_m + half[2]])
     points = np.vstack(pts) @ rot.T + offset
     return _visible(points, np.vstack(nrm) @ rot.T, camera, n_points, noise_m, rng)
+
+
+def box_on_table_query(n_points: int = 3000, noise_m: float = 0.001) -> GraspQuery:
+    """The stage's standard query (its bench's and its warm-up's): a 6 x 4 x 10 cm box seen from
+    45 degrees with about ``n_points`` points, its lower half the human's area (heat 1 there, 0 above),
+    on the table z = 0."""
+    from services.grasp_planner.planning import GraspQuery
+
+    cloud = box_cloud((0.06, 0.04, 0.10), n_points=n_points, noise_m=noise_m)
+    area = cloud.points[:, 2] < 0.05
+    return GraspQuery(cloud.points, cloud.normals, area.astype(np.float32), area, cloud.camera_position,
+                      table=(np.array([0.0, 0.0, 1.0]), 0.0))
 
 
 def cylinder_cloud(radius_m: float, height_m: float, centre_xy: tuple[float, float] = (0.5, 0.0),
