@@ -213,6 +213,25 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _cpu_jiffies() -> list[int] | None:
+    """This host's CPU time by state since boot (``/proc/stat``: user, nice, system, idle, iowait, irq,
+    softirq, steal, ...), or ``None`` off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def steal_percent(before: list[int] | None, after: list[int] | None) -> float | None:
+    """The share of CPU time the hypervisor gave other guests between two :func:`_cpu_jiffies`
+    readings (a virtual machine's neighbours: time our processes were ready but not run)."""
+    if before is None or after is None or len(before) < 8 or len(after) < 8:
+        return None
+    total = sum(after) - sum(before)
+    return round(100.0 * (after[7] - before[7]) / total, 2) if total > 0 else None
+
+
 @contextlib.asynccontextmanager
 async def _stack_just_up() -> AsyncIterator[tuple[Any, Any, float, float | None]]:
     """A local stack right after ``up`` and a client on it that has warmed its shared memory, as a
@@ -246,7 +265,7 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
     from shared.wire.common import HealthRequest
 
     frame = frame_of(scene)
-    load_start = _load()
+    load_start, cpu_start = _load(), _cpu_jiffies()
     services: dict[str, object] = {}
     private = await Bus.open(BusSettings(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"]), "bench-inproc")
     try:
@@ -294,7 +313,8 @@ async def bench_pipeline(scene: Path, object_name: str, task: str, repeats: int,
                                     "min": round(min(ratios), 3), "max": round(max(ratios), 3)},
             "service_rss_mb": memory,
             "threads": {"usable_cores": usable_cores(), "per_service": thread_budget()},
-            "load_average": {"start": load_start, "end": _load()}}
+            "load_average": {"start": load_start, "end": _load()},
+            "cpu_steal_percent": steal_percent(cpu_start, _cpu_jiffies())}
 
 
 def bench_stages(repeats: int) -> dict:
@@ -317,7 +337,7 @@ def summary(pipeline: dict) -> dict:
             "bus_over_in_process_p50_ci95": pipeline["bus_over_in_process"]["p50_ci95"],
             "transfer_stage_ms_p50": pipeline["over_bus_ms"]["transfer"]["p50"],
             "transfer_parts_ms_p50": {k: v["p50"] for k, v in parts.items()},
-            "load_average": pipeline["load_average"]}
+            "load_average": pipeline["load_average"], "cpu_steal_percent": pipeline["cpu_steal_percent"]}
 
 
 def cmd_bench_all(args: argparse.Namespace) -> int:
@@ -335,7 +355,8 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
         return 0
     p = report["pipeline"]
     print(f"pipeline on {p['scene']} ({p['object']} / {p['task']}), {p['repeats']} warm runs each path, "
-          f"alternating; load average {p['load_average']['start']} -> {p['load_average']['end']}")
+          f"alternating; load average {p['load_average']['start']} -> {p['load_average']['end']}, "
+          f"CPU steal {p['cpu_steal_percent']} %")
     print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus (median of "
           f"{len(p['first_plans_bus_ms'])} ups: {p['first_plans_bus_ms']}; "
           f"x{p['first_over_warm']:.2f} the warm median), "

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from cli.bench import median_interval
+from cli.bench import median_interval, steal_percent
 from tests.cli.test_stack import run_cli
 
 
@@ -41,3 +41,10 @@ def test_the_median_interval_is_the_binomial_order_statistics_and_covers_the_med
     draws = rng.lognormal(0.0, 0.2, (2000, 20))  # true median 1
     covered = [lo <= 1.0 <= hi for lo, hi in map(median_interval, draws.tolist())]
     assert 0.94 <= np.mean(covered) <= 0.98  # 1 - 2 P(B <= 5) = 95.9 % for n = 20
+
+
+def test_steal_is_the_share_of_all_cpu_time_the_hypervisor_took():
+    before = [100, 0, 50, 800, 0, 0, 0, 50, 0, 0]
+    after = [200, 0, 70, 880, 0, 0, 0, 70, 0, 0]  # +100 user, +20 system, +80 idle, +20 steal
+    assert steal_percent(before, after) == 9.09
+    assert steal_percent(before, before) is None and steal_percent(None, after) is None
