@@ -72,7 +72,8 @@ class GraspPlannerSettings(EnvSettings):
 def _warm_up(scorer: GraspScorer) -> None:
     """Import pinocchio and toppra, build this worker thread's Panda model and plan grasps once on a
     synthetic 6 x 4 x 10 cm box (the stage bench's), so that the first request finds every step's code
-    run and its memory in the heap (the first plan after ``up`` faulted 5,100-6,300 fresh pages here)."""
+    run and its memory in the heap (the first plan after ``up`` faulted 3,000-6,300 fresh pages here
+    without this plan, 380-1,800 with it)."""
     import toppra  # noqa: F401
 
     panda()

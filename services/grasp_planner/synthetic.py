@@ -1,9 +1,9 @@
 """Single-view partial clouds of primitive objects standing on a table, with known geometry.
 
-Used by the benchmark, the service's warm-up and the tests: points are sampled uniformly by area on the object's surface
-(the face on the table excluded; all of a rod lying on it), and only those facing the camera are
-kept (exact self-occlusion for convex shapes); normals are the true outward normals, which face
-the camera.
+Used by the benchmark, the service's warm-up and the tests: points are sampled uniformly by area on
+the object's surface (the face on the table excluded; all of a rod lying on it), and only those
+facing the camera are kept (exact self-occlusion for convex shapes); normals are the true outward
+normals, which face the camera.
 """
 
 from __future__ import annotations
