@@ -357,8 +357,9 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
     print(f"pipeline on {p['scene']} ({p['object']} / {p['task']}), {p['repeats']} warm runs each path, "
           f"alternating; load average {p['load_average']['start']} -> {p['load_average']['end']}, "
           f"CPU steal {p['cpu_steal_percent']} %")
-    print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus (median of "
-          f"{len(p['first_plans_bus_ms'])} ups: {p['first_plans_bus_ms']}; "
+    ups = len(p["first_plans_bus_ms"])
+    print(f"first plan after up: {p['first_plan_ms']['bus']:.1f} ms over the bus ("
+          f"{f'median of {ups} ups' if ups > 1 else 'one up'}: {p['first_plans_bus_ms']}; "
           f"x{p['first_over_warm']:.2f} the warm median), "
           f"{p['first_plan_ms']['in_process']:.1f} ms in-process; up took {p['up_s']} s")
     print(f"{'stage':<20} {'over the bus p50 [min-max]':>28} {'in-process p50 [min-max]':>28}")
