@@ -78,7 +78,7 @@ class Service:
         thread allocates from one malloc arena (``shared.bus.set_payload_buffers``), and the bus's
         warm-up and the first request's buffers took the heap a warm-up in setup had freed (perception's
         first real frame grew it by 17 MB). In a stack's first plan after ``up``, perception faulted
-        1,150-1,900 fresh pages warmed here against 2,800-3,300 warmed in setup (three ups each)."""
+        1,150-1,900 fresh pages warmed here against 2,800-3,300 warmed in setup (seven ups each)."""
 
     async def teardown(self) -> None:
         """Release what :meth:`setup` took."""
