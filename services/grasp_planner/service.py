@@ -70,13 +70,12 @@ class GraspPlannerSettings(EnvSettings):
 
 
 def _warm_up(scorer: GraspScorer) -> None:
-    """Import pinocchio and toppra, build this worker thread's Panda model and plan grasps once on a
-    synthetic 6 x 4 x 10 cm box (the stage bench's), so that the first request finds every step's code
+    """Import toppra and plan grasps once on a synthetic 6 x 4 x 10 cm box (the stage bench's), which
+    builds this worker thread's Panda model, so that the first request finds every step's code
     run and its memory in the heap (the first plan after ``up`` faulted 380-1,800 fresh pages here
     with this plan in :meth:`GraspPlannerService.warm_up`, 3,000-6,300 with it in setup or without it)."""
     import toppra  # noqa: F401
 
-    panda()
     plan_grasps(box_on_table_query(), scorer=scorer, config=PlannerConfig(top_k=10))
 
 
